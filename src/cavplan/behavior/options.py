@@ -1,0 +1,236 @@
+"""Behaviour options L_B: target sequences sampled online for the active context (Sec. III-C).
+
+B = (P, ⟨(x_f,i, t_f,i)⟩, I). All options share the reference path P of the route. Options of
+one kind and one number of targets form a `OptionGroup` (one vectorised batch). Sampling:
+
+- merge (I = 2, N_t = 3): PNR → curve exit → PGA. The PNR's velocity is sampled, its position
+  is the last one from which the fail-safe still stops before the yield line; the curve is driven
+  at that speed (S_RA: constant speed in curves); the PGA velocity is sampled up to v_sl. Arrival
+  times at the PGA are sampled uniformly and, per relevant road user, just before and after it
+  passes the merge point (its predicted gap). Passed targets are dropped.
+- gentle stop (I = 1): [s_stop, 0, 0] at sampled times; fail-safe (I = 0): the same, harder.
+- follow (behind a lead vehicle on the ego lane, N_t = 2): ([s_pred(t_f1) − gap, v_pred(t_f1), 0],
+  t_f1) then the yield line (follow-and-stop, I = 1) or the PGA (follow-to-PGA, I = 2).
+- lane keeping: one option to the current v_max; curves: the shifted pre-computed templates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cavplan.config import PlannerConfig
+from cavplan.context.situation import IMPORTANCE, SituationContext
+from cavplan.context.update import shift_template
+from cavplan.longitudinal.candidates import TargetBatch
+from cavplan.risk.model import ObjectPredictions
+from cavplan.safety.safe_distance import safe_distance, stopping_distance
+
+
+@dataclass(frozen=True)
+class OptionGroup:
+    """Options of one kind with the same N_t, evaluated as one batch."""
+
+    kind: str
+    importance: int
+    batch: TargetBatch
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Positions of the reference point on the route [m] that the options aim at."""
+
+    s_stop: float | None  # reference point with the front bumper at the yield line
+    s_exit: float | None
+    s_pga: float | None
+    v_curve: float  # constant speed through the curve of the junction [m/s]
+    v_sl: float
+
+
+def _group(kind: str, states: np.ndarray, times: np.ndarray, min_dt: float) -> list[OptionGroup]:
+    """One group, keeping only rows whose segment durations are ≥ min_dt and finite."""
+    if states.shape[0] == 0:
+        return []
+    dt = np.diff(np.concatenate([np.zeros((times.shape[0], 1)), times], axis=1), axis=1)
+    ok = np.all(np.isfinite(states), axis=(1, 2)) & np.all(np.isfinite(times), axis=1)
+    ok &= np.all(dt >= min_dt, axis=1)
+    if not ok.any():
+        return []
+    return [OptionGroup(kind, IMPORTANCE[kind], TargetBatch(states[ok], times[ok]))]
+
+
+def _nominal_time(ds: np.ndarray, v_a: np.ndarray, v_b: np.ndarray) -> np.ndarray:
+    """Δs / mean speed — the constant-acceleration time from v_a to v_b over ds."""
+    return 2.0 * np.maximum(ds, 0.0) / np.maximum(v_a + v_b, 0.2)
+
+
+def _crossing_times(objects: ObjectPredictions, t: np.ndarray, s_cross: float) -> np.ndarray:
+    """First time each object's mean reaches s_cross [m]; NaN if not within the grid."""
+    if objects.count == 0:
+        return np.zeros(0)
+    past = objects.mu >= s_cross
+    hit = past.any(axis=1) & ~past[:, 0]
+    return np.where(hit, t[np.argmax(past, axis=1)], np.nan)
+
+
+def merge_options(
+    x0: np.ndarray,
+    geo: Geometry,
+    objects: ObjectPredictions,
+    t: np.ndarray,
+    cfg: PlannerConfig,
+) -> list[OptionGroup]:
+    """I = 2 dynamic merges: ⟨PNR, curve exit, PGA⟩ with passed targets dropped."""
+    sp, sf, lim = cfg.sampling, cfg.safety, cfg.limits
+    s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
+    v1 = (
+        np.linspace(0.35 * geo.v_curve, geo.v_curve, sp.merge_v_pnr)
+        if sp.merge_v_pnr > 1
+        else (np.array([geo.v_curve]))
+    )
+    frac = np.linspace(0.0, 1.0, sp.merge_v_pga) if sp.merge_v_pga > 1 else np.ones(1)
+    v1g, fg = np.meshgrid(v1, frac, indexing="ij")
+    v1g, v3g = v1g.ravel(), (v1g + fg * (geo.v_sl - v1g)).ravel()
+    s1 = geo.s_stop - stopping_distance(v1g, sf.ego_reaction_time, -lim.a_min)
+    dt2 = (geo.s_exit - s1) / v1g
+    dt3 = _nominal_time(geo.s_pga - geo.s_exit, v1g, v3g)
+    # arrival times at the PGA: uniform plus around each road user's passing of the merge point
+    t_cross = _crossing_times(objects, t, geo.s_exit)
+    offsets = np.asarray(sp.merge_gap_offsets)
+    gap_t = (t_cross[:, None] + offsets[None, :]).ravel()
+    groups: list[OptionGroup] = []
+    for passed in (False, True):
+        # a PNR closer than one shortest segment counts as passed (it cannot be aimed at)
+        rows = np.flatnonzero((s1 <= s0 + v0 * sp.min_segment_time + 1e-3) == passed)
+        if rows.size == 0:
+            continue
+        a_v1, a_v3, a_s1 = v1g[rows], v3g[rows], s1[rows]
+        if not passed:
+            t_first = _nominal_time(a_s1 - s0, v0, a_v1)
+            rest = dt2[rows] + dt3[rows]
+        else:
+            t_first = _nominal_time(geo.s_exit - s0, v0, a_v1)
+            rest = dt3[rows]
+        # first-segment durations: geometric factors from 0.95× the nominal time up to the
+        # horizon (dense near the nominal, where most feasible candidates are)
+        t_lo = np.maximum(0.95 * t_first, sp.min_segment_time)
+        t_hi = np.maximum(sp.T_pred - rest, t_lo)
+        u = np.linspace(0.0, 1.0, sp.merge_times)[None, :]
+        t_arr = rest[:, None] + t_lo[:, None] * (t_hi / t_lo)[:, None] ** u
+        t_arr = np.concatenate([t_arr, np.broadcast_to(gap_t, (rows.size, gap_t.size))], axis=1)
+        n_t = t_arr.shape[1]
+        t_arr = t_arr.ravel()
+        rep = np.repeat(np.arange(rows.size), n_t)
+        t3 = t_arr
+        t2 = t3 - dt3[rows][rep]
+        pga = np.stack([np.full(t3.size, geo.s_pga), a_v3[rep], np.zeros(t3.size)], -1)
+        ext = np.stack([np.full(t3.size, geo.s_exit), a_v1[rep], np.zeros(t3.size)], -1)
+        if not passed:
+            t1 = t2 - dt2[rows][rep]
+            pnr = np.stack([a_s1[rep], a_v1[rep], np.zeros(t3.size)], -1)
+            states = np.stack([pnr, ext, pga], axis=1)
+            times = np.stack([t1, t2, t3], axis=1)
+        elif s0 < geo.s_exit - 1e-3:
+            states = np.stack([ext, pga], axis=1)
+            times = np.stack([t2, t3], axis=1)
+        else:
+            states = pga[:, None, :]
+            times = t3[:, None]
+        groups += _group("merge", states, times, sp.min_segment_time)
+    return groups
+
+
+def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -> list[OptionGroup]:
+    """Gentle stop (I = 1, a = 0 at the end) or fail-safe stop (I = 0) at the yield line."""
+    sp = cfg.sampling
+    s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
+    s_f = max(geo.s_stop, s0) if s0 <= geo.s_stop + 0.05 else None
+    if s_f is None:
+        return []
+    ds = s_f - s0
+    # constant deceleration from v0, or (nearly at rest) a gentle 0.5 m/s² creep-and-stop
+    t_nom = max(min(2.0 * ds / max(v0, 1e-3), 2.0 * np.sqrt(ds / 0.5)), 1.0)
+    if kind == "gentle_stop":
+        n, lo, hi = sp.stop_times, 1.0, 2.5
+    else:
+        n, lo, hi = sp.failsafe_times, 0.6, 1.0
+    times = (t_nom * (np.linspace(lo, hi, n) if n > 1 else np.array([hi])))[:, None]
+    states = np.tile(np.array([s_f, 0.0, 0.0]), (n, 1))[:, None, :]
+    return _group(kind, states, times, sp.min_segment_time)
+
+
+def follow_gap(v_ego: np.ndarray, v_lead: np.ndarray, lead_length: float, cfg: PlannerConfig):
+    """s⁺ behind a leader: Δ_safe (ego follows) plus half the lengths [m]."""
+    sf, lim = cfg.safety, cfg.limits
+    d = safe_distance(v_ego, v_lead, sf.ego_reaction_time, -lim.a_min, sf.other_brake_lead)
+    return d + 0.5 * (cfg.vehicle.length + lead_length)
+
+
+def follow_options(
+    x0: np.ndarray,
+    geo: Geometry,
+    leader_mu: np.ndarray,
+    leader_v: np.ndarray,
+    leader_length: float,
+    t: np.ndarray,
+    cfg: PlannerConfig,
+    to_stop: bool,
+    to_pga: bool,
+) -> list[OptionGroup]:
+    """Follow the lead vehicle: target 1 behind it at t_f1, then stop or PGA (N_t = 2) or not."""
+    sp = cfg.sampling
+    t_f1 = (
+        np.linspace(1.0, 0.6 * sp.T_pred, sp.follow_times)
+        if sp.follow_times > 1
+        else (np.array([0.5 * sp.T_pred]))
+    )
+    s_l = np.interp(t_f1, t, leader_mu)
+    v_l = np.maximum(np.interp(t_f1, t, leader_v), 0.0)
+    s_1 = s_l - follow_gap(v_l, v_l, leader_length, cfg)
+    first = np.stack([s_1, v_l, np.zeros_like(s_1)], -1)
+    groups: list[OptionGroup] = []
+    if not to_stop and not to_pga:
+        return _group("follow", first[:, None, :], t_f1[:, None], sp.min_segment_time)
+    k2 = np.linspace(1.0, 2.5, sp.follow_t2) if sp.follow_t2 > 1 else np.array([1.5])
+    rep1 = np.repeat(np.arange(t_f1.size), k2.size)
+    fac = np.tile(k2, t_f1.size)
+    f1 = first[rep1]
+    if to_stop and geo.s_stop is not None:
+        ok = f1[:, 0] < geo.s_stop
+        t2 = t_f1[rep1] + fac * _nominal_time(geo.s_stop - f1[:, 0], f1[:, 1], 0.0)
+        second = np.stack(
+            [np.full(rep1.size, geo.s_stop), np.zeros(rep1.size), np.zeros(rep1.size)], -1
+        )
+        states = np.stack([f1, second], 1)[ok]
+        groups += _group(
+            "follow_and_stop", states, np.stack([t_f1[rep1], t2], 1)[ok], sp.min_segment_time
+        )
+    if to_pga and geo.s_pga is not None:
+        v2 = np.full(rep1.size, geo.v_curve)
+        t2 = t_f1[rep1] + fac * _nominal_time(geo.s_pga - f1[:, 0], f1[:, 1], v2)
+        second = np.stack([np.full(rep1.size, geo.s_pga), v2, np.zeros(rep1.size)], -1)
+        states = np.stack([f1, second], 1)
+        groups += _group(
+            "follow_to_pga", states, np.stack([t_f1[rep1], t2], 1), sp.min_segment_time
+        )
+    return groups
+
+
+def lane_keep_option(x0: np.ndarray, v_target: float, cfg: PlannerConfig) -> list[OptionGroup]:
+    """The single option of plain lane keeping: reach v_target with a = 0 in lane_keep_time."""
+    T = cfg.sampling.lane_keep_time
+    s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
+    state = np.array([[[s0 + 0.5 * (v0 + v_target) * T, v_target, 0.0]]])
+    return _group("lane_keep", state, np.array([[T]]), cfg.sampling.min_segment_time)
+
+
+def curve_options(ctx: SituationContext, x0: np.ndarray, cfg: PlannerConfig) -> list[OptionGroup]:
+    """The context's pre-computed curve templates, shifted to the current position."""
+    groups: list[OptionGroup] = []
+    for tmpl in ctx.templates:
+        for batch in shift_template(
+            tmpl, float(x0[0]), cfg.cost.w_t, cfg.sampling.min_segment_time
+        ):
+            groups += _group(tmpl.kind, batch.states, batch.times, cfg.sampling.min_segment_time)
+    return groups

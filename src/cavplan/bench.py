@@ -1,0 +1,174 @@
+"""`cavplan bench`: planning-cycle time on the merge situation with five objects.
+
+For each requested option count the sampling density is set so that the merge context offers
+about that many behaviour options; the planner then runs `cycles` planning cycles on the same
+snapshot. The floor is measured in the same run: evaluating s, v, a of the very same candidates
+(the classes the planner explored) on the same grid — the analytic OCP and nothing else.
+`floor_ratio` = p50(cycle) / p50(floor). Memory: peak RSS of the process and the RSS growth
+between cycle 1,000 and the end of a long run (`memory_cycles`).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+
+import numpy as np
+
+from cavplan.config import PlannerConfig, SamplingParams
+from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
+from cavplan.longitudinal.candidates import evaluate_batch
+from cavplan.planning.planner import Planner
+from cavplan.road.junction import Junction, load_builtin
+
+# five external objects on the target lane [target-lane s, speed]: a dense stream from the left
+BENCH_OBJECTS = ((188.0, 8.0), (160.0, 8.3), (140.0, 7.5), (115.0, 8.0), (90.0, 8.2))
+BENCH_EGO_S = 135.0
+BENCH_EGO_V = 4.2
+
+
+def bench_input(junction: Junction) -> PlanningInput:
+    """The merge snapshot of the benchmark: ego in the S-curve, five cars from the left."""
+    xy = junction.ego_route.point_at(np.array([BENCH_EGO_S]))[0]
+    yaw = float(junction.ego_route.heading_at(np.array([BENCH_EGO_S]))[0])
+    centre = junction.target_lane.centre
+    objs = []
+    for i, (s, v) in enumerate(BENCH_OBJECTS):
+        p = centre.point_at(np.array([s]))[0]
+        h = float(centre.heading_at(np.array([s]))[0])
+        objs.append(ObjectState(f"car{i}", float(p[0]), float(p[1]), h, v, "external", 0.0))
+    ego = EgoState(float(xy[0]), float(xy[1]), yaw, BENCH_EGO_V, 0.0, 0.0)
+    return PlanningInput(ego, tuple(objs), p_rel=0.98, t_now=0.0, external_timestamp=0.0)
+
+
+def sampling_for(options: int, n_crossing: int, base: SamplingParams) -> SamplingParams:
+    """Merge sampling (v_PNR × v_PGA × times) giving about `options` merge options."""
+    per_pair = len(base.merge_gap_offsets) * n_crossing
+    best = None
+    for n1 in range(1, 16):
+        for n3 in range(1, 16):
+            n_t = round(options / (n1 * n3)) - per_pair
+            if n_t < 2 or n_t > 40 or abs(n1 - n3) > 2:
+                continue
+            total = n1 * n3 * (n_t + per_pair)
+            score = (abs(total - options), abs(n1 * n3 - n_t))
+            if best is None or score < best[0]:
+                best = (score, n1, n3, n_t)
+    if best is None:
+        raise ValueError(f"cannot sample about {options} options")
+    _, n1, n3, n_t = best
+    return base.model_copy(update={"merge_v_pnr": n1, "merge_v_pga": n3, "merge_times": n_t})
+
+
+def _rss_mb() -> float:
+    import psutil
+
+    return psutil.Process(os.getpid()).memory_info().rss / 2**20
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _percentiles(x: list[float]) -> tuple[float, float]:
+    a = np.asarray(x) * 1e3
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def run_case(junction: Junction, options: int, cycles: int, progress=None) -> dict:
+    """Benchmark one option count; returns the JSON record."""
+    base = PlannerConfig()
+    inp = bench_input(junction)
+    probe = Planner(junction, base)
+    _, _, rel, _ = probe.prepare(inp)
+    from cavplan.behavior.options import _crossing_times
+
+    n_cross = int(np.isfinite(_crossing_times(rel.risk_objects, probe.t, junction.s_exit)).sum())
+    cfg = base.model_copy(update={"sampling": sampling_for(options, n_cross, base.sampling)})
+    planner = Planner(junction, cfg)
+    result = planner.plan(inp)  # warm-up (numba kernel load)
+    x0, _, _, groups = planner.prepare(inp)
+    explored = [g for g in groups if g.importance >= result.importance]
+    cycle, floor = [], []
+    for _ in range(cycles):
+        t0 = time.perf_counter()
+        res = planner.plan(inp)
+        t1 = time.perf_counter()
+        for g in explored:
+            evaluate_batch(x0, g.batch, planner.t, cfg.cost.w_t)
+        t2 = time.perf_counter()
+        cycle.append(t1 - t0)
+        floor.append(t2 - t1)
+        if progress is not None:
+            progress()
+    p50, p99 = _percentiles(cycle)
+    f50, f99 = _percentiles(floor)
+    merge_options = sum(g.batch.size for g in groups if g.kind == "merge")
+    return {
+        "options": res.options_total,
+        "merge_options": merge_options,
+        "options_evaluated": res.options_evaluated,
+        "behavior": res.behavior,
+        "p_risk": res.p_risk,
+        "cycles": cycles,
+        "p50_ms": p50,
+        "p99_ms": p99,
+        "mean_ms": float(np.mean(cycle) * 1e3),
+        "candidates_per_s": res.options_evaluated / (p50 / 1e3),
+        "floor_p50_ms": f50,
+        "floor_p99_ms": f99,
+        "floor_ratio": p50 / f50,
+    }
+
+
+def run_memory(junction: Junction, options: int, cycles: int, progress=None) -> dict:
+    """RSS after 1,000 warm-up cycles and after `cycles` cycles in total."""
+    base = PlannerConfig()
+    cfg = base.model_copy(update={"sampling": sampling_for(options, 6, base.sampling)})
+    planner = Planner(junction, cfg)
+    inp = bench_input(junction)
+    warm = min(1000, cycles)
+    rss = []
+    for i in range(cycles):
+        planner.plan(inp)
+        if i + 1 == warm:
+            rss.append(_rss_mb())
+        if progress is not None:
+            progress()
+    rss.append(_rss_mb())
+    return {
+        "memory_cycles": cycles,
+        "rss_after_warmup_mb": rss[0],
+        "rss_end_mb": rss[-1],
+        "rss_growth_mb": rss[-1] - rss[0],
+        "peak_rss_mb": _peak_rss_mb(),
+    }
+
+
+def machine() -> dict:
+    return {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "processor": platform.processor() or platform.machine(),
+    }
+
+
+def run(
+    options: tuple[int, ...] = (100, 1000),
+    cycles: int = 300,
+    memory_cycles: int = 0,
+    map_name: str = "occluded_yield_junction",
+    progress=None,
+) -> dict:
+    junction = load_builtin(map_name)
+    out = {
+        "machine": machine(),
+        "cases": [run_case(junction, n, cycles, progress) for n in options],
+    }
+    if memory_cycles:
+        out["memory"] = run_memory(junction, max(options), memory_cycles, progress)
+    return out

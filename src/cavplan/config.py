@@ -1,0 +1,147 @@
+"""Planner configuration: typed, validated, with defaults equal to the seed paper's parameters.
+
+Where the paper gives a number (a_min, a_max, a_perp_max, v_sl, T_pred, w_t, N_t) the default is
+that number. Where it gives none (reaction times, weights, risk threshold, sampling densities),
+the default is a documented choice of ours. All quantities are SI.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class VehicleParams(_Frozen):
+    """Ego vehicle geometry [m]."""
+
+    length: float = Field(4.8, gt=0, description="bounding-box length [m]")
+    width: float = Field(1.9, gt=0, description="bounding-box width [m]")
+    wheelbase: float = Field(2.8, gt=0, description="wheel base l [m]")
+
+
+class LimitParams(_Frozen):
+    """Dynamic constraints S_C of the ego (paper Sec. II)."""
+
+    a_min: float = Field(-4.0, lt=0, description="minimum longitudinal acceleration [m/s²]")
+    a_max: float = Field(2.0, gt=0, description="maximum longitudinal acceleration [m/s²]")
+    a_perp_max: float = Field(1.45, gt=0, description="maximum lateral acceleration [m/s²]")
+    jerk_emergency: float = Field(
+        10.0, gt=0, description="jerk of the emergency brake ramp to a_min [m/s³]"
+    )
+    v_tolerance: float = Field(0.05, ge=0, description="tolerance of the speed checks [m/s]")
+    a_tolerance: float = Field(1e-6, ge=0, description="tolerance of the acceleration check")
+
+
+class SafetyParams(_Frozen):
+    """Parameters of the safe distance (MATH.md §3) and the rational-driver assumption."""
+
+    ego_reaction_time: float = Field(0.3, ge=0, description="ego reaction time δ [s]")
+    other_reaction_time: float = Field(1.0, ge=0, description="other road users' δ [s]")
+    other_brake_follow: float = Field(
+        4.0, gt=0, description="braking of another road user following the ego [m/s²]"
+    )
+    other_brake_lead: float = Field(
+        6.0, gt=0, description="hardest braking of another road user leading the ego [m/s²]"
+    )
+    other_accel_max: float = Field(
+        2.5, gt=0, description="strongest acceleration of another road user [m/s²]"
+    )
+    other_length: float = Field(4.5, gt=0, description="default length of other vehicles [m]")
+    speeding_tolerance: float = Field(
+        1.1, ge=1, description="v/v_sl above which the rational-driver assumption is dropped"
+    )
+
+
+class RiskParams(_Frozen):
+    """Risk model (paper eqs. 5-8) and perception assumptions of S_RA."""
+
+    p_risk_max: float = Field(0.05, ge=0, le=1, description="maximum accepted residual risk")
+    p_rel_min: float = Field(
+        0.95,
+        ge=0,
+        le=1,
+        description="below this p_rel the external list is dropped and L_ego alone is used",
+    )
+    p_rel_ego: float = Field(1.0, ge=0, le=1, description="reliability of the ego perception")
+    sigma_virtual_0: float = Field(1.0, gt=0, description="σ of the virtual vehicle at t=0 [m]")
+    sigma_virtual_rate: float = Field(0.5, ge=0, description="growth of its σ [m/s]")
+    sigma_accel: float = Field(
+        0.5, ge=0, description="process noise [m/s²] when an object carries no prediction"
+    )
+    sigma_min: float = Field(0.1, gt=0, description="floor of any σ(t) [m]")
+    ext_sensor_range: float = Field(
+        85.0, gt=0, description="end of sight of the external perception [m upstream]"
+    )
+    ego_sensor_range: float = Field(80.0, gt=0, description="range of the ego sensors [m]")
+
+
+class EnvironmentParams(_Frozen):
+    """How L_ego and L_ext are used in parallel (paper Sec. IV-A)."""
+
+    max_object_age: float = Field(0.5, gt=0, description="older objects/messages are stale [s]")
+    future_tolerance: float = Field(
+        0.05, ge=0, description="timestamps further in the future are rejected [s]"
+    )
+    duplicate_gate: float = Field(
+        2.0, ge=0, description="nearest-neighbour gate for redundant objects [m]"
+    )
+    heading_gate_deg: float = Field(
+        60.0, gt=0, le=180, description="max heading difference to a lane's direction [deg]"
+    )
+
+
+class CostParams(_Frozen):
+    """Weights of the cost J of eq. 10 and of the OCP eq. 9."""
+
+    w_t: float = Field(1.0, gt=0, description="time weight of the jerk cost (paper: 1)")
+    w_tf: float = Field(0.1, ge=0, description="weight on the squared segment durations [1/s²]")
+    w_risk: float = Field(1.0, ge=0, description="weight on p_risk (paper: 1)")
+
+
+class SamplingParams(_Frozen):
+    """Sampling density of the behaviour options (Sec. III-C)."""
+
+    T_pred: float = Field(10.0, gt=0, description="prediction / planning horizon [s]")
+    dt: float = Field(0.1, gt=0, description="evaluation grid step [s]")
+    merge_v_pnr: int = Field(4, ge=1, description="velocity samples at the PNR")
+    merge_v_pga: int = Field(3, ge=1, description="velocity samples at the PGA")
+    merge_times: int = Field(6, ge=1, description="uniform arrival-time samples per velocity pair")
+    merge_gap_offsets: tuple[float, ...] = Field(
+        (-3.0, 2.0, 3.5),
+        description="extra PGA arrival times relative to each road user's passing of the merge "
+        "point [s] (negative: before it, positive: behind it)",
+    )
+    stop_times: int = Field(8, ge=1, description="final-time samples of the gentle stop")
+    failsafe_times: int = Field(4, ge=1, description="final-time samples of the fail-safe stop")
+    curve_times: int = Field(10, ge=1, description="options around the guess in a curve")
+    follow_times: int = Field(6, ge=1, description="t_f1 samples when following a lead vehicle")
+    follow_t2: int = Field(4, ge=1, description="t_f2 samples when following a lead vehicle")
+    merge_context_margin: float = Field(
+        1.5,
+        ge=0,
+        description="the merge context starts where s_PGA is reachable within T_pred minus this "
+        "[s], so that its first candidates have slack to reach the PGA inside the horizon",
+    )
+    lane_keep_time: float = Field(4.0, gt=0, description="t_f of the lane-keeping option [s]")
+    min_segment_time: float = Field(0.3, gt=0, description="shortest segment Δt_f [s]")
+
+    @model_validator(mode="after")
+    def _grid(self) -> SamplingParams:
+        if self.T_pred / self.dt > 10_000:
+            raise ValueError("T_pred/dt gives more than 10,000 grid points")
+        return self
+
+
+class PlannerConfig(_Frozen):
+    """Everything the planner core needs besides the map and the objects."""
+
+    vehicle: VehicleParams = VehicleParams()
+    limits: LimitParams = LimitParams()
+    safety: SafetyParams = SafetyParams()
+    risk: RiskParams = RiskParams()
+    environment: EnvironmentParams = EnvironmentParams()
+    cost: CostParams = CostParams()
+    sampling: SamplingParams = SamplingParams()

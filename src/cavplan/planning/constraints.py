@@ -1,0 +1,51 @@
+"""Constraint check of candidates (paper eq. 11): a_min ≤ a ≤ a_max, 0 ≤ v ≤ v_max(s, t).
+
+Each check returns a (K,) boolean of violations, so rejections can be counted by reason. The
+static limit gets a grace ramp: if the ego is already above v_max(s₀) by e₀ (tracking error), the
+bound is relaxed by e₀·(1 − t/t_grace)⁺ so the planner brakes back instead of failing over to the
+emergency stop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cavplan.context.speed_limits import PiecewiseConstant, dynamic_limit_exceeded
+from cavplan.risk.model import ObjectPredictions
+
+T_GRACE = 2.0  # [s]
+
+
+def acceleration_violation(a: np.ndarray, a_min: float, a_max: float, tol: float) -> np.ndarray:
+    return np.any((a < a_min - tol) | (a > a_max + tol), axis=1)
+
+
+def negative_speed(v: np.ndarray, tol: float) -> np.ndarray:
+    return np.any(v < -tol, axis=1)
+
+
+def static_speed_violation(
+    s: np.ndarray, v: np.ndarray, t: np.ndarray, v_max: PiecewiseConstant, v0_excess: float, tol
+) -> np.ndarray:
+    grace = v0_excess * np.maximum(1.0 - t / T_GRACE, 0.0)
+    return np.any(v > v_max(s) + tol + grace[None, :], axis=1)
+
+
+def dynamic_speed_violation(
+    s: np.ndarray,
+    v: np.ndarray,
+    leaders: ObjectPredictions,
+    s_plus: np.ndarray,
+    ego_length: float,
+    tol: float,
+) -> np.ndarray:
+    """Eq. 4 for every lead vehicle; s_plus (N_L, G) the gap each leader requires [m]."""
+    out = np.zeros(s.shape[0], dtype=bool)
+    for i in range(leaders.count):  # few leaders; vectorised over candidates
+        out |= np.any(
+            dynamic_limit_exceeded(s, v, leaders.mu[i], leaders.v[i], s_plus[i], tol), axis=1
+        )
+        # never closer than the bumpers
+        bumper = leaders.mu[i] - 0.5 * (leaders.length[i] + ego_length)
+        out |= np.any(s > bumper[None, :], axis=1)
+    return out

@@ -1,0 +1,353 @@
+"""Algorithm 1: combined behaviour and longitudinal planning in one step.
+
+    C, x₀ ← SelectAndUpdateContext;  L_rel ← ExtractObjectsForRiskModel
+    for each importance class I (highest first):
+        generate the class's candidates (analytic OCP, vectorised), check S_C,
+        evaluate the risk model on the passageway, keep the cheapest feasible one
+        if one was found: stop (early termination, options of lower I are not explored)
+    fall back to the fail-safe emergency brake, which is always feasible.
+
+The candidates of one class are evaluated together; within a class the risk model runs in order
+of increasing cost without risk, and stops once that lower bound exceeds the best total cost
+(p_risk ≥ 0, so this returns exactly the candidate the full loop of Algorithm 1 returns;
+``exhaustive=True`` evaluates every candidate, for plots and for the test that checks this).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from cavplan.behavior.options import (
+    Geometry,
+    OptionGroup,
+    curve_options,
+    follow_gap,
+    follow_options,
+    lane_keep_option,
+    merge_options,
+    stop_options,
+)
+from cavplan.config import PlannerConfig
+from cavplan.context.situation import SituationContext, precompute_contexts, select_context
+from cavplan.environment.objects import PlanningInput
+from cavplan.environment.relevance import RelevantObjects, extract_relevant_objects
+from cavplan.longitudinal.candidates import (
+    Trajectories,
+    concatenate,
+    emergency_brake,
+    evaluate_batch,
+    time_grid,
+)
+from cavplan.planning import constraints as cc
+from cavplan.planning.result import CandidateSet, PlanResult
+from cavplan.risk.kernel import object_risk_fast
+from cavplan.risk.model import SafetyGaps, blend_reliability, combine_objects
+from cavplan.road.junction import Junction
+from cavplan.road.visibility import end_of_sight_upstream
+from cavplan.safety.iss import Passageway, passageway
+
+RISK_CHUNK = 64
+STOP_TOLERANCE = 0.05  # [m] slack of the stop-set test at the yield line
+
+
+class InvalidPlanningInput(ValueError):
+    """The ego state cannot be planned from (non-finite, negative speed, off the map)."""
+
+
+def _subset(p: Passageway, idx: np.ndarray) -> Passageway:
+    return Passageway(p.leaves_stop_set[idx], p.reaches_pga[idx], p.i_pnr[idx], p.i_pga[idx])
+
+
+class Planner:
+    """Plans on one map; contexts are pre-computed once at construction."""
+
+    def __init__(self, junction: Junction, config: PlannerConfig | None = None):
+        self.junction = junction
+        self.config = config or PlannerConfig()
+        self.contexts: tuple[SituationContext, ...] = precompute_contexts(junction, self.config)
+        self.t = time_grid(self.config.sampling.T_pred, self.config.sampling.dt)
+        c = self.config
+        self.gaps = SafetyGaps(
+            ego_reaction=c.safety.ego_reaction_time,
+            ego_brake=-c.limits.a_min,
+            other_reaction=c.safety.other_reaction_time,
+            other_brake_follow=c.safety.other_brake_follow,
+            other_brake_lead=c.safety.other_brake_lead,
+            ego_length=c.vehicle.length,
+        )
+        self.s_stop_ref = junction.s_stop - 0.5 * c.vehicle.length
+        self._eos_s, self._eos = self._end_of_sight_table()
+
+    def _end_of_sight_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """Ego end of sight past the house along the merge context (static occluders only), so
+        the online cycle looks it up instead of ray casting. Outside the merge context the
+        virtual vehicle plays no role (there is no passageway)."""
+        merge = next(c for c in self.contexts if c.kind == "merge")
+        s = np.arange(max(merge.s_start - 5.0, 0.0), merge.s_end + 0.5, 0.5)
+        xy = self.junction.ego_route.point_at(s)
+        rng = self.config.risk.ego_sensor_range
+        eos = np.array([end_of_sight_upstream(self.junction, p, rng) for p in xy])
+        return s, eos
+
+    def ego_end_of_sight(self, s: float) -> float:
+        """Ego end of sight [m upstream of the merge point] at route position s, from the table
+        (the smaller of the two neighbouring entries)."""
+        i = int(np.clip(np.searchsorted(self._eos_s, s) - 1, 0, self._eos_s.size - 2))
+        return float(min(self._eos[i], self._eos[i + 1]))  # the more pessimistic neighbour
+
+    # ------------------------------------------------------------------ inputs
+    def _initial_state(self, inp: PlanningInput) -> tuple[np.ndarray, float]:
+        e = inp.ego
+        vals = np.array([e.x, e.y, e.yaw, e.v, e.a, inp.t_now], dtype=float)
+        if not np.all(np.isfinite(vals)):
+            raise InvalidPlanningInput("ego state has non-finite values")
+        if e.v < -0.1:
+            raise InvalidPlanningInput(f"ego speed {e.v} m/s is negative")
+        s, d = self.junction.ego_route.to_frenet(np.array([[e.x, e.y]]))
+        if abs(d[0]) > 10.0 or s[0] < -1.0 or s[0] > self.junction.ego_route.length + 1.0:
+            raise InvalidPlanningInput(
+                f"ego at ({e.x:.1f}, {e.y:.1f}) is {abs(d[0]):.1f} m off its route"
+            )
+        lim = self.config.limits
+        a0 = float(np.clip(e.a, lim.a_min, lim.a_max))
+        return np.array([float(s[0]), max(float(e.v), 0.0), a0]), float(d[0])
+
+    def _geometry(self, ctx: SituationContext) -> Geometry:
+        j = self.junction
+        curve = ctx.assumptions.curve
+        v_curve = curve.v_curve if curve is not None else j.v_sl
+        if ctx.kind == "merge":
+            return Geometry(self.s_stop_ref, j.s_exit, j.s_pga, v_curve, j.v_sl)
+        return Geometry(None, None, None, v_curve, j.v_sl)
+
+    def _options(
+        self, ctx: SituationContext, x0: np.ndarray, rel: RelevantObjects, geo: Geometry
+    ) -> list[OptionGroup]:
+        cfg, t = self.config, self.t
+        ego_leaders = np.flatnonzero(rel.leader_on_ego_lane)
+        lead = None
+        if ego_leaders.size:
+            i = ego_leaders[np.argmin(rel.leaders.mu[ego_leaders, 0])]
+            lead = (rel.leaders.mu[i], rel.leaders.v[i], float(rel.leaders.length[i]))
+        groups: list[OptionGroup] = []
+        if ctx.kind == "merge":
+            before_line = x0[0] <= self.s_stop_ref + STOP_TOLERANCE
+            if lead is not None and lead[0][0] < self.junction.s_exit:
+                groups += follow_options(x0, geo, *lead, t, cfg, to_stop=before_line, to_pga=True)
+            else:
+                groups += merge_options(x0, geo, rel.risk_objects, t, cfg)
+            if before_line:
+                groups += stop_options(x0, geo, cfg, "gentle_stop")
+                groups += stop_options(x0, geo, cfg, "fail_safe")
+            return groups
+        if lead is not None:
+            groups += follow_options(x0, geo, *lead, t, cfg, to_stop=False, to_pga=False)
+        if ctx.kind == "curve":
+            groups += curve_options(ctx, x0, cfg)
+        v_target = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
+        if ctx.kind == "lane_keeping" or not groups:
+            groups += lane_keep_option(x0, v_target, cfg)
+        return groups
+
+    # ------------------------------------------------------------------ checks
+    def _check(
+        self, traj: Trajectories, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects
+    ) -> tuple[np.ndarray, Passageway]:
+        """Reason of rejection per candidate ('' = passes S_C) and the passageways."""
+        lim, cfg = self.config.limits, self.config
+        v0_excess = max(0.0, float(x0[1] - ctx.constraints.v_max(np.array([x0[0]]))[0]))
+        reason = np.full(traj.size, "", dtype=object)
+        checks = [
+            ("a_bounds", cc.acceleration_violation(traj.a, lim.a_min, lim.a_max, lim.a_tolerance)),
+            ("v_negative", cc.negative_speed(traj.v, lim.v_tolerance)),
+            (
+                "v_max",
+                cc.static_speed_violation(
+                    traj.s, traj.v, self.t, ctx.constraints.v_max, v0_excess, lim.v_tolerance
+                ),
+            ),
+        ]
+        if rel.leaders.count:
+            s_plus = follow_gap(rel.leaders.v, rel.leaders.v, rel.leaders.length[:, None], cfg)
+            s_plus = s_plus - 0.5 * (cfg.vehicle.length + rel.leaders.length[:, None])
+            checks.append(
+                (
+                    "v_max_dynamic",
+                    cc.dynamic_speed_violation(
+                        traj.s, traj.v, rel.leaders, s_plus, cfg.vehicle.length, lim.v_tolerance
+                    ),
+                )
+            )
+        s_stop = ctx.constraints.s_stop
+        passage = passageway(
+            traj.s,
+            traj.v,
+            None if s_stop is None else self.s_stop_ref + STOP_TOLERANCE,
+            ctx.assumptions.s_pga,
+            cfg.safety.ego_reaction_time,
+            -lim.a_min,
+        )
+        checks.append(("no_pga", passage.leaves_stop_set & ~passage.reaches_pga))
+        for name, bad in reversed(checks):  # the first failing check names the reason
+            reason[bad] = name
+        return reason, passage
+
+    # ------------------------------------------------------------------ main
+    def prepare(
+        self, inp: PlanningInput
+    ) -> tuple[np.ndarray, SituationContext, RelevantObjects, list[OptionGroup]]:
+        """Algorithm 1 lines 1-3 and the option sampling: x₀, C, L_rel ∪ O_virt, L_B.
+
+        A NaN p_rel counts as 0 (unreliable: the external list is not used); others are clipped
+        to [0, 1].
+        """
+        x0, _ = self._initial_state(inp)
+        ctx = select_context(self.contexts, float(x0[0]))
+        p_rel = float(inp.p_rel) if np.isfinite(inp.p_rel) else 0.0
+        inp = replace(inp, p_rel=float(np.clip(p_rel, 0.0, 1.0)))
+        rel = extract_relevant_objects(
+            self.junction, float(x0[0]), inp, self.t, self.config, self.ego_end_of_sight(x0[0])
+        )
+        groups = self._options(ctx, x0, rel, self._geometry(ctx))
+        return x0, ctx, rel, groups
+
+    def plan(
+        self, inp: PlanningInput, exhaustive: bool = False, keep_candidates: bool = False
+    ) -> PlanResult:
+        """One planning cycle (Algorithm 1). Never returns without a trajectory."""
+        tick = time.perf_counter()
+        timings: dict[str, float] = {}
+        cfg = self.config
+        x0, ctx, rel, groups = self.prepare(inp)
+        timings["context_ms"] = (time.perf_counter() - tick) * 1e3
+
+        total_options = sum(g.batch.size for g in groups) + 1
+        rejections: dict[str, int] = {}
+        evaluated = 0
+        chosen = None
+        sets: list[CandidateSet] = []
+        t_traj = t_check = t_risk = 0.0
+        for level in sorted({g.importance for g in groups}, reverse=True):
+            lv = [g for g in groups if g.importance == level]
+            t1 = time.perf_counter()
+            traj = concatenate([evaluate_batch(x0, g.batch, self.t, cfg.cost.w_t) for g in lv])
+            t2 = time.perf_counter()
+            reason, passage = self._check(traj, x0, ctx, rel)
+            t3 = time.perf_counter()
+            base = traj.cost_jerk + cfg.cost.w_tf * traj.cost_time
+            p_risk, reason = self._risk(traj, passage, base, reason, rel, exhaustive)
+            t4 = time.perf_counter()
+            t_traj, t_check, t_risk = t_traj + t2 - t1, t_check + t3 - t2, t_risk + t4 - t3
+            evaluated += traj.size
+            for r in reason:
+                if r not in ("", "feasible"):
+                    rejections[r] = rejections.get(r, 0) + 1
+            cost = base + cfg.cost.w_risk * np.nan_to_num(p_risk, nan=0.0)
+            ok = reason == "feasible"
+            kinds = np.concatenate([np.full(g.batch.size, g.kind, dtype=object) for g in lv])
+            rows = np.concatenate([np.arange(g.batch.size) for g in lv])
+            gidx = np.concatenate([np.full(g.batch.size, i) for i, g in enumerate(lv)])
+            if keep_candidates:
+                sets.append(
+                    CandidateSet(kinds, np.full(traj.size, level), traj, reason, cost, p_risk)
+                )
+            if ok.any():
+                k = int(np.flatnonzero(ok)[np.argmin(cost[ok])])
+                g = lv[gidx[k]]
+                chosen = (g, int(rows[k]), traj, k, float(cost[k]), float(p_risk[k]), passage)
+                break
+        timings.update(
+            trajectories_ms=t_traj * 1e3, constraints_ms=t_check * 1e3, risk_ms=t_risk * 1e3
+        )
+        result = self._result(chosen, x0, ctx, rel, total_options, evaluated, rejections)
+        timings["total_ms"] = (time.perf_counter() - tick) * 1e3
+        cands = None
+        if keep_candidates:
+            cands = tuple(sets)
+        return replace(result, timings_ms=timings, candidates=cands)
+
+    def _risk(self, traj, passage, base, reason, rel, exhaustive):
+        """p_risk per candidate (NaN where not evaluated) and the final status per candidate."""
+        cfg = self.config
+        reason = reason.copy()
+        p_risk = np.full(traj.size, np.nan)
+        ok = reason == ""
+        no_window = ok & ~passage.leaves_stop_set
+        p_risk[no_window] = 0.0  # never leaves the stop set: formally safe (ISS)
+        reason[no_window] = "feasible"
+        need = np.flatnonzero(ok & passage.leaves_stop_set)
+        if need.size == 0:
+            return p_risk, reason
+        need = need[np.argsort(base[need], kind="stable")]
+        best = np.min(base[no_window]) if no_window.any() else np.inf
+        for start in range(0, need.size, RISK_CHUNK):
+            idx = need[start : start + RISK_CHUNK]
+            if not exhaustive and base[idx[0]] >= best:
+                reason[need[start:]] = "pruned_by_cost"
+                break
+            p_t = object_risk_fast(
+                traj.s[idx], traj.v[idx], _subset(passage, idx), rel.risk_objects, self.gaps
+            )
+            p = np.clip(blend_reliability(combine_objects(p_t), rel.p_rel), 0.0, 1.0)
+            p_risk[idx] = p
+            feas = p <= cfg.risk.p_risk_max
+            reason[idx] = np.where(feas, "feasible", "risk")
+            if feas.any():
+                best = min(best, float(np.min(base[idx][feas] + cfg.cost.w_risk * p[feas])))
+        return p_risk, reason
+
+    def _result(self, chosen, x0, ctx, rel, total, evaluated, rejections) -> PlanResult:
+        cfg = self.config
+        common = dict(
+            context=ctx.kind,
+            options_total=total,
+            options_evaluated=evaluated,
+            rejections=rejections,
+            p_rel_used=rel.p_rel,
+            use_external=rel.use_external,
+            end_of_sight=rel.eos_upstream,
+            relevant_objects=rel.risk_objects.ids,
+            dropped_objects={k: tuple(v) for k, v in rel.dropped.items()},
+            t=self.t,
+        )
+        if chosen is None:
+            s, v, a, j = emergency_brake(x0, self.t, cfg.limits.a_min, cfg.limits.jerk_emergency)
+            w = (cfg.cost.w_t + self.t) / (2 + 2 * self.t)
+            cost = float(np.trapezoid(w * j * j, self.t))
+            return PlanResult(
+                behavior="fail_safe_emergency",
+                importance=0,
+                targets=np.array([[s[-1], 0.0, 0.0]]),
+                target_times=np.array(
+                    [self.t[np.argmax(v <= 0)] if np.any(v <= 0) else self.t[-1]]
+                ),
+                t_pga=None,
+                cost=cost,
+                p_risk=0.0,
+                feasible=False,
+                s=s,
+                v=v,
+                a=a,
+                j=j,
+                **common,
+            )
+        g, row, traj, k, cost, p_risk, passage = chosen
+        t_pga = float(self.t[passage.i_pga[k]]) if passage.reaches_pga[k] else None
+        return PlanResult(
+            behavior=g.kind,
+            importance=g.importance,
+            targets=g.batch.states[row],
+            target_times=g.batch.times[row],
+            t_pga=t_pga,
+            cost=cost,
+            p_risk=p_risk,
+            feasible=True,
+            s=traj.s[k],
+            v=traj.v[k],
+            a=traj.a[k],
+            j=traj.j[k],
+            **common,
+        )

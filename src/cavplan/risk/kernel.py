@@ -1,0 +1,98 @@
+"""Compiled risk kernel: the same p̃_i as `model.object_risk`, fused into one loop (numba).
+
+The numpy version materialises (K, W, N_o) arrays for the safe distances and the normal masses;
+at 1,000 candidates that dominates a planning cycle (see `cavplan bench`). This kernel walks each
+candidate's passageway once, computes s⁻, s⁺ (MATH.md §3) and the normal mass (corrected eq. 7)
+in registers, and skips the two Φ evaluations where the mass is below 1e-16.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_SQRT1_2 = 1.0 / math.sqrt(2.0)
+_Z_CUT = 8.3  # Φ(−8.3) ≈ 5e-17
+
+
+@numba.njit(cache=True, inline="always")
+def _safe_distance(v_f, v_l, delta, a_f, a_l):  # pragma: no cover - compiled
+    v_f = max(v_f, 0.0)
+    v_l = max(v_l, 0.0)
+    d = v_f * delta + v_f * v_f / (2.0 * a_f) - v_l * v_l / (2.0 * a_l)
+    d = max(d, 0.0)
+    if a_f > a_l:
+        v_lp = v_l - a_l * delta
+        if v_lp > 0.0 and v_f > v_lp:
+            rel = v_f - v_lp
+            dc = (v_f - v_l) * delta + 0.5 * a_l * delta * delta + rel * rel / (2.0 * (a_f - a_l))
+            d = max(d, dc)
+    return d
+
+
+@numba.njit(cache=True, nogil=True)
+def object_risk_kernel(
+    s, v, i_lo, i_hi, active, mu, sigma, v_obj, length, params
+):  # pragma: no cover - compiled
+    """p̃ (K, N_o) = max over t ∈ [i_lo, i_hi] of the normal mass, for rows with active=True.
+
+    params = (ego_reaction, ego_brake, other_reaction, other_brake_follow, other_brake_lead,
+    ego_length).
+    """
+    k_n = s.shape[0]
+    n_o = mu.shape[0]
+    d_e, a_e, d_o, a_of, a_ol, l_e = params
+    out = np.zeros((k_n, n_o))
+    for k in range(k_n):
+        if not active[k]:
+            continue
+        for i in range(n_o):
+            half = 0.5 * (l_e + length[i])
+            best = 0.0
+            for t in range(i_lo[k], i_hi[k] + 1):
+                se = s[k, t]
+                ve = v[k, t]
+                vo = v_obj[i, t]
+                sg = sigma[i, t]
+                m = mu[i, t]
+                s_plus = _safe_distance(ve, vo, d_e, a_e, a_ol) + half
+                s_minus = _safe_distance(vo, ve, d_o, a_of, a_e) + half
+                z_hi = (se + s_plus - m) / sg
+                z_lo = (se - s_minus - m) / sg
+                if z_hi < -_Z_CUT or z_lo > _Z_CUT:
+                    continue
+                p = 0.5 * (math.erfc(-z_hi * _SQRT1_2) - math.erfc(-z_lo * _SQRT1_2))
+                if p > best:
+                    best = p
+            out[k, i] = best
+    return out
+
+
+def object_risk_fast(s, v, passage, objects, gaps) -> np.ndarray:
+    """Drop-in for `model.object_risk` taking a `Passageway` instead of the window mask."""
+    params = np.array(
+        [
+            gaps.ego_reaction,
+            gaps.ego_brake,
+            gaps.other_reaction,
+            gaps.other_brake_follow,
+            gaps.other_brake_lead,
+            gaps.ego_length,
+        ]
+    )
+    if objects.count == 0:
+        return np.zeros((s.shape[0], 0))
+    return object_risk_kernel(
+        np.ascontiguousarray(s, dtype=np.float64),
+        np.ascontiguousarray(v, dtype=np.float64),
+        passage.i_pnr.astype(np.int64),
+        passage.i_pga.astype(np.int64),
+        passage.leaves_stop_set.astype(np.bool_),
+        np.ascontiguousarray(objects.mu, dtype=np.float64),
+        np.ascontiguousarray(objects.sigma, dtype=np.float64),
+        np.ascontiguousarray(objects.v, dtype=np.float64),
+        np.ascontiguousarray(objects.length, dtype=np.float64),
+        params,
+    )
