@@ -69,7 +69,7 @@ class RiskParams(_Frozen):
     sigma_virtual_0: float = Field(1.0, gt=0, description="σ of the virtual vehicle at t=0 [m]")
     sigma_virtual_rate: float = Field(0.5, ge=0, description="growth of its σ [m/s]")
     sigma_accel: float = Field(
-        0.5, ge=0, description="process noise [m/s²] when an object carries no prediction"
+        0.2, ge=0, description="process noise [m/s²] when an object carries no prediction"
     )
     sigma_min: float = Field(0.1, gt=0, description="floor of any σ(t) [m]")
     ext_sensor_range: float = Field(
@@ -125,7 +125,15 @@ class SamplingParams(_Frozen):
         description="the merge context starts where s_PGA is reachable within T_pred minus this "
         "[s], so that its first candidates have slack to reach the PGA inside the horizon",
     )
-    lane_keep_time: float = Field(4.0, gt=0, description="t_f of the lane-keeping option [s]")
+    lane_keep_time: float = Field(
+        4.0, gt=0, description="shortest t_f of the lane-keeping option [s]"
+    )
+    recovery_times: int = Field(
+        8, ge=1, description="durations of the I = 1 back-up options outside the merge"
+    )
+    pnr_min_lead_time: float = Field(
+        1.0, ge=0, description="a PNR reached sooner than this [s] is treated as passed"
+    )
     min_segment_time: float = Field(0.3, gt=0, description="shortest segment Δt_f [s]")
 
     @model_validator(mode="after")

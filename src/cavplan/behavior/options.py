@@ -101,8 +101,8 @@ def merge_options(
     gap_t = (t_cross[:, None] + offsets[None, :]).ravel()
     groups: list[OptionGroup] = []
     for passed in (False, True):
-        # a PNR closer than one shortest segment counts as passed (it cannot be aimed at)
-        rows = np.flatnonzero((s1 <= s0 + v0 * sp.min_segment_time + 1e-3) == passed)
+        # a PNR closer than pnr_min_lead_time counts as passed (aiming at it forces a jerk)
+        rows = np.flatnonzero((s1 <= s0 + v0 * sp.pnr_min_lead_time + 1e-3) == passed)
         if rows.size == 0:
             continue
         a_v1, a_v3, a_s1 = v1g[rows], v3g[rows], s1[rows]
@@ -217,12 +217,46 @@ def follow_options(
     return groups
 
 
-def lane_keep_option(x0: np.ndarray, v_target: float, cfg: PlannerConfig) -> list[OptionGroup]:
-    """The single option of plain lane keeping: reach v_target with a = 0 in lane_keep_time."""
-    T = cfg.sampling.lane_keep_time
+def lane_keep_duration(v0: float, a0: float, v_target: float, cfg: PlannerConfig) -> float:
+    """Duration [s] of the lane-keeping option: lane_keep_time, or longer where a minimum-jerk
+    change of speed (peak |a| = 1.875·|Δv|/T) would need more than 80 % of the limit."""
+    dv = v_target - v0
+    a_lim = cfg.limits.a_max if dv > 0 else -cfg.limits.a_min
+    return max(cfg.sampling.lane_keep_time, 1.875 * abs(dv) / (0.8 * a_lim))
+
+
+def _speed_targets(x0: np.ndarray, v_target: float, durations: np.ndarray) -> np.ndarray:
     s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
-    state = np.array([[[s0 + 0.5 * (v0 + v_target) * T, v_target, 0.0]]])
-    return _group("lane_keep", state, np.array([[T]]), cfg.sampling.min_segment_time)
+    s_f = s0 + 0.5 * (v0 + v_target) * durations
+    return np.stack([s_f, np.full_like(s_f, v_target), np.zeros_like(s_f)], -1)[:, None, :]
+
+
+def lane_keep_option(x0: np.ndarray, v_target: float, cfg: PlannerConfig) -> list[OptionGroup]:
+    """The single option of plain lane keeping: reach v_target with a = 0 (I = 2)."""
+    T = lane_keep_duration(float(x0[1]), float(x0[2]), v_target, cfg)
+    T = np.array([T])
+    return _group(
+        "lane_keep", _speed_targets(x0, v_target, T), T[:, None], cfg.sampling.min_segment_time
+    )
+
+
+def recovery_options(
+    x0: np.ndarray, v_target: float, cfg: PlannerConfig, curve_start: float | None = None
+) -> list[OptionGroup]:
+    """I = 1 back-up when the context's options all fail (e.g. at rest, or an initial a or v the
+    nominal options cannot absorb): reach v_target over durations from 0.5 s to T_pred; before a
+    curve also reach its start at v_target, timed from the current state (not from the template).
+    """
+    sp = cfg.sampling
+    T = np.geomspace(0.5, sp.T_pred, sp.recovery_times)
+    groups = _group("recovery", _speed_targets(x0, v_target, T), T[:, None], sp.min_segment_time)
+    s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
+    if curve_start is not None and curve_start > s0 + 0.5:
+        t_nom = _nominal_time(np.array(curve_start - s0), v0, v_target).item()
+        times = t_nom * np.linspace(0.8, 1.6, sp.recovery_times)
+        states = np.tile(np.array([curve_start, v_target, 0.0]), (times.size, 1))[:, None, :]
+        groups += _group("recovery", states, times[:, None], sp.min_segment_time)
+    return groups
 
 
 def curve_options(ctx: SituationContext, x0: np.ndarray, cfg: PlannerConfig) -> list[OptionGroup]:

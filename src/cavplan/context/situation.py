@@ -25,6 +25,7 @@ IMPORTANCE = {
     "curve": 2,
     "follow": 2,
     "gentle_stop": 1,
+    "recovery": 1,
     "follow_and_stop": 1,
     "fail_safe": 0,
 }

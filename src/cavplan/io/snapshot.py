@@ -32,7 +32,15 @@ from typing import Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
 from cavplan.config import PlannerConfig
@@ -187,14 +195,15 @@ class Snapshot(_Model):
 
     _source: str = PrivateAttr(default="<snapshot>")
 
-    @model_validator(mode="after")
-    def _unique_ids(self) -> Snapshot:
+    @field_validator("objects")
+    @classmethod
+    def _unique_ids(cls, objects: list[ObjectSpec]) -> list[ObjectSpec]:
         seen: set[str] = set()
-        for obj in self.objects:
+        for i, obj in enumerate(objects):
             if obj.id in seen:
-                raise _form_error(f"duplicate object id '{obj.id}'")
+                raise _form_error(f"duplicate object id '{obj.id}' (objects.{i})")
             seen.add(obj.id)
-        return self
+        return objects
 
     @property
     def source(self) -> str:
@@ -250,41 +259,19 @@ class Snapshot(_Model):
         pred = None
         if o.prediction is not None:
             p = o.prediction
-            pred = LanePrediction(
-                lane=p.lane or o.lane,
-                t=_array(p.t),
-                mu=_array(p.mu),
-                sigma=_array(p.sigma),
-            )
-        return ObjectState(
-            id=o.id,
-            x=x,
-            y=y,
-            yaw=yaw,
-            v=o.v,
-            source=o.source,
-            timestamp=self.t_now if o.timestamp is None else o.timestamp,
-            cls=o.cls,
-            length=o.length,
-            width=o.width,
-            sigma_pos=o.sigma_pos,
-            sigma_v=o.sigma_v,
-            prediction=pred,
-        )
-
-
-def _array(values: list[float]) -> np.ndarray:
-    return np.asarray(values, dtype=float)
+            t, mu, sigma = (np.asarray(a, dtype=float) for a in (p.t, p.mu, p.sigma))
+            pred = LanePrediction(lane=p.lane or o.lane, t=t, mu=mu, sigma=sigma)
+        same = o.model_dump(include={"id", "v", "source", "cls", "length", "width"})
+        same |= o.model_dump(include={"sigma_pos", "sigma_v"})
+        ts = self.t_now if o.timestamp is None else o.timestamp
+        return ObjectState(**same, x=x, y=y, yaw=yaw, timestamp=ts, prediction=pred)
 
 
 def lane_path(junction: Junction, lane: str) -> ReferencePath:
     """Centre line of the named lane: "target", "opposite" or "ego" (the ego route)."""
-    paths = {
-        "target": junction.target_lane.centre,
-        "opposite": junction.opposite_lane.centre,
-        "ego": junction.ego_route,
-    }
-    return paths[lane]
+    if lane == "ego":
+        return junction.ego_route
+    return {"target": junction.target_lane, "opposite": junction.opposite_lane}[lane].centre
 
 
 # ---------------------------------------------------------------------------- reading

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cavplan.longitudinal.kernel import evaluate_grid
 from cavplan.longitudinal.ocp import (
     QUADRATURE_RATIO,
     _log_basis,
@@ -56,10 +57,13 @@ class Trajectories:
         return int(self.s.shape[0])
 
 
-def evaluate_batch(x0: np.ndarray, batch: TargetBatch, t: np.ndarray, w_t: float) -> Trajectories:
+def evaluate_batch(
+    x0: np.ndarray, batch: TargetBatch, t: np.ndarray, w_t: float, backend: str = "numba"
+) -> Trajectories:
     """Solve and evaluate all segments of a batch on the grid t (eq. 9, concatenated per eq. 10).
 
-    x0: (3,) current longitudinal state; t: (G,) grid [s] starting at 0.
+    x0: (3,) current longitudinal state; t: (G,) grid [s] starting at 0. backend "numba" (the
+    compiled kernel) or "numpy" (the vectorised reference); both give the same numbers.
     """
     x0 = np.asarray(x0, dtype=float)
     k, n_t = batch.times.shape
@@ -74,17 +78,23 @@ def evaluate_batch(x0: np.ndarray, batch: TargetBatch, t: np.ndarray, w_t: float
     cost_jerk = segment_cost(coeff[:, :n_t, :], dt_seg, w_t).sum(axis=1)
     cost_time = (dt_seg * dt_seg).sum(axis=1)
 
-    # segment index of every grid time: number of targets already reached
-    seg = (t[None, None, :] > batch.times[:, :, None]).sum(axis=1)  # (K, G) in 0..N_t
     T_seg = np.concatenate([dt_seg, np.full((k, 1), np.inf)], axis=1)
-    if w_t != 1.0 and np.any(w_t > QUADRATURE_RATIO * T_seg):
+    quadrature = w_t != 1.0 and np.any(w_t > QUADRATURE_RATIO * T_seg)
+    if quadrature or backend == "numpy":
+        # segment index of every grid time: number of targets already reached
+        seg = (t[None, None, :] > batch.times[:, :, None]).sum(axis=1)  # (K, G) in 0..N_t
+    if quadrature:
         # rare regime (w_t ≫ T): generic evaluation with the quadrature branch
         tau = t[None, :] - np.take_along_axis(t_start, seg, axis=1)
         x_seg = np.take_along_axis(starts, seg[..., None], axis=1)
         c_seg = np.take_along_axis(coeff, seg[..., None], axis=1)
         s, v, a, j = segment_state(x_seg, c_seg, tau, w_t, T=np.take_along_axis(T_seg, seg, axis=1))
-    else:
+    elif backend == "numpy":
         s, v, a, j = _gather_closed_form(starts, coeff, t_start, seg, t, w_t)
+    else:
+        r = np.stack(_r_coefficients(coeff, w_t), axis=-1)
+        s, v, a, j = (np.empty((k, t.size)) for _ in range(4))
+        evaluate_grid(starts, t_start, r, np.ascontiguousarray(t, dtype=float), w_t, s, v, a, j)
     return Trajectories(t=t, s=s, v=v, a=a, j=j, cost_jerk=cost_jerk, cost_time=cost_time)
 
 

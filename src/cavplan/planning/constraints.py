@@ -2,8 +2,9 @@
 
 Each check returns a (K,) boolean of violations, so rejections can be counted by reason. The
 static limit gets a grace ramp: if the ego is already above v_max(s₀) by e₀ (tracking error), the
-bound is relaxed by e₀·(1 − t/t_grace)⁺ so the planner brakes back instead of failing over to the
-emergency stop.
+bound is relaxed by e₀·(1 − m(t/t_grace)), m(τ) = 10τ³ − 15τ⁴ + 6τ⁵ for τ ≤ 1 (the minimum-jerk
+shape, so a minimum-jerk return to v_max within t_grace fits under it), so the planner brakes back
+instead of failing over to the emergency stop.
 """
 
 from __future__ import annotations
@@ -17,17 +18,24 @@ T_GRACE = 2.0  # [s]
 
 
 def acceleration_violation(a: np.ndarray, a_min: float, a_max: float, tol: float) -> np.ndarray:
-    return np.any((a < a_min - tol) | (a > a_max + tol), axis=1)
+    """Outside [a_min, a_max] anywhere — or not finite (a NaN never passes)."""
+    return np.any(~((a >= a_min - tol) & (a <= a_max + tol)), axis=1)
 
 
 def negative_speed(v: np.ndarray, tol: float) -> np.ndarray:
     return np.any(v < -tol, axis=1)
 
 
+def speed_grace(t: np.ndarray, v0_excess: float) -> np.ndarray:
+    """Relaxation [m/s] of v_max at times t [s] for an initial excess v0_excess [m/s]."""
+    tau = np.clip(np.asarray(t, dtype=float) / T_GRACE, 0.0, 1.0)
+    return v0_excess * (1.0 - tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau))
+
+
 def static_speed_violation(
     s: np.ndarray, v: np.ndarray, t: np.ndarray, v_max: PiecewiseConstant, v0_excess: float, tol
 ) -> np.ndarray:
-    grace = v0_excess * np.maximum(1.0 - t / T_GRACE, 0.0)
+    grace = speed_grace(t, v0_excess)
     return np.any(v > v_max(s) + tol + grace[None, :], axis=1)
 
 

@@ -28,6 +28,7 @@ from cavplan.behavior.options import (
     follow_options,
     lane_keep_option,
     merge_options,
+    recovery_options,
     stop_options,
 )
 from cavplan.config import PlannerConfig
@@ -41,10 +42,11 @@ from cavplan.longitudinal.candidates import (
     evaluate_batch,
     time_grid,
 )
+from cavplan.longitudinal.kernel import REASONS, check_grid
 from cavplan.planning import constraints as cc
 from cavplan.planning.result import CandidateSet, PlanResult
-from cavplan.risk.kernel import object_risk_fast
-from cavplan.risk.model import SafetyGaps, blend_reliability, combine_objects
+from cavplan.risk.kernel import risk_fast
+from cavplan.risk.model import SafetyGaps
 from cavplan.road.junction import Junction
 from cavplan.road.visibility import end_of_sight_upstream
 from cavplan.safety.iss import Passageway, passageway
@@ -150,13 +152,60 @@ class Planner:
         v_target = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
         if ctx.kind == "lane_keeping" or not groups:
             groups += lane_keep_option(x0, v_target, cfg)
+        # back-up (I = 1): towards the speed valid now and, before a curve, the curve's speed
+        if ctx.kind == "curve":
+            v_target = min(v_target, geo.v_curve)
+        if lead is not None:
+            v_target = min(v_target, float(max(lead[1][0], 0.0)))
+        curve = ctx.assumptions.curve if ctx.kind == "curve" else None
+        groups += recovery_options(x0, v_target, cfg, None if curve is None else curve.s_start)
         return groups
 
     # ------------------------------------------------------------------ checks
     def _check(
         self, traj: Trajectories, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects
     ) -> tuple[np.ndarray, Passageway]:
-        """Reason of rejection per candidate ('' = passes S_C) and the passageways."""
+        """Reason of rejection per candidate ('' = passes S_C) and the passageways (compiled
+        single pass; `reference_check` is the numpy equivalent)."""
+        lim, cfg = self.config.limits, self.config
+        vmax = ctx.constraints.v_max
+        v0_excess = max(0.0, float(x0[1] - vmax(np.array([x0[0]]))[0]))
+        lims = np.array(
+            [lim.a_min, lim.a_max, lim.a_tolerance, lim.v_tolerance, v0_excess, cc.T_GRACE]
+        )
+        s_stop = ctx.constraints.s_stop
+        s_pga = ctx.assumptions.s_pga
+        stop = np.array(
+            [
+                np.nan if s_stop is None else self.s_stop_ref + STOP_TOLERANCE,
+                np.nan if s_pga is None else s_pga,
+                cfg.safety.ego_reaction_time,
+                -lim.a_min,
+            ]
+        )
+        mu, gap, bumper = self._leader_limits(rel)
+        code, leaves, reaches, i_pnr, i_pga = check_grid(
+            traj.s, traj.v, traj.a, self.t, lims, vmax.breaks, vmax.values, stop,
+            mu, np.ascontiguousarray(rel.leaders.v.reshape(mu.shape)), gap, bumper,
+        )  # fmt: skip
+        reason = np.asarray(REASONS, dtype=object)[code]
+        return reason, Passageway(leaves, reaches, i_pnr, i_pga)
+
+    def _leader_limits(self, rel: RelevantObjects) -> tuple[np.ndarray, ...]:
+        """(μ, s⁺, bumper limit) (L, G) of the lead vehicles for eq. 4."""
+        cfg = self.config
+        if rel.leaders.count == 0:
+            z = np.zeros((0, self.t.size))
+            return z, z, z
+        lead = rel.leaders
+        half = 0.5 * (cfg.vehicle.length + lead.length[:, None])
+        gap = follow_gap(lead.v, lead.v, lead.length[:, None], cfg) - half
+        return np.ascontiguousarray(lead.mu), gap, lead.mu - half
+
+    def reference_check(
+        self, traj: Trajectories, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects
+    ) -> tuple[np.ndarray, Passageway]:
+        """numpy reference of `_check` (same reasons, same passageways) for the tests."""
         lim, cfg = self.config.limits, self.config
         v0_excess = max(0.0, float(x0[1] - ctx.constraints.v_max(np.array([x0[0]]))[0]))
         reason = np.full(traj.size, "", dtype=object)
@@ -171,16 +220,11 @@ class Planner:
             ),
         ]
         if rel.leaders.count:
-            s_plus = follow_gap(rel.leaders.v, rel.leaders.v, rel.leaders.length[:, None], cfg)
-            s_plus = s_plus - 0.5 * (cfg.vehicle.length + rel.leaders.length[:, None])
-            checks.append(
-                (
-                    "v_max_dynamic",
-                    cc.dynamic_speed_violation(
-                        traj.s, traj.v, rel.leaders, s_plus, cfg.vehicle.length, lim.v_tolerance
-                    ),
-                )
+            _, gap, _ = self._leader_limits(rel)
+            bad = cc.dynamic_speed_violation(
+                traj.s, traj.v, rel.leaders, gap, cfg.vehicle.length, lim.v_tolerance
             )
+            checks.append(("v_max_dynamic", bad))
         s_stop = ctx.constraints.s_stop
         passage = passageway(
             traj.s,
@@ -288,10 +332,15 @@ class Planner:
             if not exhaustive and base[idx[0]] >= best:
                 reason[need[start:]] = "pruned_by_cost"
                 break
-            p_t = object_risk_fast(
-                traj.s[idx], traj.v[idx], _subset(passage, idx), rel.risk_objects, self.gaps
+            p, _ = risk_fast(
+                traj.s[idx],
+                traj.v[idx],
+                _subset(passage, idx),
+                rel.risk_objects,
+                self.gaps,
+                rel.p_rel,
+                2.0 if exhaustive else cfg.risk.p_risk_max,
             )
-            p = np.clip(blend_reliability(combine_objects(p_t), rel.p_rel), 0.0, 1.0)
             p_risk[idx] = p
             feas = p <= cfg.risk.p_risk_max
             reason[idx] = np.where(feas, "feasible", "risk")

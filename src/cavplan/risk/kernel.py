@@ -25,7 +25,8 @@ def _safe_distance(v_f, v_l, delta, a_f, a_l):  # pragma: no cover - compiled
     d = max(d, 0.0)
     if a_f > a_l:
         v_lp = v_l - a_l * delta
-        if v_lp > 0.0 and v_f > v_lp:
+        t_star = (v_f - v_l + a_f * delta) / (a_f - a_l)
+        if v_lp > 0.0 and v_f > v_lp and t_star * a_l <= v_l:
             rel = v_f - v_lp
             dc = (v_f - v_l) * delta + 0.5 * a_l * delta * delta + rel * rel / (2.0 * (a_f - a_l))
             d = max(d, dc)
@@ -34,20 +35,25 @@ def _safe_distance(v_f, v_l, delta, a_f, a_l):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def object_risk_kernel(
-    s, v, i_lo, i_hi, active, mu, sigma, v_obj, length, params
+    s, v, i_lo, i_hi, active, mu, sigma, v_obj, length, hidden, params, p_rel, p_stop
 ):  # pragma: no cover - compiled
-    """p̃ (K, N_o) = max over t ∈ [i_lo, i_hi] of the normal mass, for rows with active=True.
+    """p̃ (K, N_o) = max over t ∈ [i_lo, i_hi] of the normal mass, and p_risk (K,) (eq. 8).
 
     params = (ego_reaction, ego_brake, other_reaction, other_brake_follow, other_brake_lead,
-    ego_length).
+    ego_length). A candidate's object loop stops once its p_risk exceeds p_stop (p_risk only
+    grows with further objects, so it is then rejected whatever they add); its p_risk is then a
+    lower bound and the remaining p̃ are NaN. Pass p_stop > 1 to evaluate everything.
     """
     k_n = s.shape[0]
     n_o = mu.shape[0]
     d_e, a_e, d_o, a_of, a_ol, l_e = params
     out = np.zeros((k_n, n_o))
+    p_risk = np.zeros(k_n)
     for k in range(k_n):
         if not active[k]:
             continue
+        keep = 1.0  # Π (1 − p̃_i)
+        p_risk[k] = 1.0 - p_rel
         for i in range(n_o):
             half = 0.5 * (l_e + length[i])
             best = 0.0
@@ -59,20 +65,31 @@ def object_risk_kernel(
                 m = mu[i, t]
                 s_plus = _safe_distance(ve, vo, d_e, a_e, a_ol) + half
                 s_minus = _safe_distance(vo, ve, d_o, a_of, a_e) + half
-                z_hi = (se + s_plus - m) / sg
                 z_lo = (se - s_minus - m) / sg
-                if z_hi < -_Z_CUT or z_lo > _Z_CUT:
-                    continue
-                p = 0.5 * (math.erfc(-z_hi * _SQRT1_2) - math.erfc(-z_lo * _SQRT1_2))
+                if hidden[i]:
+                    # unobserved region (−∞, X]: it meets the safety interval iff X ≥ lo
+                    if z_lo > _Z_CUT:
+                        continue
+                    p = 0.5 * math.erfc(z_lo * _SQRT1_2)
+                else:
+                    z_hi = (se + s_plus - m) / sg
+                    if z_hi < -_Z_CUT or z_lo > _Z_CUT:
+                        continue
+                    p = 0.5 * (math.erfc(-z_hi * _SQRT1_2) - math.erfc(-z_lo * _SQRT1_2))
                 if p > best:
                     best = p
             out[k, i] = best
-    return out
+            keep *= 1.0 - best
+            p_risk[k] = (1.0 - p_rel) + p_rel * (1.0 - keep)
+            if p_risk[k] > p_stop:
+                for rest in range(i + 1, n_o):
+                    out[k, rest] = np.nan
+                break
+    return out, p_risk
 
 
-def object_risk_fast(s, v, passage, objects, gaps) -> np.ndarray:
-    """Drop-in for `model.object_risk` taking a `Passageway` instead of the window mask."""
-    params = np.array(
+def _params(gaps) -> np.ndarray:
+    return np.array(
         [
             gaps.ego_reaction,
             gaps.ego_brake,
@@ -82,8 +99,9 @@ def object_risk_fast(s, v, passage, objects, gaps) -> np.ndarray:
             gaps.ego_length,
         ]
     )
-    if objects.count == 0:
-        return np.zeros((s.shape[0], 0))
+
+
+def _call(s, v, passage, objects, gaps, p_rel, p_stop):
     return object_risk_kernel(
         np.ascontiguousarray(s, dtype=np.float64),
         np.ascontiguousarray(v, dtype=np.float64),
@@ -94,5 +112,27 @@ def object_risk_fast(s, v, passage, objects, gaps) -> np.ndarray:
         np.ascontiguousarray(objects.sigma, dtype=np.float64),
         np.ascontiguousarray(objects.v, dtype=np.float64),
         np.ascontiguousarray(objects.length, dtype=np.float64),
-        params,
+        objects.hidden_mask(),
+        _params(gaps),
+        float(p_rel),
+        float(p_stop),
     )
+
+
+def object_risk_fast(s, v, passage, objects, gaps) -> np.ndarray:
+    """Drop-in for `model.object_risk` taking a `Passageway` instead of the window mask."""
+    if objects.count == 0:
+        return np.zeros((s.shape[0], 0))
+    return _call(s, v, passage, objects, gaps, 1.0, 2.0)[0]
+
+
+def risk_fast(s, v, passage, objects, gaps, p_rel: float, p_stop: float = 2.0):
+    """(p_risk (K,), p̃ (K, N_o)): eq. 8 with the early stop described in the kernel.
+
+    Candidates without a passageway get exactly 0 (the set-based guarantee).
+    """
+    if objects.count == 0:
+        p = np.where(passage.leaves_stop_set, 1.0 - p_rel, 0.0)
+        return p, np.zeros((s.shape[0], 0))
+    p_t, p = _call(s, v, passage, objects, gaps, p_rel, p_stop)
+    return np.clip(p, 0.0, 1.0), p_t

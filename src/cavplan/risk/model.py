@@ -6,7 +6,9 @@ along the target lane, the probability that the object is inside the ego's safet
 
     p̃̃_i(t) = Φ((s + s⁺ − μ_i)/σ_i) − Φ((s − s⁻ − μ_i)/σ_i),
 
-maximised over the passageway [t_PNR, t_PGA] (eq. 8a), combined over objects by the iteration
+maximised over the passageway [t_PNR, t_PGA] (eq. 8a). The virtual object at the end of sight
+stands for the whole unobserved lane behind it, so its probability is P(front ≥ s − s⁻), the mass
+of the interval (−∞, front]. The p̃ are combined over objects by the iteration
 p_{i+1} = p_i + (1 − p_i) p̃_{i+1} (eq. 8b-c) and blended with the perception reliability
 p_risk = (1 − p_rel) + p_rel · p_N (eq. 8d). Candidates without a passageway have p_risk = 0.
 """
@@ -26,7 +28,10 @@ class ObjectPredictions:
     """N_o predicted objects on the grid (G,), in ego-path coordinates along the target lane.
 
     mu, sigma, v: (N_o, G) mean position [m], its standard deviation [m] and the mean speed [m/s];
-    length: (N_o,) vehicle lengths [m]; ids: labels for diagnostics (virtual ones start with "virtual").
+    length: (N_o,) vehicle lengths [m]; ids: labels for diagnostics (virtual ones start with
+    "virtual"). hidden: (N_o,) True for the virtual object at the end of sight, which stands for
+    the whole unobserved part of the lane: μ is the front of that region (the foremost place a
+    hidden vehicle can be), every position behind it may be occupied.
     """
 
     mu: np.ndarray
@@ -34,6 +39,12 @@ class ObjectPredictions:
     v: np.ndarray
     length: np.ndarray
     ids: tuple[str, ...]
+    hidden: np.ndarray | None = None
+
+    def hidden_mask(self) -> np.ndarray:
+        if self.hidden is None:
+            return np.zeros(self.count, dtype=bool)
+        return np.asarray(self.hidden, dtype=bool)
 
     @property
     def count(self) -> int:
@@ -107,6 +118,9 @@ def object_risk(
     vo = objects.v[:, cols].T[None]
     s_minus, s_plus = safety_interval(vv, vo, objects.length[None, None, :], gaps)
     mass = normal_mass(ss - s_minus, ss + s_plus, mu, sig)
+    # the unobserved region (−∞, X], X ~ N(μ, σ²) meets [lo, hi] iff X ≥ lo
+    hidden = objects.hidden_mask()[None, None, :]
+    mass = np.where(hidden, ndtr((mu - (ss - s_minus)) / sig), mass)
     out[rows] = np.where(mask, mass, 0.0).max(axis=1)
     return out
 

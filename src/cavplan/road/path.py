@@ -23,6 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from cavplan.road.frenet_kernel import frenet_project
+
 FloatArray = NDArray[np.float64]
 
 _MIN_SEGMENT = 1e-9  # [m] consecutive input points closer than this are merged
@@ -257,32 +259,12 @@ class ReferencePath:
         (|d·κ| ≥ 1) the segment projection is returned.
         """
         pts = _as_points(xy)
-        n = self.s.shape[0]
         _, k = self._tree.query(pts)
-        k = np.asarray(k, dtype=np.intp)
-        s_a, dist_a = self._project_on_segments(pts, np.clip(k - 1, 0, n - 2))
-        s_b, dist_b = self._project_on_segments(pts, np.clip(k, 0, n - 2))
-        s_seed = np.where(dist_a <= dist_b, s_a, s_b)
         max_step = 2.0 * float(np.max(np.diff(self.s)))
-        s = s_seed.copy()
-        for _ in range(_NEWTON_ITERATIONS):
-            p, psi, dpsi, dp = self._frame(s)
-            r = pts - p
-            g = np.einsum("ij,ij->i", r, _tangents(psi))
-            d = np.einsum("ij,ij->i", r, _left_normals(psi))
-            dg = -np.einsum("ij,ij->i", dp, _tangents(psi)) + d * dpsi
-            ok = np.abs(dg) > 1e-12
-            step = np.clip(np.where(ok, -g / np.where(ok, dg, 1.0), 0.0), -max_step, max_step)
-            s = s + step
-            if np.all(np.abs(step) < _NEWTON_TOL):
-                break
-        p, psi, _, _ = self._frame(s)
-        r = pts - p
-        residual = np.abs(np.einsum("ij,ij->i", r, _tangents(psi)))
-        s = np.where(residual <= _FALLBACK_TOL, s, s_seed)
-        p, psi, _, _ = self._frame(s)
-        d = np.einsum("ij,ij->i", pts - p, _left_normals(psi))
-        return s, d
+        return frenet_project(
+            self.s, self.xy, self.heading, pts, np.asarray(k, dtype=np.int64), max_step,
+            _NEWTON_ITERATIONS, _NEWTON_TOL, _FALLBACK_TOL,
+        )  # fmt: skip
 
     def pose_to_frenet(
         self, xy: ArrayLike, yaw: ArrayLike

@@ -23,7 +23,10 @@ def safe_distance(
 
     D_end = v_f δ + v_f²/(2|a_f|) − v_l²/(2|a_l|);
     D_cross = (v_f − v_l)δ + ½|a_l|δ² + (v_f − v_l')²/(2(|a_f| − |a_l|)), v_l' = v_l − |a_l|δ,
-    applied only when |a_f| > |a_l| and v_f > v_l' > 0 (speeds equalise before both stop).
+    applied only when |a_f| > |a_l|, v_f > v_l' > 0 and the speeds equalise at
+    t* = (v_f − v_l + |a_f|δ)/(|a_f| − |a_l|) before the leader stands still (t* ≤ v_l/|a_l|);
+    otherwise the leader stops first and D_end is the binding gap. (MATH.md §3 prints the
+    condition without the last clause, which overestimates the gap; checked against simulation.)
     """
     v_f = np.maximum(np.asarray(v_f, dtype=float), 0.0)
     v_l = np.maximum(np.asarray(v_l, dtype=float), 0.0)
@@ -33,6 +36,7 @@ def safe_distance(
         v_lp = v_l - a_l * delta
         rel = v_f - v_lp
         d_cross = (v_f - v_l) * delta + 0.5 * a_l * delta**2 + rel * rel / (2.0 * (a_f - a_l))
-        cross = (v_lp > 0.0) & (v_f > v_lp)
+        t_star = (v_f - v_l + a_f * delta) / (a_f - a_l)
+        cross = (v_lp > 0.0) & (v_f > v_lp) & (t_star * a_l <= v_l)
         out = np.where(cross, np.maximum(out, d_cross), out)
     return out

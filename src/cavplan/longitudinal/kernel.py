@@ -1,0 +1,194 @@
+"""Compiled evaluation of candidates on the grid (numba), the planner's hot path.
+
+`evaluate_grid` is the closed-form solution of eq. 9 (MATH.md §1) evaluated at every grid time of
+every candidate, one fused loop instead of ~40 numpy temporaries; it is what `cavplan bench` calls
+the floor. `check_grid` then walks the same arrays once for the constraints of eq. 11 and the
+PNR/PGA of the stop set (MATH.md §3). Both produce exactly what the numpy reference functions in
+`candidates.py`, `planning/constraints.py` and `safety/iss.py` produce (tested).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+# reason codes of check_grid, in the order in which they name a rejection
+OK, A_BOUNDS, V_NEGATIVE, V_MAX, V_MAX_DYNAMIC, NO_PGA = 0, 1, 2, 3, 4, 5
+REASONS = ("", "a_bounds", "v_negative", "v_max", "v_max_dynamic", "no_pga")
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _evaluate_poly(starts, t_start, r, t, s, v, a, j):  # pragma: no cover - compiled
+    """w_t = 1: u is the quadratic r0 + r1τ + r2τ², s the minimum-jerk quintic."""
+    k_n, n_seg = t_start.shape
+    g_n = t.shape[0]
+    for k in range(k_n):
+        i = 0
+        for g in range(g_n):
+            tg = t[g]
+            while i + 1 < n_seg and tg > t_start[k, i + 1]:
+                i += 1
+            tau = tg - t_start[k, i]
+            s0 = starts[k, i, 0]
+            v0 = starts[k, i, 1]
+            a0 = starts[k, i, 2]
+            r0 = r[k, i, 0]
+            r1 = r[k, i, 1]
+            r2 = r[k, i, 2]
+            j[k, g] = r0 + tau * (r1 + tau * r2)
+            a[k, g] = a0 + tau * (r0 + tau * (r1 / 2.0 + tau * r2 / 3.0))
+            v[k, g] = v0 + tau * (a0 + tau * (r0 / 2.0 + tau * (r1 / 6.0 + tau * r2 / 12.0)))
+            s[k, g] = s0 + tau * (
+                v0 + tau * (a0 / 2.0 + tau * (r0 / 6.0 + tau * (r1 / 24.0 + tau * r2 / 60.0)))
+            )
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _evaluate_log(starts, t_start, r, t, w_t, s, v, a, j):  # pragma: no cover - compiled
+    """General w_t: the polynomial part plus R times the log antiderivatives (MATH.md §1)."""
+    _evaluate_poly(starts, t_start, r, t, s, v, a, j)
+    k_n, n_seg = t_start.shape
+    g_n = t.shape[0]
+    for k in range(k_n):
+        i = 0
+        for g in range(g_n):
+            tg = t[g]
+            while i + 1 < n_seg and tg > t_start[k, i + 1]:
+                i += 1
+            big_r = r[k, i, 3]
+            if big_r == 0.0:
+                continue
+            tau = tg - t_start[k, i]
+            x = tau / w_t
+            lg = math.log1p(x)
+            if abs(x) < 1e-3:
+                f2 = w_t * (x * x / 2.0 - x**3 / 6.0 + x**4 / 12.0)
+                f3 = w_t * w_t * (x**3 / 6.0 - x**4 / 24.0 + x**5 / 60.0)
+            else:
+                f2 = w_t * ((1.0 + x) * lg - x)
+                f3 = w_t * w_t * (0.5 * (1.0 + x) ** 2 * lg - 0.75 * x * x - 0.5 * x)
+            a[k, g] += big_r * lg
+            v[k, g] += big_r * f2
+            s[k, g] += big_r * f3
+            j[k, g] += big_r / (tau + w_t)
+
+
+def evaluate_grid(starts, t_start, r, t, w_t, s, v, a, j) -> None:
+    """Fill s, v, a, j (K, G) from segment starts (K, S, 3), start times (K, S) and the
+    coefficients r (K, S, 4) = (r0, r1, r2, R) of u = r0 + r1τ + r2τ² + R/(τ + w_t)."""
+    if w_t == 1.0:
+        _evaluate_poly(starts, t_start, r, t, s, v, a, j)
+    else:
+        _evaluate_log(starts, t_start, r, t, float(w_t), s, v, a, j)
+
+
+def check_grid(s, v, a, t, lim, vmax_breaks, vmax_values, stop, lead_mu, lead_v, lead_gap, bumper):
+    """Reason code (K,) and PNR/PGA (K,) of every candidate in one pass (see `_check_grid`)."""
+    has_stop = not (np.isnan(stop[0]) or np.isnan(stop[1]))
+    stop = np.where(np.isnan(stop), 0.0, stop)
+    return _check_grid(
+        s, v, a, t, lim, vmax_breaks, vmax_values, has_stop, stop, lead_mu, lead_v, lead_gap,
+        bumper,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _check_grid(
+    s,
+    v,
+    a,
+    t,
+    lim,
+    vmax_breaks,
+    vmax_values,
+    has_stop,
+    stop,
+    lead_mu,
+    lead_v,
+    lead_gap,
+    lead_bumper,
+):  # pragma: no cover - compiled
+    """Reason code (K,) and PNR/PGA (K,) of every candidate in one pass.
+
+    lim = (a_min, a_max, a_tol, v_tol, v0_excess, t_grace);
+    stop = (s_stop, s_pga, delta, a_brake), used only if has_stop;
+    leaders (L, G): predicted position, speed, required gap s⁺ (eq. 4) and bumper limit.
+    """
+    k_n, g_n = s.shape
+    a_min, a_max, a_tol, v_tol, v0_excess, t_grace = lim
+    s_stop, s_pga, delta, a_brake = stop
+    n_lead = lead_mu.shape[0]
+    n_br = vmax_breaks.shape[0]
+    reason = np.zeros(k_n, dtype=np.int8)
+    leaves = np.zeros(k_n, dtype=np.bool_)
+    reaches = np.zeros(k_n, dtype=np.bool_)
+    i_pnr = np.zeros(k_n, dtype=np.int64)
+    i_pga = np.full(k_n, g_n - 1, dtype=np.int64)
+    for k in range(k_n):
+        bad_a = False  # a NaN anywhere fails every comparison below: count it as a_bounds
+        bad_vn = False
+        bad_vm = False
+        bad_dyn = False
+        first_out = -1
+        first_pga = -1
+        for g in range(g_n):
+            ss = s[k, g]
+            vv = v[k, g]
+            aa = a[k, g]
+            if not (a_min - a_tol <= aa <= a_max + a_tol) or ss != ss or vv != vv:
+                bad_a = True
+            if vv < -v_tol:
+                bad_vn = True
+            # static limit: piecewise constant, index by linear scan (few breaks)
+            b = 0
+            while b + 1 < n_br and ss >= vmax_breaks[b + 1]:
+                b += 1
+            tau = min(max(t[g] / t_grace, 0.0), 1.0)
+            grace = v0_excess * (1.0 - tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau))
+            if vv > vmax_values[b] + v_tol + grace:
+                bad_vm = True
+            for li in range(n_lead):
+                if ss >= lead_mu[li, g] - lead_gap[li, g] and vv > lead_v[li, g] + v_tol:
+                    bad_dyn = True
+                if ss > lead_bumper[li, g]:
+                    bad_dyn = True
+            if has_stop:
+                vp = max(vv, 0.0)
+                if first_out < 0 and ss + vp * delta + vp * vp / (2.0 * a_brake) > s_stop:
+                    first_out = g
+                if first_pga < 0 and ss >= s_pga - 1e-6:
+                    first_pga = g
+        if has_stop:
+            # a candidate that never crosses the line is its own fail-safe: it stays in the ISS
+            leaves[k] = first_out >= 0 and s[k, g_n - 1] > s_stop
+            reaches[k] = first_pga >= 0
+            i_pnr[k] = max(first_out - 1, 0)
+            if first_pga >= 0:
+                i_pga[k] = first_pga
+        if bad_a:
+            reason[k] = 1
+        elif bad_vn:
+            reason[k] = 2
+        elif bad_vm:
+            reason[k] = 3
+        elif bad_dyn:
+            reason[k] = 4
+        elif leaves[k] and not reaches[k]:
+            reason[k] = 5
+    return reason, leaves, reaches, i_pnr, i_pga
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) both kernels with the planner's argument types."""
+    z = np.zeros((1, 2))
+    evaluate_grid(
+        np.zeros((1, 1, 3)), np.zeros((1, 1)), np.zeros((1, 1, 4)), np.zeros(2), 1.0,
+        z.copy(), z.copy(), z.copy(), z.copy(),
+    )  # fmt: skip
+    lead = np.zeros((0, 2))
+    check_grid(
+        z, z, z, np.zeros(2), np.zeros(6), np.zeros(1), np.ones(1), np.full(4, np.nan),
+        lead, lead, lead, lead,
+    )  # fmt: skip
