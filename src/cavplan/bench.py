@@ -10,13 +10,14 @@ between cycle 1,000 and the end of a long run (`memory_cycles`).
 
 from __future__ import annotations
 
+import copy
 import os
 import platform
 import time
 
 import numpy as np
 
-from cavplan.config import PlannerConfig, SamplingParams
+from cavplan.config import PlannerConfig
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.longitudinal.candidates import evaluate_batch
 from cavplan.planning.planner import Planner
@@ -42,23 +43,53 @@ def bench_input(junction: Junction) -> PlanningInput:
     return PlanningInput(ego, tuple(objs), p_rel=0.98, t_now=0.0, external_timestamp=0.0)
 
 
-def sampling_for(options: int, n_crossing: int, base: SamplingParams) -> SamplingParams:
-    """Merge sampling (v_PNR × v_PGA × times) giving about `options` merge options."""
-    per_pair = len(base.merge_gap_offsets) * n_crossing
-    best = None
-    for n1 in range(1, 16):
-        for n3 in range(1, 16):
-            n_t = round(options / (n1 * n3)) - per_pair
-            if n_t < 2 or n_t > 40 or abs(n1 - n3) > 2:
+def _option_count(planner: Planner, inp: PlanningInput, cfg: PlannerConfig) -> int:
+    """Options L_B offers on the snapshot under cfg's sampling (contexts do not depend on it)."""
+    probe = copy.copy(planner)
+    probe.config = cfg
+    _, _, _, groups = probe.prepare(inp)
+    return sum(g.batch.size for g in groups)
+
+
+def sampling_for(
+    options: int, junction: Junction, inp: PlanningInput, base: PlannerConfig
+) -> PlannerConfig:
+    """Merge sampling (v_PNR × v_PGA × arrival times) whose options total is nearest `options`.
+
+    The count is measured on the snapshot itself (sampled options that break the minimum segment
+    duration are dropped, and gap-aligned times depend on the objects), by bisection on the
+    number of arrival times for a few velocity grids.
+    """
+    best: tuple[int, PlannerConfig] | None = None
+    planner = Planner(junction, base)
+    side = max(2, round((options / 12) ** 0.5))
+    for n1 in range(max(1, side - 2), side + 3):
+        for n3 in (n1 - 1, n1, n1 + 1):
+            if n3 < 1:
                 continue
-            total = n1 * n3 * (n_t + per_pair)
-            score = (abs(total - options), abs(n1 * n3 - n_t))
-            if best is None or score < best[0]:
-                best = (score, n1, n3, n_t)
-    if best is None:
-        raise ValueError(f"cannot sample about {options} options")
-    _, n1, n3, n_t = best
-    return base.model_copy(update={"merge_v_pnr": n1, "merge_v_pga": n3, "merge_times": n_t})
+
+            def cfg_for(n_t: int, n1=n1, n3=n3) -> PlannerConfig:
+                samp = base.sampling.model_copy(
+                    update={"merge_v_pnr": n1, "merge_v_pga": n3, "merge_times": n_t}
+                )
+                return base.model_copy(update={"sampling": samp})
+
+            lo, hi = 1, 120
+            while lo < hi:  # smallest n_t with count ≥ options
+                mid = (lo + hi) // 2
+                if _option_count(planner, inp, cfg_for(mid)) >= options:
+                    hi = mid
+                else:
+                    lo = mid + 1
+            for n_t in (lo - 1, lo):
+                if n_t < 1:
+                    continue
+                cfg = cfg_for(n_t)
+                err = abs(_option_count(planner, inp, cfg) - options)
+                if best is None or err < best[0]:
+                    best = (err, cfg)
+    assert best is not None
+    return best[1]
 
 
 def _rss_mb() -> float:
@@ -80,14 +111,8 @@ def _percentiles(x: list[float]) -> tuple[float, float]:
 
 def run_case(junction: Junction, options: int, cycles: int, progress=None) -> dict:
     """Benchmark one option count; returns the JSON record."""
-    base = PlannerConfig()
     inp = bench_input(junction)
-    probe = Planner(junction, base)
-    _, _, rel, _ = probe.prepare(inp)
-    from cavplan.behavior.options import _crossing_times
-
-    n_cross = int(np.isfinite(_crossing_times(rel.risk_objects, probe.t, junction.s_exit)).sum())
-    cfg = base.model_copy(update={"sampling": sampling_for(options, n_cross, base.sampling)})
+    cfg = sampling_for(options, junction, inp, PlannerConfig())
     planner = Planner(junction, cfg)
     result = planner.plan(inp)  # warm-up (numba kernel load)
     x0, _, _, groups = planner.prepare(inp)
@@ -126,10 +151,8 @@ def run_case(junction: Junction, options: int, cycles: int, progress=None) -> di
 
 def run_memory(junction: Junction, options: int, cycles: int, progress=None) -> dict:
     """RSS after 1,000 warm-up cycles and after `cycles` cycles in total."""
-    base = PlannerConfig()
-    cfg = base.model_copy(update={"sampling": sampling_for(options, 6, base.sampling)})
-    planner = Planner(junction, cfg)
     inp = bench_input(junction)
+    planner = Planner(junction, sampling_for(options, junction, inp, PlannerConfig()))
     warm = min(1000, cycles)
     rss = []
     for i in range(cycles):

@@ -27,6 +27,7 @@ from rich.table import Table
 from typer.exceptions import TyperException
 
 from cavplan import __version__
+from cavplan.cli_bench import BenchArgumentError, bench, snapshots
 from cavplan.io.snapshot import SnapshotError, load_snapshot, resolve
 from cavplan.planning.planner import InvalidPlanningInput, Planner
 from cavplan.planning.result import PlanResult
@@ -185,9 +186,9 @@ def version() -> None:
 
 
 # ---------------------------------------------------------------------------- further commands
-# Register further commands here, each implemented in its own module, e.g.
-#     from cavplan.bench import bench
-#     app.command()(bench)
+# Registered here, each implemented in its own module.
+app.command()(bench)
+app.command()(snapshots)
 
 
 # ---------------------------------------------------------------------------- entry point
@@ -210,7 +211,7 @@ def main(argv: list[str] | None = None) -> None:
         _fail("aborted", 130)
     except (TyperException, *_CLICK_ERRORS) as exc:  # usage errors (exit code 2) and the like
         _fail(exc.format_message(), getattr(exc, "exit_code", EXIT_USAGE) or EXIT_USAGE)
-    except (SnapshotError, InvalidPlanningInput, CliError) as exc:
+    except (SnapshotError, InvalidPlanningInput, CliError, BenchArgumentError) as exc:
         _fail(str(exc))
     except Exception as exc:
         if os.environ.get("CAVPLAN_TRACEBACK"):

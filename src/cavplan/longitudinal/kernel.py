@@ -110,7 +110,8 @@ def _check_grid(
     lead_gap,
     lead_bumper,
 ):  # pragma: no cover - compiled
-    """Reason code (K,) and PNR/PGA (K,) of every candidate in one pass.
+    """Reason code (K,) and PNR/PGA (K,) of every candidate in one pass (PNR/PGA are
+    diagnostics only for a candidate rejected for its acceleration: its row stops there).
 
     lim = (a_min, a_max, a_tol, v_tol, v0_excess, t_grace);
     stop = (s_stop, s_pga, delta, a_brake), used only if has_stop;
@@ -119,6 +120,12 @@ def _check_grid(
     k_n, g_n = s.shape
     a_min, a_max, a_tol, v_tol, v0_excess, t_grace = lim
     s_stop, s_pga, delta, a_brake = stop
+    a_lo = a_min - a_tol
+    a_hi = a_max + a_tol
+    slack = np.empty(g_n)  # v tolerance plus the grace ramp, per grid time
+    for g in range(g_n):
+        tau = min(max(t[g] / t_grace, 0.0), 1.0)
+        slack[g] = v_tol + v0_excess * (1.0 - tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau))
     n_lead = lead_mu.shape[0]
     n_br = vmax_breaks.shape[0]
     reason = np.zeros(k_n, dtype=np.int8)
@@ -133,21 +140,22 @@ def _check_grid(
         bad_dyn = False
         first_out = -1
         first_pga = -1
+        b = 0
         for g in range(g_n):
             ss = s[k, g]
             vv = v[k, g]
             aa = a[k, g]
-            if not (a_min - a_tol <= aa <= a_max + a_tol) or ss != ss or vv != vv:
-                bad_a = True
+            if not (a_lo <= aa <= a_hi) or ss != ss or vv != vv:
+                bad_a = True  # the first reason in order: the rest of the row cannot change it
+                break
             if vv < -v_tol:
                 bad_vn = True
-            # static limit: piecewise constant, index by linear scan (few breaks)
-            b = 0
+            # static limit: piecewise constant; s grows along a candidate, so b only moves on
             while b + 1 < n_br and ss >= vmax_breaks[b + 1]:
                 b += 1
-            tau = min(max(t[g] / t_grace, 0.0), 1.0)
-            grace = v0_excess * (1.0 - tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau))
-            if vv > vmax_values[b] + v_tol + grace:
+            while b > 0 and ss < vmax_breaks[b]:
+                b -= 1
+            if vv > vmax_values[b] + slack[g]:
                 bad_vm = True
             for li in range(n_lead):
                 if ss >= lead_mu[li, g] - lead_gap[li, g] and vv > lead_v[li, g] + v_tol:

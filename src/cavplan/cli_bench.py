@@ -1,0 +1,98 @@
+"""`cavplan bench` and `cavplan snapshots`: the commands beside `plan`."""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.table import Table
+
+
+class BenchArgumentError(ValueError):
+    """Bad --options / --cycles values (exit code 2)."""
+
+
+def _parse_options(text: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise BenchArgumentError(
+            f"--options: expected integers like 100,1000, got {text!r}"
+        ) from None
+    if not vals or any(v < 10 or v > 20_000 for v in vals):
+        raise BenchArgumentError("--options: each value must be between 10 and 20000")
+    return vals
+
+
+def bench(
+    as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+    options: Annotated[
+        str, typer.Option(help="comma-separated behaviour-option counts to benchmark")
+    ] = "100,1000",
+    cycles: Annotated[int, typer.Option(help="planning cycles per option count")] = 500,
+    memory_cycles: Annotated[
+        int, typer.Option(help="extra run of N cycles for peak memory and RSS growth (0: off)")
+    ] = 0,
+) -> None:
+    """Planning-cycle time on the merge snapshot with five objects, and the floor ratio.
+
+    The floor, measured in the same run, evaluates s, v, a of the same candidates on the same
+    grid and nothing else; floor_ratio = p50(cycle) / p50(floor).
+    """
+    from cavplan import bench as bench_mod
+
+    counts = _parse_options(options)
+    if not 1 <= cycles <= 1_000_000:
+        raise BenchArgumentError("--cycles must be between 1 and 1000000")
+    if not 0 <= memory_cycles <= 1_000_000:
+        raise BenchArgumentError("--memory-cycles must be between 0 and 1000000")
+    total = cycles * len(counts) + memory_cycles
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
+        disable=not sys.stderr.isatty(),
+    ) as bar:
+        task = bar.add_task("planning cycles", total=total)
+        out = bench_mod.run(counts, cycles, memory_cycles, progress=lambda: bar.advance(task))
+    if as_json:
+        sys.stdout.write(json.dumps(out) + "\n")
+        return
+    table = Table(title="cavplan bench — merge snapshot, 5 objects, 10 s horizon, 0.1 s grid")
+    for col in ("options", "evaluated", "behaviour", "p50 ms", "p99 ms", "cand./s", "floor ms",
+                "floor ratio"):  # fmt: skip
+        table.add_column(col, justify="right")
+    for c in out["cases"]:
+        table.add_row(
+            str(c["options"]), str(c["options_evaluated"]), c["behavior"], f"{c['p50_ms']:.2f}",
+            f"{c['p99_ms']:.2f}", f"{c['candidates_per_s']:,.0f}", f"{c['floor_p50_ms']:.2f}",
+            f"{c['floor_ratio']:.2f}",
+        )  # fmt: skip
+    console = Console()
+    console.print(table)
+    if "memory" in out:
+        m = out["memory"]
+        console.print(
+            f"memory: peak RSS {m['peak_rss_mb']:.1f} MiB, growth {m['rss_growth_mb']:+.2f} MiB "
+            f"between cycle 1,000 and {m['memory_cycles']:,}"
+        )
+    console.print(f"machine: {out['machine']}")
+
+
+def snapshots() -> None:
+    """List the shipped planning snapshots (use them as builtin:NAME)."""
+    from cavplan.io.snapshot import BUILTIN_SNAPSHOTS, load_snapshot
+
+    table = Table(title="shipped snapshots")
+    table.add_column("name")
+    table.add_column("description")
+    for name, path in sorted(BUILTIN_SNAPSHOTS.items()):
+        table.add_row(f"builtin:{name}", load_snapshot(path).description or "")
+    Console().print(table)
