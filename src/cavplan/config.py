@@ -107,7 +107,7 @@ class SamplingParams(_Frozen):
     T_pred: float = Field(10.0, gt=0, description="prediction / planning horizon [s]")
     dt: float = Field(0.1, gt=0, description="evaluation grid step [s]")
     merge_v_pnr: int = Field(4, ge=1, description="velocity samples at the PNR")
-    merge_v_pga: int = Field(3, ge=1, description="velocity samples at the PGA")
+    merge_v_pga: int = Field(4, ge=1, description="velocity samples at the PGA")
     merge_times: int = Field(6, ge=1, description="uniform arrival-time samples per velocity pair")
     merge_gap_offsets: tuple[float, ...] = Field(
         (-3.0, 2.0, 3.5),

@@ -178,16 +178,23 @@ def follow_options(
     to_stop: bool,
     to_pga: bool,
 ) -> list[OptionGroup]:
-    """Follow the lead vehicle: target 1 behind it at t_f1, then stop or PGA (N_t = 2) or not."""
+    """Follow the lead vehicle: target 1 behind it at t_f1 (at the safe gap s⁺, at the current
+    gap, or half way), then the yield line or the PGA (N_t = 2), or nothing (N_t = 1)."""
     sp = cfg.sampling
     t_f1 = (
         np.linspace(1.0, 0.6 * sp.T_pred, sp.follow_times)
         if sp.follow_times > 1
         else (np.array([0.5 * sp.T_pred]))
     )
+    # follow distances: from the safe gap s⁺ up to the current gap (close in, or keep it)
+    gap_now = float(leader_mu[0]) - float(x0[0])
+    frac = np.array([0.0, 0.5, 1.0])
+    t_f1 = np.repeat(t_f1, frac.size)
     s_l = np.interp(t_f1, t, leader_mu)
     v_l = np.maximum(np.interp(t_f1, t, leader_v), 0.0)
-    s_1 = s_l - follow_gap(v_l, v_l, leader_length, cfg)
+    gap_safe = follow_gap(v_l, v_l, leader_length, cfg)
+    gap = gap_safe + np.tile(frac, t_f1.size // frac.size) * np.maximum(gap_now - gap_safe, 0.0)
+    s_1 = s_l - gap
     first = np.stack([s_1, v_l, np.zeros_like(s_1)], -1)
     groups: list[OptionGroup] = []
     if not to_stop and not to_pga:

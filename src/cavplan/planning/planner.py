@@ -384,7 +384,7 @@ class Planner:
                 **common,
             )
         g, row, traj, k, cost, p_risk, passage = chosen
-        t_pga = float(self.t[passage.i_pga[k]]) if passage.reaches_pga[k] else None
+        t_pga = round(float(self.t[passage.i_pga[k]]), 9) if passage.reaches_pga[k] else None
         return PlanResult(
             behavior=g.kind,
             importance=g.importance,
