@@ -218,16 +218,16 @@ T_GRID = time_grid(10.0, 0.1)
 
 def brute_force_pnr_pga(s_row, v_row):
     """(leaves, reaches, i_pnr, i_pga) by looping over the states and simulating each braking;
-    a trajectory leaves the ISS only if some state cannot stop before s_stop AND it crosses
-    s_stop (one that stops before the line is itself a fail-safe continuation)."""
+    a trajectory leaves the ISS only if some state cannot stop before s_stop AND neither can its
+    final state (one that stops before the line is itself a fail-safe continuation)."""
     t = np.linspace(0.0, DELTA + 20.0 / A_BRAKE + 0.5, 20_001)
     can_stop = []
     for si, vi in zip(s_row, v_row, strict=True):
         s_end = si + cumtrapz0(braking_speed(t, float(max(vi, 0.0)), DELTA, A_BRAKE), t)[-1]
         can_stop.append(s_end <= S_STOP)
     can_stop = np.array(can_stop)
-    # a trajectory that never crosses the yield line is its own fail-safe (it stays in the ISS)
-    leaves = not can_stop.all() and bool(np.max(s_row) > S_STOP)
+    # a trajectory whose final state can still stop before the line is its own fail-safe
+    leaves = not can_stop.all() and not can_stop[-1]
     i_pnr = 0
     if leaves:
         first_out = int(np.flatnonzero(~can_stop)[0])

@@ -31,7 +31,13 @@ class LimitParams(_Frozen):
     jerk_emergency: float = Field(
         10.0, gt=0, description="jerk of the emergency brake ramp to a_min [m/s³]"
     )
-    v_tolerance: float = Field(0.05, ge=0, description="tolerance of the speed checks [m/s]")
+    v_tolerance: float = Field(0.05, ge=0, description="tolerance of the v_max checks [m/s]")
+    v_negative_tolerance: float = Field(
+        1e-3, ge=0, description="tolerance of the v ≥ 0 check [m/s]"
+    )
+    t_grace: float = Field(
+        2.0, gt=0, description="time to return below v_max from an initial excess [s]"
+    )
     a_tolerance: float = Field(1e-6, ge=0, description="tolerance of the acceleration check")
 
 

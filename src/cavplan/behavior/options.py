@@ -74,6 +74,15 @@ def _crossing_times(objects: ObjectPredictions, t: np.ndarray, s_cross: float) -
     return np.where(hit, t[np.argmax(past, axis=1)], np.nan)
 
 
+def _time_factors(n: int, f_max: np.ndarray) -> np.ndarray:
+    """(rows, n) multiples of the nominal first-segment time: three close to it (0.95, 1, 1.08),
+    the others spread quadratically from 1.2 up to f_max (the horizon) per row."""
+    near = np.array([0.95, 1.0, 1.08])[: max(n, 1)]
+    u = np.linspace(0.0, 1.0, max(n - near.size, 0)) ** 2
+    spread = 1.2 + np.maximum(f_max - 1.2, 0.0)[:, None] * u[None, :]
+    return np.concatenate([np.broadcast_to(near, (f_max.size, near.size)), spread], axis=1)
+
+
 def merge_options(
     x0: np.ndarray,
     geo: Geometry,
@@ -99,44 +108,48 @@ def merge_options(
     t_cross = _crossing_times(objects, t, geo.s_exit)
     offsets = np.asarray(sp.merge_gap_offsets)
     gap_t = (t_cross[:, None] + offsets[None, :]).ravel()
+    # stage of the merge: 0 — PNR ahead, 1 — PNR passed (a PNR closer than pnr_min_lead_time
+    # counts as passed: aiming at it forces a jerk), 2 — past the curve exit
+    if s0 >= geo.s_exit - 1e-3:
+        stage = np.full(v1g.size, 2)
+    else:
+        stage = np.where(s1 <= s0 + v0 * sp.pnr_min_lead_time + 1e-3, 1, 0)
     groups: list[OptionGroup] = []
-    for passed in (False, True):
-        # a PNR closer than pnr_min_lead_time counts as passed (aiming at it forces a jerk)
-        rows = np.flatnonzero((s1 <= s0 + v0 * sp.pnr_min_lead_time + 1e-3) == passed)
-        if rows.size == 0:
-            continue
+    for st in np.unique(stage):
+        rows = np.flatnonzero(stage == st)
         a_v1, a_v3, a_s1 = v1g[rows], v3g[rows], s1[rows]
-        if not passed:
-            t_first = _nominal_time(a_s1 - s0, v0, a_v1)
-            rest = dt2[rows] + dt3[rows]
-        else:
+        if st == 2:  # only the PGA remains: reach v3 and drive through it
+            t_first = np.maximum(_nominal_time(geo.s_pga - s0, v0, a_v3), 1.0)
+            rest = np.zeros(rows.size)
+        elif st == 1:
             t_first = _nominal_time(geo.s_exit - s0, v0, a_v1)
             rest = dt3[rows]
-        # first-segment durations: geometric factors from 0.95× the nominal time up to the
-        # horizon (dense near the nominal, where most feasible candidates are)
-        t_lo = np.maximum(0.95 * t_first, sp.min_segment_time)
-        t_hi = np.maximum(sp.T_pred - rest, t_lo)
-        u = np.linspace(0.0, 1.0, sp.merge_times)[None, :]
-        t_arr = rest[:, None] + t_lo[:, None] * (t_hi / t_lo)[:, None] ** u
-        t_arr = np.concatenate([t_arr, np.broadcast_to(gap_t, (rows.size, gap_t.size))], axis=1)
-        n_t = t_arr.shape[1]
-        t_arr = t_arr.ravel()
-        rep = np.repeat(np.arange(rows.size), n_t)
-        t3 = t_arr
-        t2 = t3 - dt3[rows][rep]
-        pga = np.stack([np.full(t3.size, geo.s_pga), a_v3[rep], np.zeros(t3.size)], -1)
-        ext = np.stack([np.full(t3.size, geo.s_exit), a_v1[rep], np.zeros(t3.size)], -1)
-        if not passed:
-            t1 = t2 - dt2[rows][rep]
-            pnr = np.stack([a_s1[rep], a_v1[rep], np.zeros(t3.size)], -1)
-            states = np.stack([pnr, ext, pga], axis=1)
-            times = np.stack([t1, t2, t3], axis=1)
-        elif s0 < geo.s_exit - 1e-3:
-            states = np.stack([ext, pga], axis=1)
-            times = np.stack([t2, t3], axis=1)
         else:
-            states = pga[:, None, :]
-            times = t3[:, None]
+            t_first = _nominal_time(a_s1 - s0, v0, a_v1)
+            rest = dt2[rows] + dt3[rows]
+        # arrival times at the PGA: first-segment durations around the nominal time and up to
+        # the horizon, plus around each road user's passing of the merge point (its predicted gap)
+        t_lo = np.maximum(t_first, sp.min_segment_time)
+        f_max = np.maximum((sp.T_pred - rest) / t_lo, 1.0)
+        t_arr = rest[:, None] + t_lo[:, None] * _time_factors(sp.merge_times, f_max)
+        t_arr = np.concatenate([t_arr, np.broadcast_to(gap_t, (rows.size, gap_t.size))], axis=1)
+        rep = np.repeat(np.arange(rows.size), t_arr.shape[1])
+        t3 = t_arr.ravel()
+        zeros = np.zeros(t3.size)
+        pga = np.stack([np.full(t3.size, geo.s_pga), a_v3[rep], zeros], -1)
+        if st == 2:
+            s_f = np.maximum(s0 + 0.5 * (v0 + a_v3[rep]) * t3, geo.s_pga)
+            pga[:, 0] = s_f
+            states, times = pga[:, None, :], t3[:, None]
+        else:
+            t2 = t3 - dt3[rows][rep]
+            ext = np.stack([np.full(t3.size, geo.s_exit), a_v1[rep], zeros], -1)
+            if st == 1:
+                states, times = np.stack([ext, pga], 1), np.stack([t2, t3], 1)
+            else:
+                t1 = t2 - dt2[rows][rep]
+                pnr = np.stack([a_s1[rep], a_v1[rep], zeros], -1)
+                states, times = np.stack([pnr, ext, pga], 1), np.stack([t1, t2, t3], 1)
         groups += _group("merge", states, times, sp.min_segment_time)
     return groups
 
@@ -248,20 +261,24 @@ def lane_keep_option(x0: np.ndarray, v_target: float, cfg: PlannerConfig) -> lis
 
 
 def recovery_options(
-    x0: np.ndarray, v_target: float, cfg: PlannerConfig, curve_start: float | None = None
+    x0: np.ndarray,
+    v_target: float,
+    cfg: PlannerConfig,
+    entry: tuple[float, float] | None = None,
 ) -> list[OptionGroup]:
     """I = 1 back-up when the context's options all fail (e.g. at rest, or an initial a or v the
-    nominal options cannot absorb): reach v_target over durations from 0.5 s to T_pred; before a
-    curve also reach its start at v_target, timed from the current state (not from the template).
-    """
+    nominal options cannot absorb): reach v_target over durations from 0.5 s to T_pred; if a
+    lower limit v_entry starts at s_entry ahead (entry = (s_entry, v_entry)), also reach that
+    point at that speed, timed from the current state."""
     sp = cfg.sampling
     T = np.geomspace(0.5, sp.T_pred, sp.recovery_times)
     groups = _group("recovery", _speed_targets(x0, v_target, T), T[:, None], sp.min_segment_time)
     s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
-    if curve_start is not None and curve_start > s0 + 0.5:
-        t_nom = _nominal_time(np.array(curve_start - s0), v0, v_target).item()
+    if entry is not None and entry[0] > s0 + 0.5:
+        s_e, v_e = entry
+        t_nom = _nominal_time(np.array(s_e - s0), v0, v_e).item()
         times = t_nom * np.linspace(0.8, 1.6, sp.recovery_times)
-        states = np.tile(np.array([curve_start, v_target, 0.0]), (times.size, 1))[:, None, :]
+        states = np.tile(np.array([s_e, v_e, 0.0]), (times.size, 1))[:, None, :]
         groups += _group("recovery", states, times[:, None], sp.min_segment_time)
     return groups
 

@@ -136,6 +136,12 @@ def precompute_contexts(junction: Junction, cfg: PlannerConfig) -> tuple[Situati
     )
     lim, horizon = cfg.limits, cfg.sampling.T_pred
     end = float(route.length)
+    # the route ends: the CAV's centre must stand still half a length before the end of the map
+    s_end_stop = end - 0.5 * cfg.vehicle.length
+    v_max = PiecewiseConstant(
+        np.append(v_max.breaks[v_max.breaks < s_end_stop], s_end_stop),
+        np.append(v_max.values[v_max.breaks < s_end_stop], 0.0),
+    )
 
     def constraints(s_stop):
         return Constraints(horizon, lim.a_min, lim.a_max, v_max, s_stop)

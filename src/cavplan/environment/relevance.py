@@ -58,7 +58,7 @@ def _stack(rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float]], g:
         v=np.stack([r[3] for r in rows]),
         length=np.array([r[4] for r in rows]),
         ids=tuple(r[0] for r in rows),
-        hidden=np.array([r[0] == VIRTUAL_ID for r in rows], dtype=bool),
+        hidden=np.array([len(r) > 5 and r[5] for r in rows], dtype=bool),
     )
 
 
@@ -97,8 +97,10 @@ def _predict_along(
     lo, hi = reachable_interval(s_lane, v0, tt, v_cap, sf.other_accel_max, sf.other_brake_lead)
     mu = np.clip(mu, lo, hi)
     v = np.clip(v, 0.0, v_cap)
-    # a ±2σ band wider than the reachable interval claims impossible positions
-    sig = np.clip(sig, cfg.risk.sigma_min, np.maximum(0.25 * (hi - lo), cfg.risk.sigma_min))
+    # the prediction's spread cannot exceed the reachable interval (±2σ ≈ its width) widened by
+    # the measurement's own uncertainty
+    cap = np.sqrt((0.25 * (hi - lo)) ** 2 + obj.sigma_pos**2)
+    sig = np.clip(sig, cfg.risk.sigma_min, np.maximum(cap, cfg.risk.sigma_min))
     return mu, sig, v
 
 
@@ -208,7 +210,7 @@ def extract_relevant_objects(
         mu_v = s_virt + junction.v_sl * t - junction.target_offset
         sig_v = rk.sigma_virtual_0 + rk.sigma_virtual_rate * t
         v_v = np.full_like(t, junction.v_sl)
-        risk_rows.append((VIRTUAL_ID, mu_v, sig_v, v_v, cfg.safety.other_length))
+        risk_rows.append((VIRTUAL_ID, mu_v, sig_v, v_v, cfg.safety.other_length, True))
     return RelevantObjects(
         risk_objects=_stack(risk_rows, t.size),
         leaders=_stack(lead_rows, t.size),

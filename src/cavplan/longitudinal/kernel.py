@@ -14,6 +14,8 @@ import math
 import numba
 import numpy as np
 
+from cavplan.safety.kernel import safe_distance_scalar
+
 # reason codes of check_grid, in the order in which they name a rejection
 OK, A_BOUNDS, V_NEGATIVE, V_MAX, V_MAX_DYNAMIC, NO_PGA = 0, 1, 2, 3, 4, 5
 REASONS = ("", "a_bounds", "v_negative", "v_max", "v_max_dynamic", "no_pga")
@@ -84,13 +86,13 @@ def evaluate_grid(starts, t_start, r, t, w_t, s, v, a, j) -> None:
         _evaluate_log(starts, t_start, r, t, float(w_t), s, v, a, j)
 
 
-def check_grid(s, v, a, t, lim, vmax_breaks, vmax_values, stop, lead_mu, lead_v, lead_gap, bumper):
+def check_grid(s, v, a, t, lim, vmax_breaks, vmax_values, stop, lead_mu, lead_v, lead_half, gap):
     """Reason code (K,) and PNR/PGA (K,) of every candidate in one pass (see `_check_grid`)."""
     has_stop = not (np.isnan(stop[0]) or np.isnan(stop[1]))
     stop = np.where(np.isnan(stop), 0.0, stop)
     return _check_grid(
-        s, v, a, t, lim, vmax_breaks, vmax_values, has_stop, stop, lead_mu, lead_v, lead_gap,
-        bumper,
+        s, v, a, t, lim, vmax_breaks, vmax_values, has_stop, stop, lead_mu, lead_v, lead_half,
+        gap,
     )  # fmt: skip
 
 
@@ -107,18 +109,22 @@ def _check_grid(
     stop,
     lead_mu,
     lead_v,
-    lead_gap,
-    lead_bumper,
+    lead_half,
+    gap,
 ):  # pragma: no cover - compiled
     """Reason code (K,) and PNR/PGA (K,) of every candidate in one pass (PNR/PGA are
     diagnostics only for a candidate rejected for its acceleration: its row stops there).
 
-    lim = (a_min, a_max, a_tol, v_tol, v0_excess, t_grace);
+    lim = (a_min, a_max, a_tol, v_tol, v0_excess, t_grace, v_neg_tol);
     stop = (s_stop, s_pga, delta, a_brake), used only if has_stop;
-    leaders (L, G): predicted position, speed, required gap s⁺ (eq. 4) and bumper limit.
+    leaders: predicted position and speed (L, G), half the summed lengths (L,); gap = (δ, |a_ego|,
+    |a_lead|) of s⁺(t) = Δ_safe(v_ego(t), v_pred(t)) + half, so eq. 4 reads: where
+    s ≥ s_pred − s⁺ the speed must not exceed v_pred; the bumpers never touch.
+    A candidate leaves the stop set if its final state cannot stop before s_stop (one that stops
+    before the line, or could still, is its own fail-safe continuation).
     """
     k_n, g_n = s.shape
-    a_min, a_max, a_tol, v_tol, v0_excess, t_grace = lim
+    a_min, a_max, a_tol, v_tol, v0_excess, t_grace, v_neg_tol = lim
     s_stop, s_pga, delta, a_brake = stop
     a_lo = a_min - a_tol
     a_hi = a_max + a_tol
@@ -148,7 +154,7 @@ def _check_grid(
             if not (a_lo <= aa <= a_hi) or ss != ss or vv != vv:
                 bad_a = True  # the first reason in order: the rest of the row cannot change it
                 break
-            if vv < -v_tol:
+            if vv < -v_neg_tol:
                 bad_vn = True
             # static limit: piecewise constant; s grows along a candidate, so b only moves on
             while b + 1 < n_br and ss >= vmax_breaks[b + 1]:
@@ -158,9 +164,11 @@ def _check_grid(
             if vv > vmax_values[b] + slack[g]:
                 bad_vm = True
             for li in range(n_lead):
-                if ss >= lead_mu[li, g] - lead_gap[li, g] and vv > lead_v[li, g] + v_tol:
+                vl = lead_v[li, g]
+                s_plus = safe_distance_scalar(vv, vl, gap[0], gap[1], gap[2]) + lead_half[li]
+                if ss >= lead_mu[li, g] - s_plus and vv > vl + v_tol:
                     bad_dyn = True
-                if ss > lead_bumper[li, g]:
+                if ss > lead_mu[li, g] - lead_half[li]:
                     bad_dyn = True
             if has_stop:
                 vp = max(vv, 0.0)
@@ -169,8 +177,10 @@ def _check_grid(
                 if first_pga < 0 and ss >= s_pga - 1e-6:
                     first_pga = g
         if has_stop:
-            # a candidate that never crosses the line is its own fail-safe: it stays in the ISS
-            leaves[k] = first_out >= 0 and s[k, g_n - 1] > s_stop
+            # it leaves the ISS only if its end state cannot stop before the line either
+            ve = max(v[k, g_n - 1], 0.0)
+            end_out = s[k, g_n - 1] + ve * delta + ve * ve / (2.0 * a_brake) > s_stop
+            leaves[k] = first_out >= 0 and end_out
             reaches[k] = first_pga >= 0
             i_pnr[k] = max(first_out - 1, 0)
             if first_pga >= 0:
@@ -197,6 +207,6 @@ def warm_up() -> None:
     )  # fmt: skip
     lead = np.zeros((0, 2))
     check_grid(
-        z, z, z, np.zeros(2), np.zeros(6), np.zeros(1), np.ones(1), np.full(4, np.nan),
-        lead, lead, lead, lead,
+        z, z, z, np.zeros(2), np.zeros(7), np.zeros(1), np.ones(1), np.full(4, np.nan),
+        lead, lead, np.zeros(0), np.ones(3),
     )  # fmt: skip

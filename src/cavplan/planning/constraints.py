@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavplan.context.speed_limits import PiecewiseConstant, dynamic_limit_exceeded
+from cavplan.context.speed_limits import PiecewiseConstant
 from cavplan.risk.model import ObjectPredictions
+from cavplan.safety.safe_distance import safe_distance
 
-T_GRACE = 2.0  # [s]
+T_GRACE = 2.0  # [s], the default of LimitParams.t_grace
 
 
 def acceleration_violation(a: np.ndarray, a_min: float, a_max: float, tol: float) -> np.ndarray:
@@ -26,16 +27,22 @@ def negative_speed(v: np.ndarray, tol: float) -> np.ndarray:
     return np.any(v < -tol, axis=1)
 
 
-def speed_grace(t: np.ndarray, v0_excess: float) -> np.ndarray:
+def speed_grace(t: np.ndarray, v0_excess: float, t_grace: float = T_GRACE) -> np.ndarray:
     """Relaxation [m/s] of v_max at times t [s] for an initial excess v0_excess [m/s]."""
-    tau = np.clip(np.asarray(t, dtype=float) / T_GRACE, 0.0, 1.0)
+    tau = np.clip(np.asarray(t, dtype=float) / t_grace, 0.0, 1.0)
     return v0_excess * (1.0 - tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau))
 
 
 def static_speed_violation(
-    s: np.ndarray, v: np.ndarray, t: np.ndarray, v_max: PiecewiseConstant, v0_excess: float, tol
+    s: np.ndarray,
+    v: np.ndarray,
+    t: np.ndarray,
+    v_max: PiecewiseConstant,
+    v0_excess: float,
+    tol: float,
+    t_grace: float = T_GRACE,
 ) -> np.ndarray:
-    grace = speed_grace(t, v0_excess)
+    grace = speed_grace(t, v0_excess, t_grace)
     return np.any(v > v_max(s) + tol + grace[None, :], axis=1)
 
 
@@ -43,17 +50,18 @@ def dynamic_speed_violation(
     s: np.ndarray,
     v: np.ndarray,
     leaders: ObjectPredictions,
-    s_plus: np.ndarray,
     ego_length: float,
+    gap: tuple[float, float, float],
     tol: float,
 ) -> np.ndarray:
-    """Eq. 4 for every lead vehicle; s_plus (N_L, G) the gap each leader requires [m]."""
+    """Eq. 4 for every lead vehicle: where s ≥ s_pred(t) − s⁺(t), with
+    s⁺ = Δ_safe(v(t), v_pred(t); δ, |a_ego|, |a_lead|) + half the lengths, v ≤ v_pred(t);
+    and the bumpers never touch."""
     out = np.zeros(s.shape[0], dtype=bool)
     for i in range(leaders.count):  # few leaders; vectorised over candidates
-        out |= np.any(
-            dynamic_limit_exceeded(s, v, leaders.mu[i], leaders.v[i], s_plus[i], tol), axis=1
-        )
-        # never closer than the bumpers
-        bumper = leaders.mu[i] - 0.5 * (leaders.length[i] + ego_length)
-        out |= np.any(s > bumper[None, :], axis=1)
+        half = 0.5 * (leaders.length[i] + ego_length)
+        s_plus = safe_distance(v, leaders.v[i][None, :], *gap) + half
+        zone = s >= leaders.mu[i][None, :] - s_plus
+        out |= np.any(zone & (v > leaders.v[i][None, :] + tol), axis=1)
+        out |= np.any(s > (leaders.mu[i] - half)[None, :], axis=1)
     return out

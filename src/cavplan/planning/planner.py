@@ -24,7 +24,6 @@ from cavplan.behavior.options import (
     Geometry,
     OptionGroup,
     curve_options,
-    follow_gap,
     follow_options,
     lane_keep_option,
     merge_options,
@@ -53,6 +52,15 @@ from cavplan.safety.iss import Passageway, passageway
 
 RISK_CHUNK = 64
 STOP_TOLERANCE = 0.05  # [m] slack of the stop-set test at the yield line
+
+
+def _next_lower_limit(v_max, s0: float, v_now: float) -> tuple[float, float] | None:
+    """(s, v) where v_max next drops below its value at s0 (a curve or the route end)."""
+    ahead = np.flatnonzero((v_max.breaks > s0) & (v_max.values < v_now - 1e-9))
+    if ahead.size == 0:
+        return None
+    i = int(ahead[0])
+    return float(v_max.breaks[i]), float(v_max.values[i])
 
 
 class InvalidPlanningInput(ValueError):
@@ -149,16 +157,15 @@ class Planner:
             groups += follow_options(x0, geo, *lead, t, cfg, to_stop=False, to_pga=False)
         if ctx.kind == "curve":
             groups += curve_options(ctx, x0, cfg)
-        v_target = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
+        vmax = ctx.constraints.v_max
+        v_target = float(vmax(np.array([x0[0]]))[0])
         if ctx.kind == "lane_keeping" or not groups:
             groups += lane_keep_option(x0, v_target, cfg)
-        # back-up (I = 1): towards the speed valid now and, before a curve, the curve's speed
-        if ctx.kind == "curve":
-            v_target = min(v_target, geo.v_curve)
+        # back-up (I = 1): towards the speed valid now, and into the next lower limit ahead
+        entry = _next_lower_limit(vmax, float(x0[0]), v_target)
         if lead is not None:
             v_target = min(v_target, float(max(lead[1][0], 0.0)))
-        curve = ctx.assumptions.curve if ctx.kind == "curve" else None
-        groups += recovery_options(x0, v_target, cfg, None if curve is None else curve.s_start)
+        groups += recovery_options(x0, v_target, cfg, entry)
         return groups
 
     # ------------------------------------------------------------------ checks
@@ -167,72 +174,75 @@ class Planner:
     ) -> tuple[np.ndarray, Passageway]:
         """Reason of rejection per candidate ('' = passes S_C) and the passageways (compiled
         single pass; `reference_check` is the numpy equivalent)."""
-        lim, cfg = self.config.limits, self.config
+        lim = self.config.limits
         vmax = ctx.constraints.v_max
-        v0_excess = max(0.0, float(x0[1] - vmax(np.array([x0[0]]))[0]))
         lims = np.array(
-            [lim.a_min, lim.a_max, lim.a_tolerance, lim.v_tolerance, v0_excess, cc.T_GRACE]
+            [
+                lim.a_min,
+                lim.a_max,
+                lim.a_tolerance,
+                lim.v_tolerance,
+                self._v0_excess(x0, ctx),
+                lim.t_grace,
+                lim.v_negative_tolerance,
+            ]
         )
-        s_stop = ctx.constraints.s_stop
-        s_pga = ctx.assumptions.s_pga
+        s_stop, s_pga = self._stop_and_pga(ctx)
         stop = np.array(
             [
-                np.nan if s_stop is None else self.s_stop_ref + STOP_TOLERANCE,
+                np.nan if s_stop is None else s_stop,
                 np.nan if s_pga is None else s_pga,
-                cfg.safety.ego_reaction_time,
+                self.config.safety.ego_reaction_time,
                 -lim.a_min,
             ]
         )
-        mu, gap, bumper = self._leader_limits(rel)
+        lead = rel.leaders
+        half = 0.5 * (lead.length + self.config.vehicle.length)
+        mu = np.ascontiguousarray(lead.mu.reshape(lead.count, self.t.size))
+        v_l = np.ascontiguousarray(lead.v.reshape(lead.count, self.t.size))
         code, leaves, reaches, i_pnr, i_pga = check_grid(
             traj.s, traj.v, traj.a, self.t, lims, vmax.breaks, vmax.values, stop,
-            mu, np.ascontiguousarray(rel.leaders.v.reshape(mu.shape)), gap, bumper,
+            mu, v_l, np.ascontiguousarray(half, dtype=float), np.array(self._lead_gap()),
         )  # fmt: skip
         reason = np.asarray(REASONS, dtype=object)[code]
         return reason, Passageway(leaves, reaches, i_pnr, i_pga)
 
-    def _leader_limits(self, rel: RelevantObjects) -> tuple[np.ndarray, ...]:
-        """(μ, s⁺, bumper limit) (L, G) of the lead vehicles for eq. 4."""
-        cfg = self.config
-        if rel.leaders.count == 0:
-            z = np.zeros((0, self.t.size))
-            return z, z, z
-        lead = rel.leaders
-        half = 0.5 * (cfg.vehicle.length + lead.length[:, None])
-        gap = follow_gap(lead.v, lead.v, lead.length[:, None], cfg) - half
-        return np.ascontiguousarray(lead.mu), gap, lead.mu - half
+    def _lead_gap(self) -> tuple[float, float, float]:
+        """(δ, |a_ego|, |a_lead|) of s⁺ behind a lead vehicle."""
+        c = self.config
+        return (c.safety.ego_reaction_time, -c.limits.a_min, c.safety.other_brake_lead)
+
+    def _v0_excess(self, x0: np.ndarray, ctx: SituationContext) -> float:
+        return max(0.0, float(x0[1] - ctx.constraints.v_max(np.array([x0[0]]))[0]))
+
+    def _stop_and_pga(self, ctx: SituationContext) -> tuple[float | None, float | None]:
+        if ctx.constraints.s_stop is None:
+            return None, None
+        return self.s_stop_ref + STOP_TOLERANCE, ctx.assumptions.s_pga
 
     def reference_check(
         self, traj: Trajectories, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects
     ) -> tuple[np.ndarray, Passageway]:
         """numpy reference of `_check` (same reasons, same passageways) for the tests."""
         lim, cfg = self.config.limits, self.config
-        v0_excess = max(0.0, float(x0[1] - ctx.constraints.v_max(np.array([x0[0]]))[0]))
         reason = np.full(traj.size, "", dtype=object)
+        v_max = cc.static_speed_violation(
+            traj.s, traj.v, self.t, ctx.constraints.v_max, self._v0_excess(x0, ctx),
+            lim.v_tolerance, lim.t_grace,
+        )  # fmt: skip
         checks = [
             ("a_bounds", cc.acceleration_violation(traj.a, lim.a_min, lim.a_max, lim.a_tolerance)),
-            ("v_negative", cc.negative_speed(traj.v, lim.v_tolerance)),
-            (
-                "v_max",
-                cc.static_speed_violation(
-                    traj.s, traj.v, self.t, ctx.constraints.v_max, v0_excess, lim.v_tolerance
-                ),
-            ),
+            ("v_negative", cc.negative_speed(traj.v, lim.v_negative_tolerance)),
+            ("v_max", v_max),
         ]
         if rel.leaders.count:
-            _, gap, _ = self._leader_limits(rel)
             bad = cc.dynamic_speed_violation(
-                traj.s, traj.v, rel.leaders, gap, cfg.vehicle.length, lim.v_tolerance
+                traj.s, traj.v, rel.leaders, cfg.vehicle.length, self._lead_gap(), lim.v_tolerance
             )
             checks.append(("v_max_dynamic", bad))
-        s_stop = ctx.constraints.s_stop
+        s_stop, s_pga = self._stop_and_pga(ctx)
         passage = passageway(
-            traj.s,
-            traj.v,
-            None if s_stop is None else self.s_stop_ref + STOP_TOLERANCE,
-            ctx.assumptions.s_pga,
-            cfg.safety.ego_reaction_time,
-            -lim.a_min,
+            traj.s, traj.v, s_stop, s_pga, cfg.safety.ego_reaction_time, -lim.a_min
         )
         checks.append(("no_pga", passage.leaves_stop_set & ~passage.reaches_pga))
         for name, bad in reversed(checks):  # the first failing check names the reason
@@ -366,6 +376,12 @@ class Planner:
             s, v, a, j = emergency_brake(x0, self.t, cfg.limits.a_min, cfg.limits.jerk_emergency)
             w = (cfg.cost.w_t + self.t) / (2 + 2 * self.t)
             cost = float(np.trapezoid(w * j * j, self.t))
+            # its residual risk is reported, not used: nothing else was valid
+            s_stop, s_pga = self._stop_and_pga(ctx)
+            passage = passageway(
+                s[None], v[None], s_stop, s_pga, cfg.safety.ego_reaction_time, -cfg.limits.a_min
+            )
+            p_em, _ = risk_fast(s[None], v[None], passage, rel.risk_objects, self.gaps, rel.p_rel)
             return PlanResult(
                 behavior="fail_safe_emergency",
                 importance=0,
@@ -375,7 +391,7 @@ class Planner:
                 ),
                 t_pga=None,
                 cost=cost,
-                p_risk=0.0,
+                p_risk=float(p_em[0]),
                 feasible=False,
                 s=s,
                 v=v,

@@ -13,24 +13,10 @@ import math
 import numba
 import numpy as np
 
+from cavplan.safety.kernel import safe_distance_scalar
+
 _SQRT1_2 = 1.0 / math.sqrt(2.0)
 _Z_CUT = 8.3  # Φ(−8.3) ≈ 5e-17
-
-
-@numba.njit(cache=True, inline="always")
-def _safe_distance(v_f, v_l, delta, a_f, a_l):  # pragma: no cover - compiled
-    v_f = max(v_f, 0.0)
-    v_l = max(v_l, 0.0)
-    d = v_f * delta + v_f * v_f / (2.0 * a_f) - v_l * v_l / (2.0 * a_l)
-    d = max(d, 0.0)
-    if a_f > a_l:
-        v_lp = v_l - a_l * delta
-        t_star = (v_f - v_l + a_f * delta) / (a_f - a_l)
-        if v_lp > 0.0 and v_f > v_lp and t_star * a_l <= v_l:
-            rel = v_f - v_lp
-            dc = (v_f - v_l) * delta + 0.5 * a_l * delta * delta + rel * rel / (2.0 * (a_f - a_l))
-            d = max(d, dc)
-    return d
 
 
 @numba.njit(cache=True, nogil=True)
@@ -63,8 +49,8 @@ def object_risk_kernel(
                 vo = v_obj[i, t]
                 sg = sigma[i, t]
                 m = mu[i, t]
-                s_plus = _safe_distance(ve, vo, d_e, a_e, a_ol) + half
-                s_minus = _safe_distance(vo, ve, d_o, a_of, a_e) + half
+                s_plus = safe_distance_scalar(ve, vo, d_e, a_e, a_ol) + half
+                s_minus = safe_distance_scalar(vo, ve, d_o, a_of, a_e) + half
                 z_lo = (se - s_minus - m) / sg
                 if hidden[i]:
                     # unobserved region (−∞, X]: it meets the safety interval iff X ≥ lo

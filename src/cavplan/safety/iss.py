@@ -63,9 +63,10 @@ def passageway(
         return Passageway(none, none.copy(), zeros, np.full(k, g - 1))
     inside = in_stop_set(s, v, s_stop, delta, a_brake)
     outside = ~inside
-    # a candidate that never crosses the line stops before it: it is its own fail-safe and
-    # stays in the ISS even where the braking test (with reaction time) fails near the line
-    leaves = outside.any(axis=1) & (s[:, -1] > s_stop)
+    # a candidate whose final state can still stop before the line (or stands before it) is its
+    # own fail-safe continuation: its states stay in the ISS even where the braking test (with
+    # reaction time) fails on the way
+    leaves = outside.any(axis=1) & outside[:, -1]
     first_out = np.argmax(outside, axis=1)
     i_pnr = np.maximum(first_out - 1, 0)
     past = s >= s_pga - 1e-6  # a target exactly at s_PGA counts as reached
