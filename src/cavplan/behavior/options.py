@@ -108,12 +108,13 @@ def merge_options(
     t_cross = _crossing_times(objects, t, geo.s_exit)
     offsets = np.asarray(sp.merge_gap_offsets)
     gap_t = (t_cross[:, None] + offsets[None, :]).ravel()
-    # stage of the merge: 0 — PNR ahead, 1 — PNR passed (a PNR closer than pnr_min_lead_time
-    # counts as passed: aiming at it forces a jerk), 2 — past the curve exit
-    if s0 >= geo.s_exit - 1e-3:
+    # stage of the merge: 0 — PNR ahead, 1 — PNR passed, 2 — past the curve exit (a target
+    # reached sooner than pnr_min_lead_time counts as passed: aiming at it forces a jerk)
+    lead_dist = v0 * sp.pnr_min_lead_time + 1e-3
+    if s0 >= geo.s_exit - lead_dist:
         stage = np.full(v1g.size, 2)
     else:
-        stage = np.where(s1 <= s0 + v0 * sp.pnr_min_lead_time + 1e-3, 1, 0)
+        stage = np.where(s1 <= s0 + lead_dist, 1, 0)
     groups: list[OptionGroup] = []
     for st in np.unique(stage):
         rows = np.flatnonzero(stage == st)

@@ -161,8 +161,13 @@ class Planner:
         v_target = float(vmax(np.array([x0[0]]))[0])
         if ctx.kind == "lane_keeping" or not groups:
             groups += lane_keep_option(x0, v_target, cfg)
-        # back-up (I = 1): towards the speed valid now, and into the next lower limit ahead
+        # back-up (I = 1): towards the speed valid now — or the next lower limit, if it lies
+        # within the horizon's reach — and timed into that limit from the current state
         entry = _next_lower_limit(vmax, float(x0[0]), v_target)
+        if entry is not None and entry[0] - x0[0] < max(x0[1], 1.0) * cfg.sampling.T_pred:
+            v_target = entry[1]
+            if entry[0] - x0[0] < max(x0[1], 1.0) * 1.0:
+                entry = None  # too close to aim at: the speed targets do it
         if lead is not None:
             v_target = min(v_target, float(max(lead[1][0], 0.0)))
         groups += recovery_options(x0, v_target, cfg, entry)
