@@ -78,9 +78,6 @@ class RiskParams(_Frozen):
         0.2, ge=0, description="process noise [m/s²] when an object carries no prediction"
     )
     sigma_min: float = Field(0.1, gt=0, description="floor of any σ(t) [m]")
-    ext_sensor_range: float = Field(
-        85.0, gt=0, description="end of sight of the external perception [m upstream]"
-    )
     ego_sensor_range: float = Field(80.0, gt=0, description="range of the ego sensors [m]")
 
 

@@ -25,6 +25,7 @@ from cavplan.context.situation import IMPORTANCE, SituationContext
 from cavplan.context.update import shift_template
 from cavplan.longitudinal.candidates import TargetBatch
 from cavplan.risk.model import ObjectPredictions
+from cavplan.safety.iss import STOP_TOLERANCE
 from cavplan.safety.safe_distance import safe_distance, stopping_distance
 
 
@@ -159,7 +160,7 @@ def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -
     """Gentle stop (I = 1, a = 0 at the end) or fail-safe stop (I = 0) at the yield line."""
     sp = cfg.sampling
     s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
-    s_f = max(geo.s_stop, s0) if s0 <= geo.s_stop + 0.05 else None
+    s_f = max(geo.s_stop, s0) if s0 <= geo.s_stop + STOP_TOLERANCE else None
     if s_f is None:
         return []
     ds = s_f - s0
@@ -238,7 +239,7 @@ def follow_options(
     return groups
 
 
-def lane_keep_duration(v0: float, a0: float, v_target: float, cfg: PlannerConfig) -> float:
+def lane_keep_duration(v0: float, v_target: float, cfg: PlannerConfig) -> float:
     """Duration [s] of the lane-keeping option: lane_keep_time, or longer where a minimum-jerk
     change of speed (peak |a| = 1.875·|Δv|/T) would need more than 80 % of the limit."""
     dv = v_target - v0
@@ -254,7 +255,7 @@ def _speed_targets(x0: np.ndarray, v_target: float, durations: np.ndarray) -> np
 
 def lane_keep_option(x0: np.ndarray, v_target: float, cfg: PlannerConfig) -> list[OptionGroup]:
     """The single option of plain lane keeping: reach v_target with a = 0 (I = 2)."""
-    T = lane_keep_duration(float(x0[1]), float(x0[2]), v_target, cfg)
+    T = lane_keep_duration(float(x0[1]), v_target, cfg)
     T = np.array([T])
     return _group(
         "lane_keep", _speed_targets(x0, v_target, T), T[:, None], cfg.sampling.min_segment_time

@@ -83,9 +83,7 @@ def constant_curve_profile(
     pts = sorted({float(s[0])} | {float(s[i]) for i in change})
     pts += [c.s_start for c in curves] + [c.s_end for c in curves]
     breaks = np.unique(np.asarray(pts))
-    vals = np.interp(breaks, s, v_sl)
-    for i, b in enumerate(breaks):
-        vals[i] = v_sl[min(np.searchsorted(s, b, side="right") - 1, s.size - 1)]
+    vals = v_sl[np.clip(np.searchsorted(s, breaks, side="right") - 1, 0, s.size - 1)].copy()
     for c in curves:
         inside = (breaks >= c.s_start) & (breaks < c.s_end)
         vals[inside] = np.minimum(vals[inside], c.v_curve)

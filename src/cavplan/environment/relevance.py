@@ -201,7 +201,7 @@ def extract_relevant_objects(
         eos_ego = end_of_sight_upstream(junction, ego_xy, rk.ego_sensor_range)
     eos = float(eos_ego)
     if use_external:
-        eos = max(eos, rk.ext_sensor_range)
+        eos = max(eos, junction.params.infra_fov_length)  # the infrastructure's end of sight
     s_merge_target = junction.s_exit + junction.target_offset
     s_virt = s_merge_target - eos - 0.5 * cfg.safety.other_length
     if junction.s_pga <= s_ego:

@@ -48,10 +48,9 @@ from cavplan.risk.kernel import risk_fast
 from cavplan.risk.model import SafetyGaps
 from cavplan.road.junction import Junction
 from cavplan.road.visibility import end_of_sight_upstream
-from cavplan.safety.iss import Passageway, passageway
+from cavplan.safety.iss import STOP_TOLERANCE, Passageway, passageway
 
 RISK_CHUNK = 64
-STOP_TOLERANCE = 0.05  # [m] slack of the stop-set test at the yield line
 
 
 def _next_lower_limit(v_max, s0: float, v_now: float) -> tuple[float, float] | None:

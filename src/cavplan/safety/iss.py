@@ -14,6 +14,8 @@ import numpy as np
 
 from cavplan.safety.safe_distance import stopping_distance
 
+STOP_TOLERANCE = 0.05  # [m] slack of the stop-set test and of stopping at the yield line
+
 
 @dataclass(frozen=True)
 class Passageway:
