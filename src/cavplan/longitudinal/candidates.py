@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cavplan.longitudinal.kernel import evaluate_grid
+from cavplan.longitudinal.kernel import check_grid, evaluate_and_check, evaluate_grid
 from cavplan.longitudinal.ocp import (
     QUADRATURE_RATIO,
     _log_basis,
@@ -58,12 +58,20 @@ class Trajectories:
 
 
 def evaluate_batch(
-    x0: np.ndarray, batch: TargetBatch, t: np.ndarray, w_t: float, backend: str = "numba"
-) -> Trajectories:
+    x0: np.ndarray,
+    batch: TargetBatch,
+    t: np.ndarray,
+    w_t: float,
+    backend: str = "numba",
+    check: tuple | None = None,
+):
     """Solve and evaluate all segments of a batch on the grid t (eq. 9, concatenated per eq. 10).
 
     x0: (3,) current longitudinal state; t: (G,) grid [s] starting at 0. backend "numba" (the
     compiled kernel) or "numpy" (the vectorised reference); both give the same numbers.
+    check: the arguments of `kernel.check_grid` after (s, v, a, t); then the constraint check
+    runs fused with the evaluation (w_t = 1) or right after it, and (trajectories, check result)
+    is returned.
     """
     x0 = np.asarray(x0, dtype=float)
     k, n_t = batch.times.shape
@@ -94,8 +102,16 @@ def evaluate_batch(
     else:
         r = np.stack(_r_coefficients(coeff, w_t), axis=-1)
         s, v, a, j = (np.empty((k, t.size)) for _ in range(4))
-        evaluate_grid(starts, t_start, r, np.ascontiguousarray(t, dtype=float), w_t, s, v, a, j)
-    return Trajectories(t=t, s=s, v=v, a=a, j=j, cost_jerk=cost_jerk, cost_time=cost_time)
+        tc = np.ascontiguousarray(t, dtype=float)
+        if check is not None and w_t == 1.0:
+            checked = evaluate_and_check(starts, t_start, r, tc, s, v, a, j, *check)
+            traj = Trajectories(t=t, s=s, v=v, a=a, j=j, cost_jerk=cost_jerk, cost_time=cost_time)
+            return traj, checked
+        evaluate_grid(starts, t_start, r, tc, w_t, s, v, a, j)
+    traj = Trajectories(t=t, s=s, v=v, a=a, j=j, cost_jerk=cost_jerk, cost_time=cost_time)
+    if check is not None:
+        return traj, check_grid(traj.s, traj.v, traj.a, t, *check)
+    return traj
 
 
 def _gather_closed_form(

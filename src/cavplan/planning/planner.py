@@ -41,7 +41,7 @@ from cavplan.longitudinal.candidates import (
     evaluate_batch,
     time_grid,
 )
-from cavplan.longitudinal.kernel import REASONS, check_grid
+from cavplan.longitudinal.kernel import REASONS
 from cavplan.planning import constraints as cc
 from cavplan.planning.result import CandidateSet, PlanResult
 from cavplan.risk.kernel import risk_fast
@@ -173,11 +173,8 @@ class Planner:
         return groups
 
     # ------------------------------------------------------------------ checks
-    def _check(
-        self, traj: Trajectories, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects
-    ) -> tuple[np.ndarray, Passageway]:
-        """Reason of rejection per candidate ('' = passes S_C) and the passageways (compiled
-        single pass; `reference_check` is the numpy equivalent)."""
+    def _check_args(self, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects) -> tuple:
+        """The constraint arguments of `kernel.check_grid` (after s, v, a, t) for this cycle."""
         lim = self.config.limits
         vmax = ctx.constraints.v_max
         lims = np.array(
@@ -204,12 +201,27 @@ class Planner:
         half = 0.5 * (lead.length + self.config.vehicle.length)
         mu = np.ascontiguousarray(lead.mu.reshape(lead.count, self.t.size))
         v_l = np.ascontiguousarray(lead.v.reshape(lead.count, self.t.size))
-        code, leaves, reaches, i_pnr, i_pga = check_grid(
-            traj.s, traj.v, traj.a, self.t, lims, vmax.breaks, vmax.values, stop,
-            mu, v_l, np.ascontiguousarray(half, dtype=float), np.array(self._lead_gap()),
+        return (
+            lims, vmax.breaks, vmax.values, stop, mu, v_l,
+            np.ascontiguousarray(half, dtype=float), np.array(self._lead_gap()),
         )  # fmt: skip
+
+    def _evaluate_level(
+        self, x0: np.ndarray, groups: list[OptionGroup], check_args: tuple
+    ) -> tuple[Trajectories, np.ndarray, Passageway]:
+        """Candidates of one importance class: trajectories, rejection reasons ('' = passes
+        S_C) and passageways — evaluated and checked in one compiled pass per group
+        (`reference_check` is the numpy equivalent of the check)."""
+        parts = [
+            evaluate_batch(x0, g.batch, self.t, self.config.cost.w_t, check=check_args)
+            for g in groups
+        ]
+        traj = concatenate([p[0] for p in parts])
+        code, leaves, reaches, i_pnr, i_pga = (
+            np.concatenate([p[1][i] for p in parts]) for i in range(5)
+        )
         reason = np.asarray(REASONS, dtype=object)[code]
-        return reason, Passageway(leaves, reaches, i_pnr, i_pga)
+        return traj, reason, Passageway(leaves, reaches, i_pnr, i_pga)
 
     def _lead_gap(self) -> tuple[float, float, float]:
         """(δ, |a_ego|, |a_lead|) of s⁺ behind a lead vehicle."""
@@ -287,18 +299,17 @@ class Planner:
         evaluated = 0
         chosen = None
         sets: list[CandidateSet] = []
-        t_traj = t_check = t_risk = 0.0
+        t_traj = t_risk = 0.0
+        check_args = self._check_args(x0, ctx, rel)
         for level in sorted({g.importance for g in groups}, reverse=True):
             lv = [g for g in groups if g.importance == level]
             t1 = time.perf_counter()
-            traj = concatenate([evaluate_batch(x0, g.batch, self.t, cfg.cost.w_t) for g in lv])
-            t2 = time.perf_counter()
-            reason, passage = self._check(traj, x0, ctx, rel)
-            t3 = time.perf_counter()
+            traj, reason, passage = self._evaluate_level(x0, lv, check_args)
+            t2 = t3 = time.perf_counter()
             base = traj.cost_jerk + cfg.cost.w_tf * traj.cost_time
             p_risk, reason = self._risk(traj, passage, base, reason, rel, exhaustive)
             t4 = time.perf_counter()
-            t_traj, t_check, t_risk = t_traj + t2 - t1, t_check + t3 - t2, t_risk + t4 - t3
+            t_traj, t_risk = t_traj + t2 - t1, t_risk + t4 - t3
             evaluated += traj.size
             for r in reason:
                 if r not in ("", "feasible"):
@@ -317,9 +328,7 @@ class Planner:
                 g = lv[gidx[k]]
                 chosen = (g, int(rows[k]), traj, k, float(cost[k]), float(p_risk[k]), passage)
                 break
-        timings.update(
-            trajectories_ms=t_traj * 1e3, constraints_ms=t_check * 1e3, risk_ms=t_risk * 1e3
-        )
+        timings.update(trajectories_and_constraints_ms=t_traj * 1e3, risk_ms=t_risk * 1e3)
         result = self._result(chosen, x0, ctx, rel, total_options, evaluated, rejections)
         timings["total_ms"] = (time.perf_counter() - tick) * 1e3
         cands = None

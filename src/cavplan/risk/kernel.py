@@ -35,12 +35,16 @@ def object_risk_kernel(
     d_e, a_e, d_o, a_of, a_ol, l_e = params
     out = np.zeros((k_n, n_o))
     p_risk = np.zeros(k_n)
+    # objects in the order in which they last decided a rejection: neighbouring candidates (the
+    # caller sorts them by cost) tend to fail on the same object, so the early stop comes sooner
+    order = np.arange(n_o)
     for k in range(k_n):
         if not active[k]:
             continue
         keep = 1.0  # Π (1 − p̃_i)
         p_risk[k] = 1.0 - p_rel
-        for i in range(n_o):
+        for n in range(n_o):
+            i = order[n]
             half = 0.5 * (l_e + length[i])
             best = 0.0
             for t in range(i_lo[k], i_hi[k] + 1):
@@ -68,8 +72,11 @@ def object_risk_kernel(
             keep *= 1.0 - best
             p_risk[k] = (1.0 - p_rel) + p_rel * (1.0 - keep)
             if p_risk[k] > p_stop:
-                for rest in range(i + 1, n_o):
-                    out[k, rest] = np.nan
+                for m in range(n + 1, n_o):
+                    out[k, order[m]] = np.nan
+                for m in range(n, 0, -1):  # move the deciding object to the front
+                    order[m] = order[m - 1]
+                order[0] = i
                 break
     return out, p_risk
 
