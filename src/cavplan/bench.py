@@ -3,7 +3,8 @@
 For each requested option count the sampling density is set so that the merge context offers
 about that many behaviour options; the planner then runs `cycles` planning cycles on the same
 snapshot. The floor is measured in the same run: evaluating s, v, a of the very same candidates
-(the classes the planner explored) on the same grid — the analytic OCP and nothing else.
+(the classes the planner explored) on the same grid — the analytic OCP and nothing else
+(`candidates.evaluate_sva`: the solve and the compiled evaluation, no cost, no checks).
 `floor_ratio` = p50(cycle) / p50(floor). Memory: peak RSS of the process and the RSS growth
 between cycle 1,000 and the end of a long run (`memory_cycles`).
 """
@@ -19,7 +20,7 @@ import numpy as np
 
 from cavplan.config import PlannerConfig
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
-from cavplan.longitudinal.candidates import evaluate_batch
+from cavplan.longitudinal.candidates import evaluate_sva
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import Junction, load_builtin
 
@@ -123,7 +124,7 @@ def run_case(junction: Junction, options: int, cycles: int, progress=None) -> di
         res = planner.plan(inp)
         t1 = time.perf_counter()
         for g in explored:
-            evaluate_batch(x0, g.batch, planner.t, cfg.cost.w_t)
+            evaluate_sva(x0, g.batch, planner.t)
         t2 = time.perf_counter()
         cycle.append(t1 - t0)
         floor.append(t2 - t1)

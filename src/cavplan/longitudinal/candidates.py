@@ -114,6 +114,27 @@ def evaluate_batch(
     return traj
 
 
+def evaluate_sva(x0: np.ndarray, batch: TargetBatch, t: np.ndarray) -> tuple[np.ndarray, ...]:
+    """s, v, a (K, G) of a batch with w_t = 1 and nothing else: the solve of eq. 9 and the
+    compiled evaluation (its jerk output goes to a scratch array). The floor of `cavplan bench`.
+    """
+    k, n_t = batch.times.shape
+    starts = np.empty((k, n_t + 1, 3))
+    starts[:, 0, :] = x0
+    starts[:, 1:, :] = batch.states
+    t_start = np.zeros((k, n_t + 1))
+    t_start[:, 1:] = batch.times
+    coeff = np.zeros((k, n_t + 1, 3))
+    coeff[:, :n_t, :] = solve_segments(
+        starts[:, :n_t, :], batch.states, np.diff(t_start, axis=1), 1.0
+    )
+    r = np.zeros((k, n_t + 1, 4))
+    r[..., :3] = coeff  # w_t = 1: r0, r1, r2 = c0, c1, c2 and R = 0
+    s, v, a, j = (np.empty((k, t.size)) for _ in range(4))
+    evaluate_grid(starts, t_start, r, np.ascontiguousarray(t, dtype=float), 1.0, s, v, a, j)
+    return s, v, a
+
+
 def _gather_closed_form(
     starts: np.ndarray,
     coeff: np.ndarray,
