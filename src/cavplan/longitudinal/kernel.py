@@ -300,17 +300,3 @@ def evaluate_and_check(starts, t_start, r, t, s, v, a, j, lim, vmax_breaks, vmax
         lead_mu, lead_v, lead_half, gap,
     )  # fmt: skip
     return _unpack(out)
-
-
-def warm_up() -> None:
-    """Compile (or load from the cache) both kernels with the planner's argument types."""
-    z = np.zeros((1, 2))
-    evaluate_grid(
-        np.zeros((1, 1, 3)), np.zeros((1, 1)), np.zeros((1, 1, 4)), np.zeros(2), 1.0,
-        z.copy(), z.copy(), z.copy(), z.copy(),
-    )  # fmt: skip
-    lead = np.zeros((0, 2))
-    check_grid(
-        z, z, z, np.zeros(2), np.zeros(7), np.zeros(1), np.ones(1), np.full(4, np.nan),
-        lead, lead, np.zeros(0), np.ones(3),
-    )  # fmt: skip

@@ -32,7 +32,7 @@ from cavplan.behavior.options import (
 )
 from cavplan.config import PlannerConfig
 from cavplan.context.situation import SituationContext, precompute_contexts, select_context
-from cavplan.environment.objects import PlanningInput
+from cavplan.environment.objects import EgoState, PlanningInput
 from cavplan.environment.relevance import RelevantObjects, extract_relevant_objects
 from cavplan.longitudinal.candidates import (
     Trajectories,
@@ -89,6 +89,15 @@ class Planner:
         )
         self.s_stop_ref = junction.s_stop - 0.5 * c.vehicle.length
         self._eos_s, self._eos = self._end_of_sight_table()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One cycle in the merge context, so that the compiled kernels are loaded (or, on a
+        fresh install, compiled) here and not inside the first timed planning cycle."""
+        s = max(self.s_stop_ref - 8.0, 0.0)
+        xy = self.junction.ego_route.point_at(np.array([s]))[0]
+        yaw = float(self.junction.ego_route.heading_at(np.array([s]))[0])
+        self.plan(PlanningInput(EgoState(float(xy[0]), float(xy[1]), yaw, 3.0), (), 1.0, 0.0, 0.0))
 
     def _end_of_sight_table(self) -> tuple[np.ndarray, np.ndarray]:
         """Ego end of sight past the house along the merge context (static occluders only), so
