@@ -57,6 +57,21 @@ class Trajectories:
         return int(self.s.shape[0])
 
 
+def _solve(x0: np.ndarray, batch: TargetBatch, w_t: float) -> tuple[np.ndarray, ...]:
+    """Segment starts (K, N_t + 1, 3), start times (K, N_t + 1), durations (K, N_t) and costate
+    constants (K, N_t + 1, 3) — the last segment (after the final target) has u = 0."""
+    k, n_t = batch.times.shape
+    starts = np.empty((k, n_t + 1, 3))
+    starts[:, 0, :] = np.asarray(x0, dtype=float)
+    starts[:, 1:, :] = batch.states
+    t_start = np.zeros((k, n_t + 1))
+    t_start[:, 1:] = batch.times
+    dt_seg = np.diff(t_start, axis=1)
+    coeff = np.zeros((k, n_t + 1, 3))
+    coeff[:, :n_t, :] = solve_segments(starts[:, :n_t, :], batch.states, dt_seg, w_t)
+    return starts, t_start, dt_seg, coeff
+
+
 def evaluate_batch(
     x0: np.ndarray,
     batch: TargetBatch,
@@ -73,16 +88,8 @@ def evaluate_batch(
     runs fused with the evaluation (w_t = 1) or right after it, and (trajectories, check result)
     is returned.
     """
-    x0 = np.asarray(x0, dtype=float)
     k, n_t = batch.times.shape
-    starts = np.empty((k, n_t + 1, 3))
-    starts[:, 0, :] = x0
-    starts[:, 1:, :] = batch.states
-    t_start = np.zeros((k, n_t + 1))
-    t_start[:, 1:] = batch.times
-    dt_seg = np.diff(t_start, axis=1)  # (K, N_t)
-    coeff = np.zeros((k, n_t + 1, 3))
-    coeff[:, :n_t, :] = solve_segments(starts[:, :n_t, :], batch.states, dt_seg, w_t)
+    starts, t_start, dt_seg, coeff = _solve(x0, batch, w_t)
     cost_jerk = segment_cost(coeff[:, :n_t, :], dt_seg, w_t).sum(axis=1)
     cost_time = (dt_seg * dt_seg).sum(axis=1)
 
@@ -119,15 +126,7 @@ def evaluate_sva(x0: np.ndarray, batch: TargetBatch, t: np.ndarray) -> tuple[np.
     compiled evaluation (its jerk output goes to a scratch array). The floor of `cavplan bench`.
     """
     k, n_t = batch.times.shape
-    starts = np.empty((k, n_t + 1, 3))
-    starts[:, 0, :] = x0
-    starts[:, 1:, :] = batch.states
-    t_start = np.zeros((k, n_t + 1))
-    t_start[:, 1:] = batch.times
-    coeff = np.zeros((k, n_t + 1, 3))
-    coeff[:, :n_t, :] = solve_segments(
-        starts[:, :n_t, :], batch.states, np.diff(t_start, axis=1), 1.0
-    )
+    starts, t_start, _, coeff = _solve(x0, batch, 1.0)
     r = np.zeros((k, n_t + 1, 4))
     r[..., :3] = coeff  # w_t = 1: r0, r1, r2 = c0, c1, c2 and R = 0
     s, v, a, j = (np.empty((k, t.size)) for _ in range(4))
