@@ -19,6 +19,35 @@ _SQRT1_2 = 1.0 / math.sqrt(2.0)
 _Z_CUT = 8.3  # Φ(−8.3) ≈ 5e-17
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _max_mass(s, v, k, i, t0, t1, stride, mu, sigma, v_obj, half, hidden_i, params):
+    """max over t = t0, t0 + stride, … ≤ t1 of the normal mass of object i for candidate k."""
+    d_e, a_e, d_o, a_of, a_ol = params[0], params[1], params[2], params[3], params[4]
+    best = 0.0
+    for t in range(t0, t1 + 1, stride):
+        se = s[k, t]
+        ve = v[k, t]
+        vo = v_obj[i, t]
+        sg = sigma[i, t]
+        m = mu[i, t]
+        s_minus = safe_distance_scalar(vo, ve, d_o, a_of, a_e) + half
+        z_lo = (se - s_minus - m) / sg
+        if z_lo > _Z_CUT:
+            continue
+        if hidden_i:
+            # unobserved region (−∞, X]: it meets the safety interval iff X ≥ lo
+            p = 0.5 * math.erfc(z_lo * _SQRT1_2)
+        else:
+            s_plus = safe_distance_scalar(ve, vo, d_e, a_e, a_ol) + half
+            z_hi = (se + s_plus - m) / sg
+            if z_hi < -_Z_CUT:
+                continue
+            p = 0.5 * (math.erfc(-z_hi * _SQRT1_2) - math.erfc(-z_lo * _SQRT1_2))
+        if p > best:
+            best = p
+    return best
+
+
 @numba.njit(cache=True, nogil=True)
 def object_risk_kernel(
     s, v, i_lo, i_hi, active, mu, sigma, v_obj, length, hidden, params, p_rel, p_stop
@@ -26,13 +55,15 @@ def object_risk_kernel(
     """p̃ (K, N_o) = max over t ∈ [i_lo, i_hi] of the normal mass, and p_risk (K,) (eq. 8).
 
     params = (ego_reaction, ego_brake, other_reaction, other_brake_follow, other_brake_lead,
-    ego_length). A candidate's object loop stops once its p_risk exceeds p_stop (p_risk only
-    grows with further objects, so it is then rejected whatever they add); its p_risk is then a
-    lower bound and the remaining p̃ are NaN. Pass p_stop > 1 to evaluate everything.
+    ego_length). With p_stop ≤ 1 a candidate is rejected as soon as p_risk is certain to exceed
+    p_stop: first on every 4th grid point (a max over fewer points is a lower bound of p̃, and
+    p_risk only grows with p̃ and with further objects), then, if that did not decide it, on all
+    points. A rejected candidate's p_risk and p̃ are then lower bounds (p̃ NaN where not
+    evaluated). Pass p_stop > 1 to evaluate everything exactly.
     """
     k_n = s.shape[0]
     n_o = mu.shape[0]
-    d_e, a_e, d_o, a_of, a_ol, l_e = params
+    l_e = params[5]
     out = np.zeros((k_n, n_o))
     p_risk = np.zeros(k_n)
     # objects in the order in which they last decided a rejection: neighbouring candidates (the
@@ -41,42 +72,32 @@ def object_risk_kernel(
     for k in range(k_n):
         if not active[k]:
             continue
-        keep = 1.0  # Π (1 − p̃_i)
-        p_risk[k] = 1.0 - p_rel
-        for n in range(n_o):
-            i = order[n]
-            half = 0.5 * (l_e + length[i])
-            best = 0.0
-            for t in range(i_lo[k], i_hi[k] + 1):
-                se = s[k, t]
-                ve = v[k, t]
-                vo = v_obj[i, t]
-                sg = sigma[i, t]
-                m = mu[i, t]
-                s_plus = safe_distance_scalar(ve, vo, d_e, a_e, a_ol) + half
-                s_minus = safe_distance_scalar(vo, ve, d_o, a_of, a_e) + half
-                z_lo = (se - s_minus - m) / sg
-                if hidden[i]:
-                    # unobserved region (−∞, X]: it meets the safety interval iff X ≥ lo
-                    if z_lo > _Z_CUT:
-                        continue
-                    p = 0.5 * math.erfc(z_lo * _SQRT1_2)
-                else:
-                    z_hi = (se + s_plus - m) / sg
-                    if z_hi < -_Z_CUT or z_lo > _Z_CUT:
-                        continue
-                    p = 0.5 * (math.erfc(-z_hi * _SQRT1_2) - math.erfc(-z_lo * _SQRT1_2))
-                if p > best:
-                    best = p
-            out[k, i] = best
-            keep *= 1.0 - best
-            p_risk[k] = (1.0 - p_rel) + p_rel * (1.0 - keep)
-            if p_risk[k] > p_stop:
-                for m in range(n + 1, n_o):
-                    out[k, order[m]] = np.nan
-                for m in range(n, 0, -1):  # move the deciding object to the front
-                    order[m] = order[m - 1]
-                order[0] = i
+        decided = False
+        passes = (4, 1) if p_stop <= 1.0 else (1, 1)
+        for pass_no in range(2):
+            stride = passes[pass_no]
+            if pass_no == 1 and passes[0] == 1:
+                break  # the first pass was already exact
+            keep = 1.0  # Π (1 − p̃_i)
+            p_risk[k] = 1.0 - p_rel
+            for n in range(n_o):
+                i = order[n]
+                half = 0.5 * (l_e + length[i])
+                best = _max_mass(
+                    s, v, k, i, i_lo[k], i_hi[k], stride, mu, sigma, v_obj, half, hidden[i], params
+                )
+                out[k, i] = best
+                keep *= 1.0 - best
+                p_risk[k] = (1.0 - p_rel) + p_rel * (1.0 - keep)
+                if p_risk[k] > p_stop:
+                    for m in range(n + 1, n_o):
+                        out[k, order[m]] = np.nan
+                    for m in range(n, 0, -1):  # move the deciding object to the front
+                        order[m] = order[m - 1]
+                    order[0] = i
+                    decided = True
+                    break
+            if decided:
                 break
     return out, p_risk
 
