@@ -5,8 +5,9 @@ about that many behaviour options; the planner then runs `cycles` planning cycle
 snapshot. The floor is measured in the same run: evaluating s, v, a of the very same candidates
 (the classes the planner explored) on the same grid — the analytic OCP and nothing else
 (`candidates.evaluate_sva`: the solve and the compiled evaluation, no cost, no checks).
-`floor_ratio` = p50(cycle) / p50(floor). Memory: peak RSS of the process and the RSS growth
-between cycle 1,000 and the end of a long run (`memory_cycles`).
+`floor_ratio` = median over cycles of cycle time / floor time (each pair run back to back;
+`floor_ratio_of_p50` = p50(cycle) / p50(floor) is reported too). Memory: peak RSS of the
+process and the RSS growth between cycle 1,000 and the end of a long run (`memory_cycles`).
 """
 
 from __future__ import annotations
@@ -146,7 +147,10 @@ def run_case(junction: Junction, options: int, cycles: int, progress=None) -> di
         "candidates_per_s": res.options_evaluated / (p50 / 1e3),
         "floor_p50_ms": f50,
         "floor_p99_ms": f99,
-        "floor_ratio": p50 / f50,
+        # the cycle and its floor run back to back: the median of the per-pair ratios is
+        # robust to the machine's speed drifting during the run (a shared VM here)
+        "floor_ratio": float(np.median(np.asarray(cycle) / np.asarray(floor))),
+        "floor_ratio_of_p50": p50 / f50,
     }
 
 

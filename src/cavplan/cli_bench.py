@@ -41,7 +41,7 @@ def bench(
     """Planning-cycle time on the merge snapshot with five objects, and the floor ratio.
 
     The floor, measured in the same run, evaluates s, v, a of the same candidates on the same
-    grid and nothing else; floor_ratio = p50(cycle) / p50(floor).
+    grid and nothing else; floor_ratio = median over cycles of cycle time / floor time.
     """
     from cavplan import bench as bench_mod
 
