@@ -16,23 +16,30 @@ J = load_builtin("occluded_yield_junction")
 PLANNER = Planner(J)
 
 
-def _car(s_target0: float, v: float):
+def _cars(*spec: tuple[float, float]):
+    """Cars at target-lane s₀ [m] with constant speed v [m/s], seen by the external source."""
     centre = J.target_lane.centre
 
     def objects(t: float) -> tuple[ObjectState, ...]:
-        s = s_target0 + v * t
-        if s > centre.length - 1.0:
-            return ()
-        x, y = centre.point_at(np.array([s]))[0]
-        yaw = float(centre.heading_at(np.array([s]))[0])
-        return (ObjectState("car", float(x), float(y), yaw, v, "external", t),)
+        out = []
+        for i, (s_target0, v) in enumerate(spec):
+            s = s_target0 + v * t
+            if 0.0 < s < centre.length - 1.0:
+                x, y = centre.point_at(np.array([s]))[0]
+                yaw = float(centre.heading_at(np.array([s]))[0])
+                out.append(ObjectState(f"car{i}", float(x), float(y), yaw, v, "external", t))
+        return tuple(out)
 
     return objects
 
 
-def replan(s0, v0, objects=lambda t: (), p_rel=0.98, horizon=40.0):
+def _car(s_target0: float, v: float):
+    return _cars((s_target0, v))
+
+
+def replan(s0, v0, objects=lambda t: (), p_rel=0.98, horizon=40.0, a0=0.0):
     """(t, s, v, a, behaviour) per cycle until 20 m past the PGA or the time is up."""
-    s, v, a = s0, v0, 0.0
+    s, v, a = s0, v0, a0
     out = []
     for k in range(int(horizon / 0.1)):
         t = k * 0.1
@@ -88,3 +95,23 @@ def test_car_in_the_conflict_window_is_let_through(s_target0):
     assert "fail_safe_emergency" not in {h[4] for h in hist}
     assert _t_pga(hist) > t_car_pga
     assert _t_pga(hist) > t_free
+
+
+@pytest.mark.parametrize(
+    ("s0", "v0", "a0", "cars"),
+    [
+        pytest.param(108.68, 8.02, 0.0, (), id="just-before-the-curve-at-v_sl"),
+        pytest.param(11.35, 2.0, -3.13, (), id="strong-initial-deceleration"),
+        pytest.param(119.03, 4.30, -3.02, (), id="decelerating-into-the-curve"),
+        pytest.param(157.3, 0.0, 0.0, (), id="at-rest-just-before-the-exit"),
+        pytest.param(
+            70.17, 5.87, 0.0, ((-29.0, 4.76), (62.9, 5.19), (75.3, 6.75)), id="waiting-in-traffic"
+        ),
+    ],
+)
+def test_no_emergency_brake_in_situations_found_by_review(s0, v0, a0, cars):
+    """States a closed-loop sweep once drove into the emergency brake (or a standstill that
+    never ended) although valid options existed; the loop must now reach the main road."""
+    hist = replan(s0, v0, _cars(*cars), p_rel=0.99, a0=a0)
+    assert "fail_safe_emergency" not in {h[4] for h in hist}
+    assert hist[-1][1] > J.s_pga

@@ -76,10 +76,12 @@ def _crossing_times(objects: ObjectPredictions, t: np.ndarray, s_cross: float) -
 
 
 def _time_factors(n: int, f_max: np.ndarray) -> np.ndarray:
-    """(rows, n) multiples of the nominal first-segment time: three close to it (0.95, 1, 1.08),
-    the others spread quadratically from 1.2 up to f_max (the horizon) per row."""
-    near = np.array([0.95, 1.0, 1.08])[: max(n, 1)]
-    u = np.linspace(0.0, 1.0, max(n - near.size, 0)) ** 2
+    """(rows, n) multiples of the nominal first-segment time: up to three close to it (1, 0.95,
+    1.08, in that order of need), the others spread quadratically above 1.2 up to f_max (the
+    horizon) per row."""
+    near = np.array([1.0, 0.95, 1.08])[: max(n, 1)]
+    m = max(n - near.size, 0)
+    u = (np.arange(1, m + 1) / max(m, 1)) ** 2  # the last one reaches f_max
     spread = 1.2 + np.maximum(f_max - 1.2, 0.0)[:, None] * u[None, :]
     return np.concatenate([np.broadcast_to(near, (f_max.size, near.size)), spread], axis=1)
 
@@ -112,7 +114,8 @@ def merge_options(
     # stage of the merge: 0 — PNR ahead, 1 — PNR passed, 2 — past the curve exit (a target
     # reached sooner than pnr_min_lead_time counts as passed: aiming at it forces a jerk)
     lead_dist = v0 * sp.pnr_min_lead_time + 1e-3
-    if s0 >= geo.s_exit - lead_dist:
+    # near the exit at low speed it cannot be aimed at either (it would have to be reached at v1)
+    if s0 >= geo.s_exit - max(lead_dist, 2.0):
         stage = np.full(v1g.size, 2)
     else:
         stage = np.where(s1 <= s0 + lead_dist, 1, 0)
@@ -160,9 +163,10 @@ def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -
     """Gentle stop (I = 1, a = 0 at the end) or fail-safe stop (I = 0) at the yield line."""
     sp = cfg.sampling
     s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
-    s_f = max(geo.s_stop, s0) if s0 <= geo.s_stop + STOP_TOLERANCE else None
-    if s_f is None:
+    if s0 > geo.s_stop + STOP_TOLERANCE:
         return []
+    # at the line already: stop where a gentle 1 m/s² brake gets to (never backwards)
+    s_f = max(geo.s_stop, s0 + v0 * v0 / 2.0) if s0 >= geo.s_stop - 0.5 else geo.s_stop
     ds = s_f - s0
     # constant deceleration from v0, or (nearly at rest) a gentle 0.5 m/s² creep-and-stop
     t_nom = max(min(2.0 * ds / max(v0, 1e-3), 2.0 * np.sqrt(ds / 0.5)), 1.0)
@@ -275,7 +279,14 @@ def recovery_options(
     sp = cfg.sampling
     T = np.geomspace(0.5, sp.T_pred, sp.recovery_times)
     groups = _group("recovery", _speed_targets(x0, v_target, T), T[:, None], sp.min_segment_time)
-    s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
+    s0, v0, a0 = float(x0[0]), max(float(x0[1]), 0.0), float(x0[2])
+    if abs(a0) > 0.1:
+        # absorb the initial acceleration: bring a to 0 with about half of a0·T gained or lost
+        T_a = np.geomspace(0.4, 2.0, 4)
+        v_f = np.clip(v0 + 0.5 * a0 * T_a, 0.0, None)
+        s_f = s0 + 0.5 * (v0 + v_f) * T_a
+        states = np.stack([s_f, v_f, np.zeros_like(s_f)], -1)[:, None, :]
+        groups += _group("recovery", states, T_a[:, None], sp.min_segment_time)
     if entry is not None and entry[0] > s0 + 0.5:
         s_e, v_e = entry
         t_nom = _nominal_time(np.array(s_e - s0), v0, v_e).item()

@@ -172,10 +172,11 @@ class Planner:
         # back-up (I = 1): towards the speed valid now — or the next lower limit, if it lies
         # within the horizon's reach — and timed into that limit from the current state
         entry = _next_lower_limit(vmax, float(x0[0]), v_target)
-        if entry is not None and entry[0] - x0[0] < max(x0[1], 1.0) * cfg.sampling.T_pred:
-            v_target = entry[1]
-            if entry[0] - x0[0] < max(x0[1], 1.0) * 1.0:
-                entry = None  # too close to aim at: the speed targets do it
+        if entry is not None:
+            if entry[0] - x0[0] < max(x0[1], v_target) * cfg.sampling.T_pred:
+                v_target = entry[1]
+            else:
+                entry = None  # beyond the horizon's reach
         if lead is not None:
             v_target = min(v_target, float(max(lead[1][0], 0.0)))
         groups += recovery_options(x0, v_target, cfg, entry)
@@ -238,7 +239,10 @@ class Planner:
         return (c.safety.ego_reaction_time, -c.limits.a_min, c.safety.other_brake_lead)
 
     def _v0_excess(self, x0: np.ndarray, ctx: SituationContext) -> float:
-        return max(0.0, float(x0[1] - ctx.constraints.v_max(np.array([x0[0]]))[0]))
+        """Initial excess over v_max beyond the tolerance (so the tolerance cannot ratchet the
+        allowance up from cycle to cycle)."""
+        v_lim = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
+        return max(0.0, float(x0[1]) - v_lim - self.config.limits.v_tolerance)
 
     def _stop_and_pga(self, ctx: SituationContext) -> tuple[float | None, float | None]:
         if ctx.constraints.s_stop is None:

@@ -14,7 +14,9 @@ import numpy as np
 
 from cavplan.safety.safe_distance import stopping_distance
 
-STOP_TOLERANCE = 0.05  # [m] slack of the stop-set test and of stopping at the yield line
+STOP_TOLERANCE = (
+    0.3  # [m] how far the front may stand past the painted yield line (stop set, stops)
+)
 
 
 @dataclass(frozen=True)
