@@ -16,15 +16,16 @@ import numpy as np
 from cavplan.road.path import ReferencePath
 
 
-def box_corners(
-    x: np.ndarray, y: np.ndarray, yaw: np.ndarray, length: float, width: float
-) -> np.ndarray:
-    """Corners (..., 4, 2) in the order FL, FR, RR, RL of boxes centred at (x, y) [m]."""
-    x, y, yaw = np.broadcast_arrays(*(np.asarray(q, dtype=float) for q in (x, y, yaw)))
+def box_corners(x, y, yaw, length, width) -> np.ndarray:
+    """Corners (..., 4, 2) in the order FL, FR, RR, RL of boxes centred at (x, y) [m] with
+    heading yaw [rad] and length × width [m] (all broadcast together)."""
+    x, y, yaw, length, width = np.broadcast_arrays(
+        *(np.asarray(q, dtype=float) for q in (x, y, yaw, length, width))
+    )
     t = np.stack([np.cos(yaw), np.sin(yaw)], -1)
     n = np.stack([-np.sin(yaw), np.cos(yaw)], -1)
     c = np.stack([x, y], -1)
-    hl, hw = 0.5 * length, 0.5 * width
+    hl, hw = 0.5 * length[..., None, None], 0.5 * width[..., None, None]
     signs = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
     return (
         c[..., None, :]

@@ -1,0 +1,263 @@
+"""1-D Kalman tracking of objects along a lane (arc length s [m], speed v [m/s]).
+
+State x = [s, v] [m, m/s], covariance P [m², m²/s, m²/s²]. Constant-velocity model driven by
+continuous white-noise acceleration of spectral density q [m²/s³]; over a step dt [s]
+
+    F(dt) = [[1, dt], [0, 1]],   Q(dt) = q [[dt³/3, dt²/2], [dt²/2, dt]],
+    x⁻ = F x,   P⁻ = F P Fᵀ + Q.
+
+Only positions are measured, z = H x + r with H = [1, 0], r ~ N(0, σ_s²):
+
+    S = H P⁻ Hᵀ + σ_s²,   K = P⁻ Hᵀ / S,   x⁺ = x⁻ + K (z − H x⁻),
+    P⁺ = (I − K H) P⁻ (I − K H)ᵀ + σ_s² K Kᵀ   (Joseph form),   NIS = (z − H x⁻)² / S.
+
+Association is global nearest neighbour (linear_sum_assignment) on the squared Mahalanobis
+distance d² = (z − H x⁻)² / S of same-lane pairs with d² ≤ gate (χ²₁ 99 % = 6.63).
+
+Time must move forward. A tracker remembers the time `t` [s] of its last step and the latest
+measurement time `t_meas` [s] it has processed; `track_step` raises ValueError("out-of-order ...")
+if the step time is before `t` or a detection is older than `t_meas` (retrodiction is not
+supported), and ValueError("future ...") if a detection is newer than the step time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.optimize import linear_sum_assignment
+
+from cavplan.environment.objects import LanePrediction
+
+_INFEASIBLE = 1e12  # assignment cost of a pair outside the gate or on another lane
+
+
+class TrackerParams(BaseModel):
+    """Parameters of the lane tracker (SI units)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    q: float = Field(0.5, gt=0, description="white-noise acceleration spectral density [m²/s³]")
+    sigma_s: float = Field(0.5, gt=0, description="position measurement std σ_s [m]")
+    gate: float = Field(6.63, gt=0, description="Mahalanobis gate d² (χ²₁ 99 %) [-]")
+    max_coast: float = Field(1.0, ge=0, description="coast time before a track is dropped [s]")
+    sigma_v0: float = Field(3.0, gt=0, description="initial speed std of a new track [m/s]")
+    v0: float = Field(0.0, description="initial speed mean of a new track [m/s]")
+
+
+DEFAULT_PARAMS = TrackerParams()
+
+
+def cv_transition(dt: float | np.ndarray, q: float = DEFAULT_PARAMS.q):
+    """F(dt), Q(dt) of the constant-velocity model, each of shape dt.shape + (2, 2).
+
+    F = [[1, dt], [0, 1]],  Q = q [[dt³/3, dt²/2], [dt²/2, dt]]  (dt [s], q [m²/s³]).
+    """
+    dt = np.asarray(dt, dtype=float)
+    one, zero = np.ones_like(dt), np.zeros_like(dt)
+    F = np.stack([np.stack([one, dt], -1), np.stack([zero, one], -1)], -2)
+    Q = q * np.stack(
+        [np.stack([dt**3 / 3.0, dt**2 / 2.0], -1), np.stack([dt**2 / 2.0, dt], -1)], -2
+    )
+    return F, Q
+
+
+def predict(x: np.ndarray, P: np.ndarray, dt, p: TrackerParams = DEFAULT_PARAMS):
+    """Propagate N tracks by dt [s] (scalar or (N,)): x⁻ = F x (N, 2), P⁻ = F P Fᵀ + Q (N, 2, 2)."""
+    x, P = np.asarray(x, dtype=float), np.asarray(P, dtype=float)
+    dt = np.broadcast_to(np.asarray(dt, dtype=float), x.shape[:-1])
+    if np.any(dt < 0):
+        raise ValueError("predict: dt must be >= 0 (no retrodiction)")
+    F, Q = cv_transition(dt, p.q)
+    xp = np.einsum("...ij,...j->...i", F, x)
+    Pp = F @ P @ np.swapaxes(F, -1, -2) + Q
+    return xp, 0.5 * (Pp + np.swapaxes(Pp, -1, -2))
+
+
+def update(x: np.ndarray, P: np.ndarray, z, p: TrackerParams = DEFAULT_PARAMS):
+    """Position update of N tracks with z [m] (N,); returns x⁺ (N, 2), P⁺ (N, 2, 2), NIS (N,).
+
+    S = P₀₀ + σ_s², K = P[:, 0] / S, x⁺ = x + K ν with ν = z − s, Joseph-form P⁺, NIS = ν² / S.
+    """
+    x, P = np.asarray(x, dtype=float), np.asarray(P, dtype=float)
+    z = np.broadcast_to(np.asarray(z, dtype=float), x.shape[:-1])
+    r = p.sigma_s**2
+    S = P[..., 0, 0] + r
+    K = P[..., :, 0] / S[..., None]
+    nu = z - x[..., 0]
+    xu = x + K * nu[..., None]
+    A = np.eye(2) - K[..., :, None] * np.array([1.0, 0.0])
+    Pu = A @ P @ np.swapaxes(A, -1, -2) + r * K[..., :, None] * K[..., None, :]
+    return xu, 0.5 * (Pu + np.swapaxes(Pu, -1, -2)), nu**2 / S
+
+
+@dataclass(frozen=True)
+class Track:
+    """One lane track: state x = [s, v] (2,) [m, m/s] and P (2, 2) at t_last_update [s]."""
+
+    id: int
+    lane: str
+    x: np.ndarray
+    P: np.ndarray
+    t_last_update: float
+    hits: int = 1
+
+    @property
+    def s(self) -> float:
+        return float(self.x[0])
+
+    @property
+    def v(self) -> float:
+        return float(self.x[1])
+
+
+@dataclass(frozen=True)
+class Detections:
+    """A batch of M position detections: lane names (M,), arc lengths s [m] (M,), times t [s]."""
+
+    lane: np.ndarray
+    s: np.ndarray
+    t: np.ndarray
+
+    def __post_init__(self) -> None:
+        lane = np.asarray(self.lane, dtype=str).reshape(-1)
+        s = np.asarray(self.s, dtype=float).reshape(-1)
+        t = np.broadcast_to(np.asarray(self.t, dtype=float), s.shape).copy()
+        if lane.shape != s.shape:
+            raise ValueError("Detections: lane and s must have the same length")
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(t))):
+            raise ValueError("Detections: s and t must be finite")
+        object.__setattr__(self, "lane", lane)
+        object.__setattr__(self, "s", s)
+        object.__setattr__(self, "t", t)
+
+    @staticmethod
+    def empty() -> Detections:
+        return Detections(np.array([], dtype=str), np.array([]), np.array([]))
+
+
+@dataclass(frozen=True)
+class MultiTracker:
+    """Immutable set of tracks with the step time t [s] and latest measurement time t_meas [s]."""
+
+    tracks: tuple[Track, ...] = field(default_factory=tuple)
+    t: float = -np.inf
+    t_meas: float = -np.inf
+    next_id: int = 0
+
+    @staticmethod
+    def from_tracks(tracks: Sequence[Track]) -> MultiTracker:
+        """Tracker whose clock is the latest update of `tracks`."""
+        tracks = tuple(tracks)
+        t = max((tr.t_last_update for tr in tracks), default=-np.inf)
+        return MultiTracker(tracks, t, t, max((tr.id for tr in tracks), default=-1) + 1)
+
+    def step(self, detections: Detections, t: float, p: TrackerParams = DEFAULT_PARAMS):
+        return track_step(self, detections, t, p)
+
+    def __len__(self) -> int:
+        return len(self.tracks)
+
+    def __iter__(self) -> Iterator[Track]:
+        return iter(self.tracks)
+
+
+def track_step(
+    tracks: MultiTracker | Sequence[Track],
+    detections: Detections,
+    t: float,
+    p: TrackerParams = DEFAULT_PARAMS,
+) -> MultiTracker:
+    """One tracker cycle at time t [s]; pure (returns a new MultiTracker).
+
+    Detections are processed in groups of equal timestamp, oldest first: every track is predicted
+    from its last update to the group time, pairs on the same lane with d² ≤ gate are associated
+    by global nearest neighbour and updated, unassociated detections start new tracks
+    (x = [z, v0], P = diag(σ_s², σ_v0²)). Tracks not updated for more than max_coast are dropped
+    (t − t_last_update > max_coast); the others coast (their state stays at the last update).
+
+    Raises ValueError("out-of-order ...") if t is before the tracker time or a detection is older
+    than the latest measurement already processed, ValueError("future ...") if a detection is
+    newer than t.
+    """
+    trk = tracks if isinstance(tracks, MultiTracker) else MultiTracker.from_tracks(tracks)
+    t = float(t)
+    if t < trk.t:
+        raise ValueError(f"out-of-order step: t = {t} s is before the tracker time {trk.t} s")
+    det = detections
+    if det.t.size and det.t.min() < trk.t_meas:
+        raise ValueError(
+            f"out-of-order detections: stamp {det.t.min()} s is older than the last update "
+            f"{trk.t_meas} s of the tracker"
+        )
+    if det.t.size and det.t.max() > t:
+        raise ValueError(f"future detections: stamp {det.t.max()} s is after the step time {t} s")
+
+    ids = np.array([tr.id for tr in trk.tracks], dtype=int)
+    lanes = np.array([tr.lane for tr in trk.tracks], dtype=str)
+    x = np.array([tr.x for tr in trk.tracks], dtype=float).reshape(-1, 2)
+    P = np.array([tr.P for tr in trk.tracks], dtype=float).reshape(-1, 2, 2)
+    tlu = np.array([tr.t_last_update for tr in trk.tracks], dtype=float)
+    hits = np.array([tr.hits for tr in trk.tracks], dtype=int)
+    next_id = trk.next_id
+    P0 = np.diag([p.sigma_s**2, p.sigma_v0**2])
+
+    for tg in np.unique(det.t):
+        sel = det.t == tg
+        z, zl = det.s[sel], det.lane[sel]
+        used = np.zeros(z.size, dtype=bool)
+        if ids.size:
+            xp, Pp = predict(x, P, tg - tlu, p)
+            d2 = (z[None, :] - xp[:, 0, None]) ** 2 / (Pp[:, 0, 0, None] + p.sigma_s**2)
+            feasible = (lanes[:, None] == zl[None, :]) & (d2 <= p.gate)
+            if feasible.any():
+                r, c = linear_sum_assignment(np.where(feasible, d2, _INFEASIBLE))
+                ok = feasible[r, c]
+                r, c = r[ok], c[ok]
+                x[r], P[r], _ = update(xp[r], Pp[r], z[c], p)
+                tlu[r], hits[r], used[c] = tg, hits[r] + 1, True
+        k = int(np.count_nonzero(~used))
+        if k:
+            ids = np.concatenate([ids, next_id + np.arange(k)])
+            next_id += k
+            lanes = np.concatenate([lanes, zl[~used]])
+            x = np.concatenate([x, np.stack([z[~used], np.full(k, p.v0)], -1)])
+            P = np.concatenate([P, np.broadcast_to(P0, (k, 2, 2))])
+            tlu = np.concatenate([tlu, np.full(k, tg)])
+            hits = np.concatenate([hits, np.ones(k, dtype=int)])
+
+    keep = np.flatnonzero(t - tlu <= p.max_coast)
+    new_tracks = tuple(
+        Track(int(ids[i]), str(lanes[i]), x[i].copy(), P[i].copy(), float(tlu[i]), int(hits[i]))
+        for i in keep
+    )
+    t_meas = max(trk.t_meas, float(det.t.max())) if det.t.size else trk.t_meas
+    return MultiTracker(new_tracks, t, t_meas, next_id)
+
+
+def lane_prediction(
+    track: Track,
+    t_now: float,
+    horizon: float = 10.0,
+    dt: float = 0.1,
+    p: TrackerParams = DEFAULT_PARAMS,
+) -> LanePrediction:
+    """Gaussian prediction μ(τ), σ(τ) along the track's lane for τ = 0, dt, …, horizon [s].
+
+    Latency compensation: the state is first predicted from t_last_update to t_now (x₀, P₀);
+    then with the same model μ(τ) = s₀ + v₀ τ and σ(τ) = sqrt(P_ss(τ)), where
+    P_ss(τ) = P₀₀ + 2 P₀₁ τ + P₁₁ τ² + q τ³ / 3 grows monotonically. τ is counted from t_now.
+    """
+    if t_now < track.t_last_update:
+        raise ValueError(
+            f"out-of-order prediction: t_now = {t_now} s is before the last update "
+            f"{track.t_last_update} s"
+        )
+    if not (horizon > 0 and dt > 0):
+        raise ValueError("lane_prediction: horizon and dt must be > 0")
+    x0, P0 = predict(track.x[None], track.P[None], t_now - track.t_last_update, p)
+    tau = dt * np.arange(int(np.floor(horizon / dt + 1e-9)) + 1)
+    xk, Pk = predict(np.repeat(x0, tau.size, 0), np.repeat(P0, tau.size, 0), tau, p)
+    return LanePrediction(track.lane, tau, xk[:, 0], np.sqrt(Pk[:, 0, 0]))

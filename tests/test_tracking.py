@@ -1,0 +1,199 @@
+"""Properties of the 1-D lane Kalman tracker, checked against independent truths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.linalg import solve_discrete_are
+from scipy.stats import chi2
+
+from cavplan.environment.tracking import (
+    Detections,
+    MultiTracker,
+    Track,
+    TrackerParams,
+    cv_transition,
+    lane_prediction,
+    predict,
+    track_step,
+    update,
+)
+
+
+def _model(dt: float, q: float):
+    """Hand-written CV model with white-noise acceleration (truth for the simulation)."""
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    return F, Q
+
+
+def test_cv_transition_matches_hand_model_and_is_batched():
+    """F, Q equal the textbook matrices and broadcast over a batch of dt."""
+    F, Q = cv_transition(np.array([0.1, 0.7]), q=0.3)
+    for k, dt in enumerate([0.1, 0.7]):
+        Fh, Qh = _model(dt, 0.3)
+        np.testing.assert_allclose(F[k], Fh)
+        np.testing.assert_allclose(Q[k], Qh)
+
+
+def test_nees_consistent_over_monte_carlo():
+    """Mean NEES (and NIS) over 200 runs of simulated CV motion lie in the 95 % χ² interval.
+
+    The truth starts from the filter's prior and moves with x_{k+1} = F x_k + w, w ~ N(0, Q);
+    a consistent filter has N·NEES̄ ~ χ²(2N) and N·NIS̄ ~ χ²(N).
+    """
+    rng = np.random.default_rng(1)
+    p, n_mc, dt, steps = TrackerParams(), 200, 0.1, 60
+    F, Q = _model(dt, p.q)
+    LQ = np.linalg.cholesky(Q)
+    P0 = np.diag([p.sigma_s**2, 3.0**2])
+    xh = np.tile([0.0, 10.0], (n_mc, 1))
+    P = np.broadcast_to(P0, (n_mc, 2, 2)).copy()
+    xt = xh + rng.standard_normal((n_mc, 2)) @ np.linalg.cholesky(P0).T
+    lo2, hi2 = chi2.ppf([0.025, 0.975], 2 * n_mc) / n_mc
+    lo1, hi1 = chi2.ppf([0.025, 0.975], n_mc) / n_mc
+    nees_means = []
+    for k in range(steps):
+        xt = xt @ F.T + rng.standard_normal((n_mc, 2)) @ LQ.T
+        z = xt[:, 0] + p.sigma_s * rng.standard_normal(n_mc)
+        xh, P = predict(xh, P, dt, p)
+        xh, P, nis = update(xh, P, z, p)
+        e = xt - xh
+        nees = np.einsum("ni,nij,nj->n", e, np.linalg.inv(P), e)
+        nees_means.append(nees.mean())
+        if k in (9, 29, steps - 1):
+            assert lo2 <= nees.mean() <= hi2, (k, nees.mean())
+            assert lo1 <= nis.mean() <= hi1, (k, nis.mean())
+    # time average: loose check that the filter is neither over- nor under-confident
+    assert 1.8 <= np.mean(nees_means) <= 2.2
+
+
+def test_steady_state_gain_matches_dare():
+    """After many cycles the posterior covariance and gain equal the DARE steady state."""
+    p, dt = TrackerParams(q=0.8, sigma_s=0.4), 0.1
+    F, Q = _model(dt, p.q)
+    H, R = np.array([[1.0, 0.0]]), np.array([[p.sigma_s**2]])
+    Pm = solve_discrete_are(F.T, H.T, Q, R)  # steady-state prior covariance
+    K_are = (Pm @ H.T / (H @ Pm @ H.T + R)).ravel()
+    x, P = np.zeros((1, 2)), np.diag([1.0, 9.0])[None]
+    for _ in range(800):
+        x, P = predict(x, P, dt, p)
+        Pprior = P[0].copy()
+        x, P, _ = update(x, P, 0.0, p)
+    np.testing.assert_allclose(Pprior, Pm, rtol=1e-8)
+    np.testing.assert_allclose(P[0][:, 0] / p.sigma_s**2, K_are, rtol=1e-8)  # K = P⁺Hᵀ/R
+
+
+def _track(s=5.0, v=12.0, P=None, t=0.0, lane="main"):
+    P = np.array([[0.3, 0.1], [0.1, 0.8]]) if P is None else P
+    return Track(0, lane, np.array([s, v]), np.asarray(P, float), t, 3)
+
+
+def test_predicted_sigma_grows_and_matches_closed_form():
+    """σ(τ) is increasing and equals sqrt(P00 + 2 P01 τ + P11 τ² + q τ³/3); μ = s + v τ."""
+    p, tr = TrackerParams(q=0.5), _track()
+    pred = lane_prediction(tr, t_now=0.0, horizon=10.0, dt=0.1, p=p)
+    tau = pred.t
+    assert tau[0] == 0.0 and np.isclose(tau[-1], 10.0) and tau.size == 101
+    Pm = tr.P
+    closed = np.sqrt(Pm[0, 0] + 2 * Pm[0, 1] * tau + Pm[1, 1] * tau**2 + p.q * tau**3 / 3)
+    np.testing.assert_allclose(pred.sigma, closed, rtol=1e-12)
+    np.testing.assert_allclose(pred.mu, 5.0 + 12.0 * tau)
+    assert np.all(np.diff(pred.sigma) > 0)
+    assert pred.lane == "main"
+
+
+def test_latency_compensation_equals_predicting_extra_time():
+    """A prediction at t_now from an update at t0 = the hand-propagated state at t_now − t0."""
+    p, tr, lag = TrackerParams(q=0.5), _track(t=2.0), 0.3
+    pred = lane_prediction(tr, t_now=2.0 + lag, horizon=2.0, dt=0.1, p=p)
+    (P00, P01), (_, P11) = tr.P
+    q = p.q
+    # hand check of the covariance after the lag (F P Fᵀ + Q written out)
+    P00l = P00 + 2 * lag * P01 + lag**2 * P11 + q * lag**3 / 3
+    P01l = P01 + lag * P11 + q * lag**2 / 2
+    P11l = P11 + q * lag
+    tau = pred.t
+    closed = np.sqrt(P00l + 2 * P01l * tau + P11l * tau**2 + q * tau**3 / 3)
+    np.testing.assert_allclose(pred.sigma, closed, rtol=1e-12)
+    np.testing.assert_allclose(pred.mu, 5.0 + 12.0 * (lag + tau))
+    # same as the prediction from t0, shifted by the lag (3 samples of 0.1 s)
+    ref = lane_prediction(tr, t_now=2.0, horizon=3.0, dt=0.1, p=p)
+    np.testing.assert_allclose(pred.sigma, ref.sigma[3 : 3 + tau.size], rtol=1e-10)
+    with pytest.raises(ValueError, match="out-of-order"):
+        lane_prediction(tr, t_now=1.9, p=p)
+
+
+def test_crossing_objects_are_not_swapped():
+    """Two objects passing each other on one lane keep their track ids when every detection
+    pair is more than 4 innovation σ apart."""
+    rng = np.random.default_rng(7)
+    p, dt = TrackerParams(sigma_s=0.1, sigma_v0=15.0), 0.1
+    tracker = MultiTracker()
+    id_of = {}
+    for k in range(45):
+        t = k * dt
+        s_true = np.array([10.0 * t, 41.0 - 10.0 * t])  # A forward, B backward; cross at 2.05 s
+        z = s_true + p.sigma_s * rng.standard_normal(2)
+        if k >= 2:  # precondition: true separation > 4 σ of the innovation of both tracks
+            sig = [
+                np.sqrt(predict(tr.x, tr.P, t - tr.t_last_update, p)[1][0, 0] + 0.01)
+                for tr in tracker
+            ]
+            assert abs(s_true[0] - s_true[1]) > 4 * max(sig)
+        tracker = track_step(tracker, Detections(["main", "main"], z, t), t, p)
+        assert len(tracker) == 2
+        if k == 0:
+            id_of = {"A": tracker.tracks[0].id, "B": tracker.tracks[1].id}
+        by_id = {tr.id: tr for tr in tracker}
+        assert abs(by_id[id_of["A"]].s - s_true[0]) < 0.5
+        assert abs(by_id[id_of["B"]].s - s_true[1]) < 0.5
+    assert by_id[id_of["A"]].v > 8 and by_id[id_of["B"]].v < -8
+    assert all(tr.hits == 45 for tr in tracker)
+
+
+def test_out_of_order_batch_raises():
+    """A detection older than the last update of the tracker, or a step back in time, raises."""
+    tracker = track_step(MultiTracker(), Detections(["main"], [3.0], 1.0), 1.0)
+    with pytest.raises(ValueError, match="out-of-order"):
+        track_step(tracker, Detections(["main"], [3.5], 0.9), 1.1)
+    with pytest.raises(ValueError, match="out-of-order"):
+        track_step(tracker, Detections.empty(), 0.5)
+    with pytest.raises(ValueError, match="out-of-order"):
+        track_step(tracker.tracks, Detections(["main"], [3.5], 0.95), 1.1)
+    with pytest.raises(ValueError, match="future"):
+        track_step(tracker, Detections(["main"], [3.5], 1.3), 1.2)
+
+
+def test_new_tracks_lanes_coasting_and_dropping():
+    """Unassociated detections start tracks, lanes never mix, tracks coast ≤ max_coast."""
+    p = TrackerParams(max_coast=1.0)
+    tr = track_step(MultiTracker(), Detections(["a", "b"], [0.0, 0.0], 0.0), 0.0, p)
+    assert sorted(t.lane for t in tr) == ["a", "b"] and len({t.id for t in tr}) == 2
+    tr = track_step(tr, Detections(["a", "c"], [0.1, 0.0], 0.5), 0.5, p)
+    assert len(tr) == 3 and {t.lane: t.hits for t in tr} == {"a": 2, "b": 1, "c": 1}
+    tr = track_step(tr, Detections.empty(), 1.0, p)  # b has coasted exactly 1.0 s
+    assert sorted(t.lane for t in tr) == ["a", "b", "c"]
+    tr = track_step(tr, Detections.empty(), 1.2, p)
+    assert sorted(t.lane for t in tr) == ["a", "c"]
+    far = track_step(tr, Detections(["a"], [50.0], 1.3), 1.3, p)  # outside the gate: new track
+    assert len(far) == 3 and max(t.id for t in far) == 3
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    s=st.floats(-100, 100),
+    v=st.floats(-30, 30),
+    z=st.floats(-100, 100),
+    dt=st.floats(0.0, 2.0),
+)
+def test_update_shrinks_position_variance_and_keeps_p_spd(s, v, z, dt):
+    """A measurement never increases P_ss; P stays symmetric positive definite."""
+    p = TrackerParams()
+    x, P = predict(np.array([[s, v]]), np.diag([0.5, 4.0])[None], dt, p)
+    xu, Pu, nis = update(x, P, np.array([z]), p)
+    assert Pu[0, 0, 0] <= P[0, 0, 0] and Pu[0, 0, 0] <= p.sigma_s**2 + 1e-12
+    np.testing.assert_allclose(Pu, np.swapaxes(Pu, -1, -2))
+    assert np.all(np.linalg.eigvalsh(Pu) > 0) and nis[0] >= 0
