@@ -43,11 +43,6 @@ class RelevantObjects:
     dropped: dict[str, list[str]] = field(default_factory=dict)
 
 
-def _empty() -> ObjectPredictions:
-    z = np.zeros((0, 0))
-    return ObjectPredictions(mu=z, sigma=z, v=z, length=np.zeros(0), ids=())
-
-
 def _stack(rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float]], g: int):
     if not rows:
         z = np.zeros((0, g))

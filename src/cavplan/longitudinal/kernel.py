@@ -205,6 +205,16 @@ def _slack(t, v_tol, v0_excess, t_grace):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
+def _check_setup(lim, t, k_n):  # pragma: no cover - compiled
+    """Unpack lim = (a_min, a_max, a_tol, v_tol, v0_excess, t_grace, v_neg_tol): the per-time
+    speed slack, the acceleration bounds with tolerance, and the (K, 5) result array."""
+    a_min, a_max, a_tol, v_tol, v0_excess, t_grace, v_neg_tol = lim
+    slack = _slack(t, v_tol, v0_excess, t_grace)
+    out = np.zeros((k_n, 5), dtype=np.int64)
+    return slack, a_min - a_tol, a_max + a_tol, v_neg_tol, v_tol, out
+
+
+@numba.njit(cache=True, nogil=True)
 def _check_grid(
     s,
     v,
@@ -231,13 +241,11 @@ def _check_grid(
     A candidate leaves the stop set if its final state cannot stop before s_stop (one that stops
     before the line, or could still, is its own fail-safe continuation).
     """
-    a_min, a_max, a_tol, v_tol, v0_excess, t_grace, v_neg_tol = lim
-    slack = _slack(t, v_tol, v0_excess, t_grace)
-    out = np.zeros((s.shape[0], 5), dtype=np.int64)
+    slack, a_lo, a_hi, v_neg_tol, v_tol, out = _check_setup(lim, t, s.shape[0])
     for k in range(s.shape[0]):
         _check_row(
-            s, v, a, k, slack, a_min - a_tol, a_max + a_tol, v_neg_tol, v_tol, vmax_breaks,
-            vmax_values, has_stop, stop, lead_mu, lead_v, lead_half, gap, out,
+            s, v, a, k, slack, a_lo, a_hi, v_neg_tol, v_tol, vmax_breaks, vmax_values, has_stop,
+            stop, lead_mu, lead_v, lead_half, gap, out,
         )  # fmt: skip
     return out
 
@@ -268,14 +276,12 @@ def _evaluate_check_poly(
     `options._group` drops non-finite targets, segment durations are ≥ min_segment_time), so the
     NaN test of `_check_row` is moot here; `check_grid` keeps it for arbitrary arrays.
     """
-    a_min, a_max, a_tol, v_tol, v0_excess, t_grace, v_neg_tol = lim
-    slack = _slack(t, v_tol, v0_excess, t_grace)
-    out = np.zeros((s.shape[0], 5), dtype=np.int64)
+    slack, a_lo, a_hi, v_neg_tol, v_tol, out = _check_setup(lim, t, s.shape[0])
     for k in range(s.shape[0]):
         _eval_row_poly(starts, t_start, r, t, k, s, v, a, j)
         _check_row(
-            s, v, a, k, slack, a_min - a_tol, a_max + a_tol, v_neg_tol, v_tol, vmax_breaks,
-            vmax_values, has_stop, stop, lead_mu, lead_v, lead_half, gap, out,
+            s, v, a, k, slack, a_lo, a_hi, v_neg_tol, v_tol, vmax_breaks, vmax_values, has_stop,
+            stop, lead_mu, lead_v, lead_half, gap, out,
         )  # fmt: skip
     return out
 

@@ -231,24 +231,6 @@ class ReferencePath:
                 dp[mask] = t_end
         return p, psi, dpsi, dp
 
-    def _project_on_segments(
-        self, pts: FloatArray, seg: NDArray[np.intp]
-    ) -> tuple[FloatArray, FloatArray]:
-        """Nearest point on segments ``seg`` (vertex seg → seg+1); first/last ones extended.
-
-        Returns (s [m], distance [m]).
-        """
-        last = self.s.shape[0] - 2
-        a = self.xy[seg]
-        v = self.xy[seg + 1] - a
-        t = np.einsum("ij,ij->i", pts - a, v) / np.einsum("ij,ij->i", v, v)
-        lo = np.where(seg == 0, -np.inf, 0.0)
-        hi = np.where(seg == last, np.inf, 1.0)
-        t = np.clip(t, lo, hi)
-        dist = np.hypot(*(pts - a - t[:, None] * v).T)
-        s = self.s[seg] + t * (self.s[seg + 1] - self.s[seg])
-        return s, dist
-
     def to_frenet(self, xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Frenet coordinates (s [m], d [m], left positive) of world points (M, 2).
 
