@@ -214,7 +214,8 @@ def check_plan(
     grace = speed_grace(t, excess)
     bad = np.flatnonzero(res.v > v_lim + 0.05 + grace)
     assert bad.size == 0, (res.behavior, t[bad], res.s[bad], res.v[bad], v_lim[bad])
-    assert math.isfinite(res.p_risk) and 0.0 <= res.p_risk <= CONFIG.risk.p_risk_max + 1e-12
+    assert math.isfinite(res.p_risk) and 0.0 <= res.p_risk <= 1.0
+    assert res.committed or res.p_risk <= CONFIG.risk.p_risk_max + 1e-12
     return res
 
 

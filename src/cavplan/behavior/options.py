@@ -176,6 +176,23 @@ def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -
         n, lo, hi = sp.failsafe_times, 0.6, 1.0
     times = (t_nom * (np.linspace(lo, hi, n) if n > 1 else np.array([hi])))[:, None]
     states = np.tile(np.array([s_f, 0.0, 0.0]), (n, 1))[:, None, :]
+    a0 = float(x0[2])
+    if s0 >= geo.s_stop - 0.5 and (v0 > 0.0 or a0 > 0.0):
+        # at the line and still moving (or starting to): also stop where the motion itself
+        # ends. The jerk-optimal profile to rest at a free position over T is
+        # v(t) = (T−t)² (v0 + (2v0/T + a0) t)/T², ≥ 0 for all T if a0 ≥ 0 and for
+        # T ≤ 3 v0/|a0| if a0 < 0, covering ds = v0 T/2 + a0 T²/12 (no overshoot into v < 0)
+        t_max = 3.0 * v0 / -a0 if a0 < 0.0 else 2.0
+        # (near rest T_max can be below the shortest segment: the overshoot of the clipped T
+        # is then of order v0 and stays within the v ≥ 0 tolerance)
+        t_stop = np.maximum(t_max * np.linspace(0.5, 1.0, max(n // 2, 1)), sp.min_segment_time)
+        s_stop = s0 + np.maximum(v0 * t_stop / 2.0 + a0 * t_stop**2 / 12.0, 0.0)
+        keep = s_stop <= geo.s_stop + STOP_TOLERANCE
+        t_stop, s_stop = t_stop[keep], s_stop[keep]
+        if t_stop.size:
+            extra = np.stack([s_stop, np.zeros_like(s_stop), np.zeros_like(s_stop)], -1)
+            states = np.concatenate([states, extra[:, None, :]])
+            times = np.concatenate([times, t_stop[:, None]])
     return _group(kind, states, times, sp.min_segment_time)
 
 

@@ -4,8 +4,8 @@ Rules, in order (each dropped object is reported with its reason):
 1. invalid — non-finite or negative fields; future — timestamp beyond t_now + tolerance;
    stale — older than max_object_age. A stale or missing external message, or p_rel below
    p_rel_min, makes the planner fall back to L_ego alone (reason "external_unused").
-2. duplicate — an external object within the nearest-neighbour gate of an ego object; the ego
-   one is kept (it is the more trusted source).
+2. duplicate — an external object within the nearest-neighbour gate of an ego object: the pair
+   is one object, and the estimate with the smaller position σ is kept (the ego's on a tie).
 3. lane — on a priority lane (the target lane, heading within the gate) the object enters the
    risk model; on the ego path ahead of the ego it is a lead vehicle (eq. 4); on the opposite lane
    it is ignored under the rational-driver assumption; elsewhere it is off the route.
@@ -138,16 +138,22 @@ def extract_relevant_objects(
         else:
             kept.append(obj)
     ego_objs = [o for o in kept if o.source == "ego"]
-    final: list[ObjectState] = list(ego_objs)
+    final: list[ObjectState | None] = list(ego_objs)
     if ego_objs:
         exy = np.array([[o.x, o.y] for o in ego_objs])
     for o in kept:
         if o.source != "external":
             continue
-        if ego_objs and np.min(np.hypot(exy[:, 0] - o.x, exy[:, 1] - o.y)) <= env.duplicate_gate:
-            drop("duplicate", o)
-        else:
+        dist = np.hypot(exy[:, 0] - o.x, exy[:, 1] - o.y) if ego_objs else np.zeros(0)
+        i = int(np.argmin(dist)) if dist.size else -1
+        if i < 0 or dist[i] > env.duplicate_gate:
             final.append(o)
+        elif final[i] is not None and o.sigma_pos < final[i].sigma_pos:
+            drop("duplicate", final[i])  # the external estimate is the more accurate one
+            final[i] = o
+        else:
+            drop("duplicate", o)
+    final = [o for o in final if o is not None]
 
     gate = np.deg2rad(env.heading_gate_deg)
     tl, route = junction.target_lane, junction.ego_route

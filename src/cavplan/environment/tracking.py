@@ -115,16 +115,23 @@ class Track:
 
 @dataclass(frozen=True)
 class Detections:
-    """A batch of M position detections: lane names (M,), arc lengths s [m] (M,), times t [s]."""
+    """A batch of M position detections: lane names (M,), arc lengths s [m] (M,), times t [s].
+
+    v [m/s] (M,), optional: a measured speed along the lane, used only as the initial speed of a
+    track the detection starts (NaN or None: the tracker's prior v0).
+    """
 
     lane: np.ndarray
     s: np.ndarray
     t: np.ndarray
+    v: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         lane = np.asarray(self.lane, dtype=str).reshape(-1)
         s = np.asarray(self.s, dtype=float).reshape(-1)
         t = np.broadcast_to(np.asarray(self.t, dtype=float), s.shape).copy()
+        v = np.full(s.shape, np.nan) if self.v is None else np.asarray(self.v, dtype=float)
+        v = np.broadcast_to(v.reshape(-1) if v.ndim else v, s.shape).copy()
         if lane.shape != s.shape:
             raise ValueError("Detections: lane and s must have the same length")
         if not (np.all(np.isfinite(s)) and np.all(np.isfinite(t))):
@@ -132,6 +139,7 @@ class Detections:
         object.__setattr__(self, "lane", lane)
         object.__setattr__(self, "s", s)
         object.__setattr__(self, "t", t)
+        object.__setattr__(self, "v", v)
 
     @staticmethod
     def empty() -> Detections:
@@ -175,7 +183,8 @@ def track_step(
     Detections are processed in groups of equal timestamp, oldest first: every track is predicted
     from its last update to the group time, pairs on the same lane with d² ≤ gate are associated
     by global nearest neighbour and updated, unassociated detections start new tracks
-    (x = [z, v0], P = diag(σ_s², σ_v0²)). Tracks not updated for more than max_coast are dropped
+    (x = [z, v_meas or v0], P = diag(σ_s², σ_v0²)). Tracks not updated for more than max_coast
+    are dropped
     (t − t_last_update > max_coast); the others coast (their state stays at the last update).
 
     Raises ValueError("out-of-order ...") if t is before the tracker time or a detection is older
@@ -206,7 +215,7 @@ def track_step(
 
     for tg in np.unique(det.t):
         sel = det.t == tg
-        z, zl = det.s[sel], det.lane[sel]
+        z, zl, zv = det.s[sel], det.lane[sel], det.v[sel]
         used = np.zeros(z.size, dtype=bool)
         if ids.size:
             xp, Pp = predict(x, P, tg - tlu, p)
@@ -223,7 +232,8 @@ def track_step(
             ids = np.concatenate([ids, next_id + np.arange(k)])
             next_id += k
             lanes = np.concatenate([lanes, zl[~used]])
-            x = np.concatenate([x, np.stack([z[~used], np.full(k, p.v0)], -1)])
+            v_init = np.where(np.isfinite(zv[~used]), zv[~used], p.v0)
+            x = np.concatenate([x, np.stack([z[~used], v_init], -1)])
             P = np.concatenate([P, np.broadcast_to(P0, (k, 2, 2))])
             tlu = np.concatenate([tlu, np.full(k, tg)])
             hits = np.concatenate([hits, np.ones(k, dtype=int)])

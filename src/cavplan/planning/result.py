@@ -29,7 +29,9 @@ class PlanResult:
     """The optimal longitudinal trajectory T*_∥ and the chosen behaviour option B*.
 
     behavior: kind of B* ("merge", "gentle_stop", …, or "fail_safe_emergency" when no option was
-    valid); feasible: False only for that emergency fallback. Arrays t, s, v, a, j on the grid
+    valid); feasible: False only for that emergency fallback. committed: the CAV was past the
+    yield line, so p_risk,max did not filter the merge candidates (Planner.committed). Arrays
+    t, s, v, a, j on the grid
     [s, m, m/s, m/s², m/s³]; targets (N_t, 3) and target_times (N_t,) of B*; t_pga [s] or None.
     """
 
@@ -55,6 +57,7 @@ class PlanResult:
     end_of_sight: float
     relevant_objects: tuple[str, ...]
     dropped_objects: dict[str, tuple[str, ...]]
+    committed: bool = False
     timings_ms: dict[str, float] = field(default_factory=dict)
     candidates: tuple[CandidateSet, ...] | None = None
 
@@ -65,6 +68,7 @@ class PlanResult:
             "importance": self.importance,
             "context": self.context,
             "feasible": self.feasible,
+            "committed": self.committed,
             "cost": self.cost,
             "p_risk": self.p_risk,
             "t_pga": self.t_pga,

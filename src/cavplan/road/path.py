@@ -231,6 +231,11 @@ class ReferencePath:
                 dp[mask] = t_end
         return p, psi, dpsi, dp
 
+    @cached_property
+    def _max_step(self) -> float:
+        """Newton step bound [m] of the projection: twice the longest sample spacing."""
+        return 2.0 * float(np.max(np.diff(self.s)))
+
     def to_frenet(self, xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Frenet coordinates (s [m], d [m], left positive) of world points (M, 2).
 
@@ -242,11 +247,29 @@ class ReferencePath:
         """
         pts = _as_points(xy)
         _, k = self._tree.query(pts)
-        max_step = 2.0 * float(np.max(np.diff(self.s)))
+        max_step = self._max_step
         return frenet_project(
             self.s, self.xy, self.heading, pts, np.asarray(k, dtype=np.int64), max_step,
             _NEWTON_ITERATIONS, _NEWTON_TOL, _FALLBACK_TOL,
         )  # fmt: skip
+
+    def to_frenet_near(self, xy: ArrayLike, s_guess: float, window: float = 3.0):
+        """:meth:`to_frenet` of ONE point (2,), seeded at the nearest vertex within ±``window``
+        [m] of ``s_guess`` [m] instead of the global nearest (for a vehicle tracked from step to
+        step; on an S-curve it also keeps to the part of the path the vehicle is on).
+        Returns (s [m], d [m]) as floats."""
+        pts = _as_points(xy)
+        lo = int(np.searchsorted(self.s, s_guess - window))
+        hi = int(np.searchsorted(self.s, s_guess + window)) + 1
+        lo, hi = max(min(lo, self.s.size - 1), 0), min(max(hi, lo + 1), self.s.size)
+        cand = self.xy[lo:hi]
+        k = lo + int(np.argmin((cand[:, 0] - pts[0, 0]) ** 2 + (cand[:, 1] - pts[0, 1]) ** 2))
+        max_step = self._max_step
+        s, d = frenet_project(
+            self.s, self.xy, self.heading, pts, np.array([k], dtype=np.int64), max_step,
+            _NEWTON_ITERATIONS, _NEWTON_TOL, _FALLBACK_TOL,
+        )  # fmt: skip
+        return float(s[0]), float(d[0])
 
     def pose_to_frenet(
         self, xy: ArrayLike, yaw: ArrayLike

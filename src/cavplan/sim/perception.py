@@ -45,6 +45,9 @@ class SensorParams(BaseModel):
     p_detect: float = Field(
         0.95, ge=0, le=1, description="detection probability of a visible object"
     )
+    mutual_occlusion: bool = Field(
+        True, description="other objects block the view (False: a sensor mounted high on a pole)"
+    )
 
 
 def _as_xy(viewer_xy: ArrayLike) -> NDArray[np.float64]:
@@ -162,7 +165,7 @@ def visible_objects(
         off = np.abs(np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - viewer_yaw))))
         result &= (off <= p.fov_half_angle) | (dist == 0.0)
     idx = np.flatnonzero(result)
-    if idx.size == 0 or n == 1:
+    if idx.size == 0 or n == 1 or not p.mutual_occlusion:
         return result
     coords = np.empty((idx.size, 2, 2))
     coords[:, 0, :], coords[:, 1, :] = viewer, pts[idx]
@@ -207,7 +210,10 @@ def detect(
     n = st.shape[0]
     u = rng.random(n)
     noise = rng.standard_normal((n, 3))
-    boxes = vehicle_boxes(st, lengths, widths)
+    if p.mutual_occlusion:
+        boxes = vehicle_boxes(st, lengths, widths)
+    else:
+        boxes = [Polygon()] * n  # empty boxes hide nothing
     mask = visible_objects(viewer_xy, viewer_yaw, st[:, :2], boxes, static_occluders, p)
     if fov_polygon is not None:
         mask &= shapely.intersects_xy(fov_polygon, st[:, 0], st[:, 1])

@@ -231,6 +231,50 @@ def accelerations(
     return np.clip(a, -p.a_phys, p.a_max)
 
 
+def idm_param_vector(p: IDMParams) -> FloatArray:
+    """Parameters in the layout of :mod:`cavplan.sim.kernels` (A_MAX … TURN_DIST)."""
+    return np.array(
+        [p.a_max, p.b_comf, p.T, p.s0, p.delta, p.a_phys, p.turn_speed, p.turn_distance]
+    )
+
+
+def _unchecked(t: LaneTraffic, idx: IntArray, s: FloatArray, v: FloatArray) -> LaneTraffic:
+    """The vehicles ``idx`` of ``t`` with new s and v, without re-validating (internal)."""
+    out = object.__new__(LaneTraffic)
+    for name, val in (
+        ("ids", t.ids[idx]), ("s", s[idx]), ("v", v[idx]), ("v0", t.v0[idx]),
+        ("length", t.length[idx]), ("exit_s", t.exit_s[idx]),
+    ):  # fmt: skip
+        val.setflags(write=False)
+        object.__setattr__(out, name, val)
+    object.__setattr__(out, "lane_length", t.lane_length)
+    object.__setattr__(out, "params", t.params)
+    return out
+
+
+def step_fast(
+    traffic: LaneTraffic, dt: float, obstacle_s=None, obstacle_v=None, obstacle_length=None
+) -> LaneTraffic:
+    """:func:`step` through the compiled kernel (same result; for the simulator's loop)."""
+    from cavplan.sim.kernels import idm_step
+
+    t = traffic
+    if t.n == 0:
+        return t
+    m = 0 if obstacle_s is None else len(obstacle_s)
+    o_s = np.asarray(obstacle_s if m else np.zeros(0), dtype=float)
+    o_v = np.broadcast_to(np.asarray(0.0 if obstacle_v is None else obstacle_v, float), (m,))
+    o_l = t.params.length if obstacle_length is None else obstacle_length
+    o_l = np.broadcast_to(np.asarray(o_l, dtype=float), (m,))
+    s_new, v_new, keep = idm_step(
+        t.s, t.v, t.v0, t.length, t.exit_s, o_s, np.ascontiguousarray(o_v),
+        np.ascontiguousarray(o_l), idm_param_vector(t.params), float(dt), t.lane_length,
+    )  # fmt: skip
+    idx = np.flatnonzero(keep)
+    idx = idx[np.argsort(s_new[idx], kind="stable")]
+    return _unchecked(t, idx, s_new, v_new)
+
+
 def step(
     traffic: LaneTraffic,
     dt: float,

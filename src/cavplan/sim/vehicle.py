@@ -91,3 +91,21 @@ def step(x: np.ndarray, u: np.ndarray, dt: float, p: VehicleModel) -> np.ndarray
     out[..., 3] = np.maximum(out[..., 3], 0.0)
     out[..., 5] = np.where(stopped & (out[..., 5] < 0.0), 0.0, out[..., 5])
     return out
+
+
+def param_vector(p: VehicleModel) -> np.ndarray:
+    """(l, v_char, δ_max, δ̇_max, τ_δ, τ_a, a_min, a_max): the layout of the compiled step."""
+    return np.array(
+        [p.wheelbase, p.v_char, p.delta_max, p.delta_rate_max, p.tau_delta, p.tau_a, p.a_min,
+         p.a_max]
+    )  # fmt: skip
+
+
+def step_fast(x: np.ndarray, u: np.ndarray, dt: float, params: np.ndarray) -> np.ndarray:
+    """:func:`step` for ONE state (6,) through the compiled kernel; params from
+    :func:`param_vector`. Same limits and the same finiteness check."""
+    from cavplan.sim.kernels import vehicle_step
+
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
+        raise ValueError("vehicle state or command is not finite")
+    return vehicle_step(np.asarray(x, float), np.asarray(u, float), float(dt), params)

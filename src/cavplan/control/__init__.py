@@ -1,0 +1,1 @@
+"""Trajectory tracking: from the planned trajectory and the route to actuator commands."""

@@ -1,0 +1,101 @@
+"""From detections in the map frame to lane coordinates, and from lane tracks back to objects.
+
+A tracker works along lanes (:mod:`cavplan.environment.tracking`); sensors report map poses.
+:func:`assign_lanes` maps each pose (x, y [m], yaw [rad]) to the lane it drives on: the lane
+whose centre is nearest (|d| smallest, earlier lanes win ties within 1 mm) among those with
+|d| ≤ width/2 + ``margin`` [m], heading difference within ``heading_gate`` [rad] and the
+projection within the centre line's extent. :func:`track_objects` turns tracks into
+:class:`~cavplan.environment.objects.ObjectState` rows with Gaussian lane predictions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from cavplan.environment.objects import ObjectState, Source
+from cavplan.environment.tracking import MultiTracker, TrackerParams, lane_prediction
+from cavplan.road.junction import Lane
+
+_TIE = 1e-3  # [m] preference for earlier lanes when two centre lines coincide (after the merge)
+
+
+def assign_lanes(
+    lanes: Sequence[Lane],
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    heading_gate: float = np.deg2rad(60.0),
+    margin: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lane index (M,) or −1, s (M,) [m], speed factor cos Δψ (M,)) of poses (M, 2), (M,)."""
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    yaw = np.asarray(yaw, dtype=float).reshape(-1)
+    m = xy.shape[0]
+    best = np.full(m, np.inf)
+    idx = np.full(m, -1, dtype=np.int64)
+    s_out = np.full(m, np.nan)
+    cos_out = np.full(m, np.nan)
+    if m == 0:
+        return idx, s_out, cos_out
+    for k, lane in enumerate(lanes):
+        s, d, dpsi = lane.centre.pose_to_frenet(xy, yaw)
+        ok = (np.abs(d) <= 0.5 * lane.width + margin) & (np.abs(dpsi) <= heading_gate)
+        ok &= (s >= 0.0) & (s <= lane.centre.length)
+        score = np.abs(d) + k * _TIE
+        better = ok & (score < best)
+        best[better], idx[better] = score[better], k
+        s_out[better], cos_out[better] = s[better], np.cos(dpsi[better])
+    return idx, s_out, cos_out
+
+
+def track_objects(
+    tracker: MultiTracker,
+    lanes: dict[str, Lane],
+    t_now: float,
+    source: Source,
+    prefix: str,
+    p: TrackerParams,
+    horizon: float = 10.0,
+    dt: float = 0.1,
+    length: float = 4.5,
+    width: float = 1.8,
+    min_hits: int = 1,
+) -> tuple[ObjectState, ...]:
+    """Objects of the tracks with at least ``min_hits`` updates, stamped ``t_now`` [s].
+
+    Each track is predicted from its last update to t_now (the pose reported) and on to
+    ``horizon`` [s] along its lane (σ growing with the track covariance). Speeds are clipped
+    to ≥ 0 (the lanes are one-way); sigma_pos and sigma_v are the predicted standard deviations.
+    """
+    out = []
+    for tr in tracker.tracks:
+        if tr.hits < min_hits or tr.lane not in lanes:
+            continue
+        lane = lanes[tr.lane]
+        pred = lane_prediction(tr, t_now, horizon, dt, p)
+        s0 = float(pred.mu[0])
+        if not 0.0 <= s0 <= lane.centre.length:
+            continue  # predicted off the end of its lane
+        xy = lane.centre.point_at(np.array([s0]))[0]
+        yaw = float(lane.centre.heading_at(np.array([s0]))[0])
+        dt_age = t_now - tr.t_last_update
+        P = tr.P
+        var_v = P[1, 1] + p.q * dt_age
+        out.append(
+            ObjectState(
+                id=f"{prefix}{tr.id}",
+                x=float(xy[0]),
+                y=float(xy[1]),
+                yaw=yaw,
+                v=max(float(tr.x[1]), 0.0),
+                source=source,
+                timestamp=float(t_now),
+                length=length,
+                width=width,
+                sigma_pos=float(pred.sigma[0]),
+                sigma_v=float(np.sqrt(var_v)),
+                prediction=pred,
+            )
+        )
+    return tuple(out)

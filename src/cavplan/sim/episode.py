@@ -1,0 +1,386 @@
+"""One closed-loop episode: world, clock, sensors, MEC, planner, controller, vehicle.
+
+Clock: a fixed physics step ``physics_dt`` [s] (default 10 ms). Every 1/``plan_rate`` [s] the
+ego senses, tracks and plans; the infrastructure senses ``infra_phase`` [s] after each planner
+tick at ``infra_rate`` [Hz], the MEC publishes L_ext stamped with the sensing time and the link
+delivers it 10–20 ms later. A planning cycle at time t only uses what has arrived by t: its own
+tracks and the newest delivered L_ext; the ego state (pose, speed, acceleration) is known
+exactly. The plan is tracked by the baseline controller from the same physics step on (the
+computation time is measured, not simulated).
+
+Main-road vehicles follow the rules (IDM along their lane, priority over the CAV), but brake for
+the CAV once its box overlaps their lane. The CAV's own detection in L_ext (the infrastructure
+sees it too) is removed on the vehicle side: external objects within ``SELF_GATE`` [m] of the
+ego's position are its own echo.
+
+Outcome: "collision" (boxes overlap; the episode stops), "merged" (centre past s_PGA +
+``past_pga``), "stopped" (at rest before the yield line when the time is up) or "timeout".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from cavplan.config import PlannerConfig
+from cavplan.control.baseline import BaselineParams, acceleration_command, steering_command
+from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
+from cavplan.metrics.lane_keeping import box_corners
+from cavplan.planning.planner import Planner
+from cavplan.road.junction import Junction, Lane, load_builtin
+from cavplan.road.path import wrap_angle
+from cavplan.sim import traffic as tr
+from cavplan.sim.mec import ExternalReceiver, MecServer, SimulatedLink
+from cavplan.sim.perception import vehicle_boxes
+from cavplan.sim.scenario import Scenario
+from cavplan.sim.sensing import EgoPerception, default_infra_sensors, sense
+from cavplan.sim.vehicle import VehicleModel, param_vector, step_fast
+
+SELF_GATE = 2.5  # [m]
+OTHER_WIDTH = 1.8  # [m] width of the main-road vehicles
+_NEAR = 9.0  # [m] centre distance below which boxes are tested for overlap
+
+
+@dataclass
+class PlanRecord:
+    """What one planning cycle saw and decided (for metrics and plots)."""
+
+    t: float
+    s: float
+    behavior: str
+    feasible: bool
+    p_risk: float
+    t_pga: float | None
+    total_ms: float
+    use_external: bool
+    plan_s: np.ndarray
+    plan_v: np.ndarray
+    context: str
+    n_ego: int
+    n_ext: int
+
+
+@dataclass
+class Frame:
+    """Bird's-eye snapshot at a planning tick (for the animation)."""
+
+    t: float
+    ego: np.ndarray  # (4,) x, y, yaw, v
+    others: np.ndarray  # (N, 6) x, y, yaw, v, length, width (ground truth)
+    ego_objects: np.ndarray  # (M, 2) x, y of L_ego
+    ext_objects: np.ndarray  # (K, 2) x, y of L_ext (as delivered, own echo removed)
+    plan_xy: np.ndarray  # (P, 2) planned positions along the route
+
+
+@dataclass
+class Episode:
+    """Everything recorded in one episode; arrays at the physics rate."""
+
+    scenario: Scenario
+    seed: int
+    t: np.ndarray
+    state: np.ndarray  # (T, 6) x, y, yaw, v, delta, a
+    s: np.ndarray  # (T,) route arc length [m]
+    d: np.ndarray  # (T,) route lateral offset [m]
+    plans: list[PlanRecord]
+    frames: list[Frame]
+    min_gap: float
+    min_ttc: float | None
+    collision: bool
+    collision_with: str | None
+    outcome: str
+    link_stats: dict = field(default_factory=dict)
+
+
+def _lanes(j: Junction) -> dict[str, Lane]:
+    return {"target": j.target_lane, "opposite": j.opposite_lane}
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """A main-road vehicle that enters its lane at s = 0 at time ``t_enter`` [s] (or is already
+    on it at t = 0 when t_enter ≤ 0)."""
+
+    t_enter: float
+    lane: str
+    vid: int
+    v: float
+    exit_s: float
+
+
+def _entries(scn: Scenario, j: Junction, rng: np.random.Generator) -> list[_Entry]:
+    """Where and when every main-road vehicle of the scenario appears (jittered per seed)."""
+    params = tr.IDMParams()
+    out = []
+    lanes = _lanes(j)
+    for i, spec in enumerate(scn.vehicles):
+        lane = lanes[spec.lane]
+        s_merge = float(lane.centre.to_frenet(np.array([[0.0, lane.centre.xy[0, 1]]]))[0][0])
+        f = float(np.clip(rng.normal(1.0, params.sd), params.factor_min, params.factor_max))
+        speed = max(spec.v if spec.v is not None else j.v_sl * f, 0.1)
+        t_m = spec.t_merge + scn.jitter_t * float(rng.standard_normal())
+        ex = np.nan
+        if spec.turn_off_x is not None:
+            ex = float(lane.centre.to_frenet(np.array([[spec.turn_off_x, -1.75]]))[0][0])
+        t_enter = t_m - s_merge / speed
+        if speed * -t_enter < lane.centre.length:  # still on the simulated road at t = 0
+            out.append(_Entry(t_enter, spec.lane, i, speed, ex))
+    return sorted(out, key=lambda e: e.t_enter)
+
+
+def _admit(
+    traffic: dict[str, tr.LaneTraffic], pending: list[_Entry], t: float, j: Junction
+) -> list[_Entry]:
+    """Put the vehicles due by t [s] on their lanes; returns those still pending."""
+    due = [e for e in pending if e.t_enter <= t + 1e-9]
+    for e in due:
+        s0 = e.v * (t - e.t_enter)
+        new = tr.spawn(
+            _lanes(j)[e.lane], [s0], [e.v], j.v_sl, desired_speed=[e.v], exit_s=[e.exit_s],
+            ids=[e.vid],
+        )  # fmt: skip
+        traffic[e.lane] = tr.join(traffic[e.lane], new)
+    return [e for e in pending if e.t_enter > t + 1e-9]
+
+
+def _truth(traffic: dict[str, tr.LaneTraffic], j: Junction) -> tuple[np.ndarray, list[str]]:
+    rows, ids = [], []
+    if all(t.n == 0 for t in traffic.values()):
+        return np.zeros((0, 6)), ids
+    for name, lane in _lanes(j).items():
+        t = traffic[name]
+        x, y, yaw, v = tr.poses(t, lane)
+        for k in range(t.n):
+            rows.append((x[k], y[k], yaw[k], v[k], t.length[k], OTHER_WIDTH))
+            ids.append(f"{name}{int(t.ids[k])}")
+    return np.array(rows, dtype=float).reshape(-1, 6), ids
+
+
+def _ego_obstacle(
+    x: np.ndarray, lane: Lane, length: float, width: float
+) -> tuple[float, float] | None:
+    """(centre s [m], v [m/s]) of the CAV as an obstacle for the vehicles on ``lane``, or None.
+
+    A driver on the lane brakes for the CAV once a corner of its box is on the lane (|d| <
+    width/2) while the CAV does not drive against the lane: the obstacle's rear is the most
+    upstream corner on the lane, its speed the CAV's speed along the lane (≥ 0).
+    """
+    reach = 0.5 * np.hypot(length, width)
+    if not (lane.centre.xy[0, 1] - 0.5 * lane.width - reach <= x[1]):  # far south of the lane
+        return None
+    corners = box_corners(x[0], x[1], x[2], length, width)
+    s_c, d_c = lane.centre.to_frenet(corners)
+    on = np.abs(d_c) < 0.5 * lane.width
+    heading = float(lane.centre.heading_at(np.array([float(np.mean(s_c))]))[0])
+    along = float(np.cos(x[2] - heading))
+    if not on.any() or along < 0.0:
+        return None
+    return float(np.min(s_c[on])) + 0.5 * length, float(x[3]) * along
+
+
+def _ttc(x: np.ndarray, lane: Lane, traffic: tr.LaneTraffic, ego_len: float) -> float:
+    """Time to collision [s] with the nearest vehicle ahead and behind on the target lane once
+    the CAV drives along it (|d| < 1 m, |Δψ| < 30°); inf if not closing."""
+    s, d, dpsi = lane.centre.pose_to_frenet(x[None, :2], np.array([x[2]]))
+    if traffic.n == 0 or abs(d[0]) >= 1.0 or abs(dpsi[0]) >= np.deg2rad(30.0):
+        return np.inf
+    s_e, v_e = float(s[0]), float(x[3] * np.cos(dpsi[0]))
+    gap = np.abs(traffic.s - s_e) - 0.5 * (traffic.length + ego_len)
+    closing = np.where(traffic.s > s_e, v_e - traffic.v, traffic.v - v_e)
+    ok = (closing > 1e-6) & (gap > 0)
+    return float(np.min(gap[ok] / closing[ok])) if ok.any() else np.inf
+
+
+def run_episode(
+    scn: Scenario,
+    seed: int,
+    planner: Planner | None = None,
+    controller: BaselineParams | None = None,
+    model: VehicleModel | None = None,
+    record_frames: bool = True,
+) -> Episode:
+    """Simulate one episode of ``scn`` with ``seed`` (module docstring)."""
+    planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
+    j, cfg = planner.junction, planner.config
+    ctrl = controller or BaselineParams()
+    model = model or VehicleModel(wheelbase=cfg.vehicle.wheelbase)
+    ego_len, ego_w = cfg.vehicle.length, cfg.vehicle.width
+    r_traffic, r_ego, r_infra, r_link, r_init = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5)
+    )
+    traffic = {name: tr.spawn(lane, [], [], j.v_sl) for name, lane in _lanes(j).items()}
+    pending = _admit(traffic, _entries(scn, j, r_traffic), 0.0, j)
+    route = j.ego_route
+    v0 = max(scn.ego_v0 + scn.jitter_ego_v * float(r_init.standard_normal()), 0.0)
+    xy0 = route.point_at(np.array([scn.ego_s0]))[0]
+    yaw0 = float(route.heading_at(np.array([scn.ego_s0]))[0])
+    x = np.array([xy0[0], xy0[1], yaw0, v0, 0.0, 0.0])
+
+    perception = EgoPerception(j)
+    infra = default_infra_sensors()
+    mec = MecServer(_lanes(j))
+    link = SimulatedLink(scn.link, r_link)
+    receiver = ExternalReceiver()
+
+    dt = scn.physics_dt
+    n_steps = int(round(scn.duration / dt))
+    plan_every = max(int(round(1.0 / (scn.plan_rate * dt))), 1)
+    infra_every = max(int(round(1.0 / (scn.infra_rate * dt))), 1)
+    infra_offset = int(round(scn.infra_phase / dt)) % infra_every
+
+    ts = np.empty(n_steps + 1)
+    states = np.empty((n_steps + 1, 6))
+    s_log, d_log = np.empty(n_steps + 1), np.empty(n_steps + 1)
+    plans: list[PlanRecord] = []
+    frames: list[Frame] = []
+    plan = None
+    t_plan = 0.0
+    min_gap, min_ttc = np.inf, np.inf
+    collision_with: str | None = None
+    outcome = "timeout"
+    last = n_steps
+    vp = param_vector(model)
+    y_near = -j.params.lane_width - _NEAR  # south of this the CAV is far from the main road
+    s_e = scn.ego_s0
+    for k in range(n_steps + 1):
+        t = k * dt
+        if pending:
+            pending = _admit(traffic, pending, t, j)
+        s_e, d_e = route.to_frenet_near(x[:2], s_e)
+        dpsi_e = float(wrap_angle(x[2] - route.heading_at(np.array([s_e]))[0]))
+        ts[k], states[k], s_log[k], d_log[k] = t, x, s_e, d_e
+        plan_tick = k % plan_every == 0
+        near_road = x[1] > y_near
+        if plan_tick or near_road or (scn.external and k % infra_every == infra_offset):
+            others, other_ids = _truth(traffic, j)
+
+        # collision check (boxes overlap); the main-road vehicles cannot be near before
+        if near_road and others.shape[0]:
+            near = np.hypot(others[:, 0] - x[0], others[:, 1] - x[1]) < _NEAR
+            if near.any():
+                ego_box = vehicle_boxes(x[None, :3], ego_len, ego_w)[0]
+                boxes = vehicle_boxes(others[near, :3], others[near, 4], others[near, 5])
+                hit = shapely.intersects(ego_box, boxes)
+                if hit.any():
+                    collision_with = np.array(other_ids)[near][np.flatnonzero(hit)[0]]
+                    outcome, last = "collision", k
+                    break
+        if s_e >= j.s_pga + scn.past_pga:
+            outcome, last = "merged", k
+            break
+
+        # infrastructure: sense, MEC, send
+        if scn.external and k % infra_every == infra_offset:
+            truth_all = np.vstack([others, [[x[0], x[1], x[2], x[3], ego_len, ego_w]]])
+            parts = [
+                (i, *sense(r_infra, np.array([sn.x, sn.y]), sn.yaw, truth_all[:, :4],
+                           truth_all[:, 4], truth_all[:, 5], j, (j.target_lane, j.opposite_lane),
+                           sn.sensor, j.infra_fov), sn.sensor.sigma_pos)
+                for i, sn in enumerate(infra)
+            ]  # fmt: skip
+            sensor = np.concatenate([np.full(p[1].size, p[0]) for p in parts])
+            msg = mec.process(
+                t,
+                sensor,
+                np.concatenate([p[1] for p in parts]),
+                np.concatenate([p[2] for p in parts]),
+                np.concatenate([p[3] for p in parts]),
+                np.concatenate([np.full(p[1].size, p[4]) for p in parts]),
+            )
+            link.send(msg, t)
+        receiver.accept(link.deliver(t))
+
+        # planning cycle
+        if plan_tick:
+            ego_objs = perception.step(
+                r_ego, t, x[:2], float(x[2]), others[:, :4], others[:, 4], others[:, 5]
+            )
+            ext_objs: tuple[ObjectState, ...] = ()
+            ext_stamp = None
+            if receiver.latest is not None:
+                ext_stamp = receiver.latest.stamp
+                ext_objs = tuple(
+                    o for o in receiver.latest.objects
+                    if np.hypot(o.x - x[0], o.y - x[1]) > SELF_GATE
+                )  # fmt: skip
+            inp = PlanningInput(
+                EgoState(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[5]), t),
+                ego_objs + ext_objs, scn.p_rel, t, ext_stamp,
+            )  # fmt: skip
+            plan = planner.plan(inp)
+            t_plan = t
+            plans.append(
+                PlanRecord(
+                    t,
+                    s_e,
+                    plan.behavior,
+                    plan.feasible,
+                    plan.p_risk,
+                    plan.t_pga,
+                    plan.timings_ms["total_ms"],
+                    plan.use_external,
+                    plan.s.copy(),
+                    plan.v.copy(),
+                    plan.context,
+                    len(ego_objs),
+                    len(ext_objs),
+                )  # fmt: skip
+            )
+            if others.shape[0]:
+                ego_box = vehicle_boxes(x[None, :3], ego_len, ego_w)[0]
+                boxes = vehicle_boxes(others[:, :3], others[:, 4], others[:, 5])
+                min_gap = min(min_gap, float(np.min(shapely.distance(ego_box, boxes))))
+            min_ttc = min(min_ttc, _ttc(x, j.target_lane, traffic["target"], ego_len))
+            if record_frames:
+                frames.append(
+                    Frame(
+                        t,
+                        x[:4].copy(),
+                        others.copy(),
+                        np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
+                        np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2),
+                        route.point_at(plan.s[::5]),
+                    )  # fmt: skip
+                )
+
+        # control and physics
+        delta_cmd = steering_command(s_e, d_e, dpsi_e, float(x[3]), route, model, ctrl)
+        a_cmd = acceleration_command(
+            t - t_plan, s_e, float(x[3]), planner.t, plan.s, plan.v, plan.a, ctrl
+        )
+        x = step_fast(x, np.array([delta_cmd, a_cmd]), dt, vp)
+        obstacle = _ego_obstacle(x, j.target_lane, ego_len, ego_w)
+        for name in traffic:
+            if name == "target" and obstacle is not None:
+                traffic[name] = tr.step_fast(
+                    traffic[name], dt, [obstacle[0]], [obstacle[1]], ego_len
+                )
+            else:
+                traffic[name] = tr.step_fast(traffic[name], dt)
+
+    n = last + 1
+    if outcome == "timeout" and states[last, 3] < 0.05 and s_log[last] < planner.s_stop_ref + 1.0:
+        outcome = "stopped"
+    return Episode(
+        scenario=scn,
+        seed=seed,
+        t=ts[:n],
+        state=states[:n],
+        s=s_log[:n],
+        d=d_log[:n],
+        plans=plans,
+        frames=frames,
+        min_gap=min_gap,
+        min_ttc=None if not np.isfinite(min_ttc) else min_ttc,
+        collision=outcome == "collision",
+        collision_with=collision_with,
+        outcome=outcome,
+        link_stats={
+            "sent": link.sent,
+            "lost": link.lost,
+            "received": receiver.received,
+            "out_of_order": receiver.out_of_order,
+        },
+    )

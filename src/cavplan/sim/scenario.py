@@ -1,0 +1,148 @@
+"""Scenarios of the closed-loop simulation: the paper's merging categories, parameterised.
+
+A scenario places the CAV on the minor-road approach and main-road vehicles by the time
+``t_merge`` [s] at which each would pass the merge point (x = 0) if it drove at its speed
+unhindered: it starts ``v · t_merge`` [m] before the merge point (negative t_merge: already
+past). Per seed, every t_merge is perturbed by N(0, ``jitter_t``²) [s], the CAV's initial speed
+by N(0, ``jitter_ego_v``²) [m/s], and each driver's desired speed by the IDM factor f; the
+sensor noise, detection draws and link latencies come from the same seed. Everything is
+validated by pydantic, so a bad parameter is a one-line error.
+
+Timing reference: on the empty main road the CAV, starting at s = 60 m with 8.33 m/s, passes the
+merge point at about ``EGO_FREE_MERGE_TIME`` [s] (17.7 s) (measured with the default planner; the
+categories are placed relative to it).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from cavplan.sim.mec import LinkParams
+
+EGO_FREE_MERGE_TIME = 17.7  # [s], see the module docstring
+
+Category = Literal["no_traffic", "before", "gap", "behind", "stop", "turn_off", "custom"]
+
+
+class MainRoadVehicle(BaseModel):
+    """One main-road vehicle (SI units)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    lane: Literal["target", "opposite"] = "target"
+    t_merge: float = Field(description="time it would pass the merge point x = 0 [s]")
+    v: float | None = Field(
+        None, ge=0, description="initial and desired speed [m/s] (default v_sl · f)"
+    )
+    turn_off_x: float | None = Field(
+        None, lt=0, description="x [m] where it turns right off the main road (target lane)"
+    )
+
+
+class Scenario(BaseModel):
+    """A closed-loop episode definition (SI units)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str
+    category: Category = "custom"
+    description: str = ""
+    duration: float = Field(40.0, gt=0, le=600, description="simulated time limit [s]")
+    ego_s0: float = Field(60.0, ge=0, le=110, description="CAV start on the approach [m]")
+    ego_v0: float = Field(8.33, ge=0, le=12, description="CAV initial speed [m/s]")
+    vehicles: tuple[MainRoadVehicle, ...] = ()
+    jitter_t: float = Field(0.3, ge=0, description="std of each t_merge per seed [s]")
+    jitter_ego_v: float = Field(0.2, ge=0, description="std of the CAV's initial speed [m/s]")
+    p_rel: float = Field(0.98, ge=0, le=1, description="reliability of L_ext [-]")
+    external: bool = Field(True, description="infrastructure sensors and MEC connected")
+    link: LinkParams = LinkParams()
+    physics_dt: float = Field(0.01, gt=0, le=0.05, description="physics step [s]")
+    plan_rate: float = Field(10.0, gt=0, le=100, description="planner rate [Hz]")
+    infra_rate: float = Field(10.0, gt=0, le=100, description="MEC publication rate [Hz]")
+    infra_phase: float = Field(
+        0.05, ge=0, description="infrastructure sampling offset after a planner tick [s]"
+    )
+    past_pga: float = Field(15.0, ge=0, description="episode ends this far past the PGA [m]")
+
+
+def _v(t_merge: float, **kw) -> MainRoadVehicle:
+    return MainRoadVehicle(t_merge=t_merge, **kw)
+
+
+T0 = EGO_FREE_MERGE_TIME
+
+BUILTIN: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario(
+            name="no_traffic",
+            category="no_traffic",
+            description="empty main road: the free merge, the reference for the other categories",
+        ),
+        Scenario(
+            name="before",
+            category="before",
+            description="one vehicle from the left arrives well after the CAV: merge before it",
+            vehicles=(_v(T0 + 7.0), _v(T0 - 4.0, lane="opposite")),
+        ),
+        Scenario(
+            name="gap",
+            category="gap",
+            description="two vehicles from the left with a gap the CAV can merge into",
+            vehicles=(_v(T0 - 1.5), _v(T0 + 8.0)),
+        ),
+        Scenario(
+            name="behind",
+            category="behind",
+            description="a vehicle from the left arrives just before the CAV: merge behind it",
+            vehicles=(_v(T0 + 0.5),),
+        ),
+        Scenario(
+            name="stop",
+            category="stop",
+            description="a platoon from the left: stop at the yield line, merge after it",
+            vehicles=tuple(_v(T0 - 1.0 + 2.2 * k) for k in range(4)),
+        ),
+        Scenario(
+            name="turn_off",
+            category="turn_off",
+            description="a vehicle from the left turns right off the main road before the merge "
+            "point, so a gap opens",
+            vehicles=(_v(T0 + 1.0, turn_off_x=-12.0), _v(T0 + 12.0)),
+        ),
+    )
+}
+
+
+def parse_scenario(text: str) -> Scenario:
+    """``NAME`` or ``NAME:key=value,key=value`` (top-level scalar fields) → Scenario.
+
+    Raises ValueError with a one-line message for an unknown name or a bad parameter.
+    """
+    name, _, rest = text.partition(":")
+    if name not in BUILTIN:
+        raise ValueError(f"unknown scenario '{name}'; known: {', '.join(BUILTIN)}")
+    base = BUILTIN[name]
+    if not rest:
+        return base
+    updates: dict[str, str] = {}
+    for item in rest.split(","):
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise ValueError(f"scenario parameter '{item}' is not key=value")
+        if key in ("vehicles", "link", "name"):
+            raise ValueError(f"scenario parameter '{key}' cannot be set on the command line")
+        if key not in Scenario.model_fields:
+            raise ValueError(f"unknown scenario parameter '{key}' for '{name}'")
+        updates[key] = value.strip()
+    data = base.model_dump()
+    data.update(updates)
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as e:
+        err = e.errors()[0]
+        loc = ".".join(str(x) for x in err["loc"])
+        raise ValueError(f"scenario '{name}': {loc}: {err['msg']}") from None

@@ -1,0 +1,118 @@
+"""Sensor pipelines of the simulator: the ego's own perception (L_ego) and the infrastructure.
+
+Ground truth is a table of objects (N, 4: x [m], y [m], yaw [rad], v [m/s]) with lengths and
+widths [m]. A sensor detects them with :func:`cavplan.sim.perception.detect` (range, field of
+view, occlusion by the house and — for the ego's sensors — by other vehicles, detection
+probability, Gaussian noise); detections are mapped to lane coordinates with
+:func:`cavplan.environment.lanes.assign_lanes` (lanes ordered so that the target lane wins where
+the ego route runs along it). The ego tracks them with a lane Kalman filter and reports L_ego
+with predictions; the infrastructure detections go to the MEC server (:mod:`cavplan.sim.mec`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from cavplan.environment.lanes import assign_lanes, track_objects
+from cavplan.environment.objects import ObjectState
+from cavplan.environment.tracking import Detections, MultiTracker, TrackerParams
+from cavplan.road.junction import Junction, Lane
+from cavplan.sim.perception import SensorParams, detect
+
+
+class InfraSensor(BaseModel):
+    """A fixed infrastructure sensor: pose [m, m, rad] and sensor parameters."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str
+    x: float
+    y: float
+    yaw: float
+    sensor: SensorParams
+
+
+def default_infra_sensors() -> tuple[InfraSensor, ...]:
+    """A camera east of the junction looking west along the main road and a lidar on a pole
+    40 m west of it; both mounted high (no occlusion by vehicles), both limited to the
+    junction's infrastructure FOV (the main road from 85 m west of the merge point to 10 m
+    east of it), overlapping between x ≈ −85 and 5 m."""
+    camera = SensorParams(
+        max_range=100.0, fov_half_angle=np.deg2rad(20.0), sigma_pos=0.4, sigma_v=0.4,
+        p_detect=0.92, mutual_occlusion=False,
+    )  # fmt: skip
+    lidar = SensorParams(
+        max_range=60.0, sigma_pos=0.15, sigma_v=0.2, p_detect=0.97, mutual_occlusion=False
+    )
+    return (
+        InfraSensor(name="camera", x=8.0, y=5.5, yaw=np.pi, sensor=camera),
+        InfraSensor(name="lidar", x=-40.0, y=5.5, yaw=0.0, sensor=lidar),
+    )
+
+
+def ego_lanes(junction: Junction) -> tuple[Lane, ...]:
+    """Lanes the ego perception tracks along, in order of preference."""
+    return (junction.target_lane, junction.opposite_lane, junction.ego_lane)
+
+
+def sense(
+    rng: np.random.Generator,
+    viewer_xy: np.ndarray,
+    viewer_yaw: float,
+    truth: np.ndarray,
+    lengths: np.ndarray,
+    widths: np.ndarray,
+    junction: Junction,
+    lanes: tuple[Lane, ...],
+    sensor: SensorParams,
+    fov_polygon=None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Detections of one sensor in lane coordinates: (lane names (M,), s (M,) [m], v (M,))."""
+    if truth.shape[0] == 0:
+        return np.array([], dtype=str), np.zeros(0), np.zeros(0)
+    mask, noisy = detect(
+        rng, viewer_xy, viewer_yaw, truth, lengths, widths, [junction.house], sensor, fov_polygon
+    )
+    det = noisy[mask]
+    idx, s, cos = assign_lanes(lanes, det[:, :2], det[:, 2])
+    ok = idx >= 0
+    names = np.array([lanes[i].name for i in idx[ok]], dtype=str)
+    return names, s[ok], det[ok, 3] * cos[ok]
+
+
+class EgoPerceptionParams(BaseModel):
+    """The ego's sensors and tracker."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    sensor: SensorParams = SensorParams()
+    tracker: TrackerParams = TrackerParams(q=0.5, sigma_s=0.3, sigma_v0=1.5)
+    min_hits: int = Field(2, ge=1, description="updates before a track is reported")
+    horizon: float = Field(10.0, gt=0, description="prediction horizon [s]")
+
+
+@dataclass
+class EgoPerception:
+    """L_ego: detect, track along lanes, predict (one call per planning cycle)."""
+
+    junction: Junction
+    params: EgoPerceptionParams = field(default_factory=EgoPerceptionParams)
+    tracker: MultiTracker = field(default_factory=MultiTracker)
+
+    def step(
+        self, rng: np.random.Generator, t: float, ego_xy: np.ndarray, ego_yaw: float,
+        truth: np.ndarray, lengths: np.ndarray, widths: np.ndarray,
+    ) -> tuple[ObjectState, ...]:  # fmt: skip
+        p = self.params
+        lanes = ego_lanes(self.junction)
+        names, s, v = sense(
+            rng, ego_xy, ego_yaw, truth, lengths, widths, self.junction, lanes, p.sensor
+        )
+        self.tracker = self.tracker.step(Detections(names, s, t, v), t, p.tracker)
+        by_name = {ln.name: ln for ln in lanes}
+        return track_objects(
+            self.tracker, by_name, t, "ego", "ego", p.tracker, p.horizon, min_hits=p.min_hits
+        )

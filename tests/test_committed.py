@@ -1,0 +1,61 @@
+"""Past the yield line the CAV is committed: clearing the conflict zone beats braking in it.
+
+Hand set-up: the CAV's centre 0.5 m or more past the yield-line reference (beyond the 0.3 m stop
+tolerance) at 1 m/s, a car on the target lane 45 m before the merge point at v_sl — close
+enough that every merge exceeds p_risk,max. Before the line the same situation must give a stop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
+from cavplan.planning.planner import Planner
+from cavplan.road.junction import load_builtin
+from cavplan.safety.iss import STOP_TOLERANCE
+
+J = load_builtin("occluded_yield_junction")
+PLANNER = Planner(J)
+
+
+def _input(s_ego: float, v: float, car_x: float) -> PlanningInput:
+    xy = J.ego_route.point_at(np.array([s_ego]))[0]
+    yaw = float(J.ego_route.heading_at(np.array([s_ego]))[0])
+    car = ObjectState("car", car_x, -1.75, 0.0, J.v_sl, "external", 0.0, sigma_pos=0.3)
+    return PlanningInput(EgoState(float(xy[0]), float(xy[1]), yaw, v, 0.0, 0.0), (car,), 0.99,
+                         0.0, 0.0)  # fmt: skip
+
+
+@pytest.mark.parametrize("past", [0.5, 1.0, 2.0, 4.0])
+def test_committed_merge_takes_the_least_risky_feasible_candidate(past):
+    s0 = PLANNER.s_stop_ref + past
+    inp = _input(s0, 1.0, -45.0)
+    res = PLANNER.plan(inp, exhaustive=True, keep_candidates=True)
+    assert PLANNER.committed(np.array([s0, 1.0, 0.0]), res_ctx(s0))
+    assert res.committed and res.feasible and res.behavior == "merge"
+    merges = [c for c in res.candidates if np.any(c.kind == "merge")][0]
+    ok = merges.status == "feasible"
+    assert ok.any()
+    assert res.p_risk == pytest.approx(float(np.nanmin(merges.p_risk[ok])), abs=1e-12)
+    assert res.p_risk > PLANNER.config.risk.p_risk_max  # the situation is really a risky one
+    assert res.t_pga is not None
+
+
+def res_ctx(s0):
+    from cavplan.context.situation import select_context
+
+    return select_context(PLANNER.contexts, s0)
+
+
+def test_same_situation_before_the_line_stops():
+    s0 = PLANNER.s_stop_ref - 3.0
+    res = PLANNER.plan(_input(s0, 1.0, -45.0))
+    assert not res.committed
+    assert res.behavior in ("gentle_stop", "fail_safe")
+    assert res.p_risk <= PLANNER.config.risk.p_risk_max
+
+
+def test_not_committed_within_the_stop_tolerance_or_after_the_pga():
+    for s0 in (PLANNER.s_stop_ref, PLANNER.s_stop_ref + STOP_TOLERANCE, J.s_pga + 0.1):
+        assert not PLANNER.committed(np.array([s0, 1.0, 0.0]), res_ctx(s0))
