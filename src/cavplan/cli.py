@@ -28,6 +28,7 @@ from typer.exceptions import TyperException
 
 from cavplan import __version__
 from cavplan.cli_bench import BenchArgumentError, bench, snapshots
+from cavplan.cli_sim import SimulationArgumentError, scenarios, simulate
 from cavplan.io.snapshot import SnapshotError, load_snapshot, resolve
 from cavplan.planning.planner import InvalidPlanningInput, Planner
 from cavplan.planning.result import PlanResult
@@ -189,6 +190,8 @@ def version() -> None:
 # Registered here, each implemented in its own module.
 app.command()(bench)
 app.command()(snapshots)
+app.command()(simulate)
+app.command()(scenarios)
 
 
 # ---------------------------------------------------------------------------- entry point
@@ -211,7 +214,9 @@ def main(argv: list[str] | None = None) -> None:
         _fail("aborted", 130)
     except (TyperException, *_CLICK_ERRORS) as exc:  # usage errors (exit code 2) and the like
         _fail(exc.format_message(), getattr(exc, "exit_code", EXIT_USAGE) or EXIT_USAGE)
-    except (SnapshotError, InvalidPlanningInput, CliError, BenchArgumentError) as exc:
+    except (
+        SnapshotError, InvalidPlanningInput, CliError, BenchArgumentError, SimulationArgumentError,
+    ) as exc:  # fmt: skip
         _fail(str(exc))
     except Exception as exc:
         if os.environ.get("CAVPLAN_TRACEBACK"):

@@ -316,15 +316,21 @@ class Planner:
         t_traj = t_risk = 0.0
         check_args = self._check_args(x0, ctx, rel)
         committed = self.committed(x0, ctx)
+        committed_relaxed = False
         for level in sorted({g.importance for g in groups}, reverse=True):
             lv = [g for g in groups if g.importance == level]
             t1 = time.perf_counter()
             traj, reason, passage = self._evaluate_level(x0, lv, check_args)
             t2 = t3 = time.perf_counter()
             base = traj.cost_jerk + cfg.cost.w_tf * traj.cost_time
-            p_risk, reason = self._risk(
-                traj, passage, base, reason, rel, exhaustive or committed, committed
-            )
+            checked = reason
+            p_risk, reason = self._risk(traj, passage, base, checked, rel, exhaustive)
+            relaxed = False
+            if committed and not np.any(reason == "feasible") and np.any(reason == "risk"):
+                # no merge within p_risk,max, but stopping is no longer possible: least risk
+                p_risk, reason = self._risk(traj, passage, base, checked, rel, True)
+                reason = np.where(reason == "risk", "feasible", reason)
+                relaxed = True
             t4 = time.perf_counter()
             t_traj, t_risk = t_traj + t2 - t1, t_risk + t4 - t3
             evaluated += traj.size
@@ -332,8 +338,9 @@ class Planner:
                 if r not in ("", "feasible"):
                     rejections[r] = rejections.get(r, 0) + 1
             cost = base + cfg.cost.w_risk * np.nan_to_num(p_risk, nan=0.0)
-            if committed:  # least risk first, then the cost
+            if relaxed:  # least risk first, then the cost
                 cost = cost + COMMITTED_RISK_WEIGHT * np.nan_to_num(p_risk, nan=0.0)
+                committed_relaxed = True
             ok = reason == "feasible"
             kinds = np.concatenate([np.full(g.batch.size, g.kind, dtype=object) for g in lv])
             rows = np.concatenate([np.arange(g.batch.size) for g in lv])
@@ -353,25 +360,23 @@ class Planner:
         cands = None
         if keep_candidates:
             cands = tuple(sets)
-        return replace(result, committed=committed, timings_ms=timings, candidates=cands)
+        return replace(result, committed=committed_relaxed, timings_ms=timings, candidates=cands)
 
     def committed(self, x0: np.ndarray, ctx: SituationContext) -> bool:
         """True once the CAV is past the yield line (beyond the stop tolerance) and before the
         PGA in the merge context: it can no longer stop before the conflict zone, so braking is
-        no longer the safe reaction — clearing the zone is. The merge candidates are then not
-        rejected by p_risk,max; the least risky dynamically feasible one is taken (ties by
-        cost), and the emergency brake remains only if none passes S_C."""
+        no longer the safe reaction — clearing the zone is. If then no merge candidate is
+        within p_risk,max, the least risky one that passes S_C is taken (ties by cost; the
+        result says ``committed=True``), and the emergency brake remains only if none passes
+        S_C. With a candidate within the limit, Algorithm 1 chooses as usual."""
         return (
             ctx.kind == "merge"
             and float(x0[0]) > self.s_stop_ref + STOP_TOLERANCE
             and float(x0[0]) < self.junction.s_pga
         )
 
-    def _risk(self, traj, passage, base, reason, rel, exhaustive, committed=False):
-        """p_risk per candidate (NaN where not evaluated) and the final status per candidate.
-
-        committed: every candidate that passes S_C is evaluated and feasible whatever its risk
-        (see :meth:`committed`)."""
+    def _risk(self, traj, passage, base, reason, rel, exhaustive):
+        """p_risk per candidate (NaN where not evaluated) and the final status per candidate."""
         cfg = self.config
         reason = reason.copy()
         p_risk = np.full(traj.size, np.nan)
@@ -399,7 +404,7 @@ class Planner:
                 2.0 if exhaustive else cfg.risk.p_risk_max,
             )
             p_risk[idx] = p
-            feas = p <= (2.0 if committed else cfg.risk.p_risk_max)
+            feas = p <= cfg.risk.p_risk_max
             reason[idx] = np.where(feas, "feasible", "risk")
             if feas.any():
                 best = min(best, float(np.min(base[idx][feas] + cfg.cost.w_risk * p[feas])))

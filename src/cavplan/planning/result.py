@@ -30,7 +30,8 @@ class PlanResult:
 
     behavior: kind of B* ("merge", "gentle_stop", …, or "fail_safe_emergency" when no option was
     valid); feasible: False only for that emergency fallback. committed: the CAV was past the
-    yield line, so p_risk,max did not filter the merge candidates (Planner.committed). Arrays
+    yield line and no merge was within p_risk,max, so the least risky one was taken
+    (Planner.committed). Arrays
     t, s, v, a, j on the grid
     [s, m, m/s, m/s², m/s³]; targets (N_t, 3) and target_times (N_t,) of B*; t_pga [s] or None.
     """

@@ -60,6 +60,7 @@ class PlanRecord:
     context: str
     n_ego: int
     n_ext: int
+    committed: bool = False
 
 
 @dataclass
@@ -326,6 +327,7 @@ def run_episode(
                     plan.context,
                     len(ego_objs),
                     len(ext_objs),
+                    plan.committed,
                 )  # fmt: skip
             )
             if others.shape[0]:

@@ -1,0 +1,155 @@
+"""`cavplan simulate` and `cavplan scenarios`: the closed-loop simulation's commands."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.table import Table
+
+
+class SimulationArgumentError(ValueError):
+    """Bad scenario names, scenario parameters or options (exit code 2)."""
+
+
+def _fmt(v, digits: int = 2) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def _parse_animate(text: str, names: list[str], seeds: list[int]) -> tuple[str, int] | None:
+    if text == "none":
+        return None
+    if text == "auto":
+        for pref in ("gap", "turn_off", "behind", "stop"):
+            if pref in names:
+                return pref, seeds[0]
+        return names[0], seeds[0]
+    name, _, seed = text.partition("@")
+    if name not in names:
+        raise SimulationArgumentError(f"--animate: scenario '{name}' is not in this run")
+    try:
+        s = int(seed) if seed else seeds[0]
+    except ValueError:
+        raise SimulationArgumentError(f"--animate: bad seed '{seed}'") from None
+    if s not in seeds:
+        raise SimulationArgumentError(f"--animate: seed {s} is not in this run")
+    return name, s
+
+
+def simulate(
+    scenario: Annotated[
+        list[str] | None,
+        typer.Argument(
+            help="scenarios to run, NAME or NAME:key=value,... (default: the whole built-in "
+            "suite; see `cavplan scenarios`)",
+            show_default=False,
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="first seed; episodes use seed … seed+seeds−1")] = 0,
+    seeds: Annotated[int, typer.Option(help="seeds per scenario")] = 5,
+    out: Annotated[
+        Path | None, typer.Option(help="output directory (default runs/<timestamp>/)")
+    ] = None,
+    animate: Annotated[
+        str,
+        typer.Option(help="episode to animate: NAME[@SEED], 'auto' (a gap episode) or 'none'"),
+    ] = "auto",
+    as_json: Annotated[bool, typer.Option("--json", help="print summary.json to stdout")] = False,
+) -> None:
+    """Closed-loop simulation of the occluded junction: episodes, metrics, figures, report.
+
+    Writes to OUT: summary.json (one row per episode and one per scenario), the figures
+    st_by_category.png, t_pga.png, d_lane.png and v_a_jerk.png, episode.gif (bird's-eye view)
+    and report.html (tables and figures on one page).
+    """
+    from cavplan.sim.runner import category_summary, run_episodes, write_results
+    from cavplan.sim.scenario import BUILTIN, parse_scenario
+
+    if not 1 <= seeds <= 1000:
+        raise SimulationArgumentError("--seeds must be between 1 and 1000")
+    if not 0 <= seed <= 2**31:
+        raise SimulationArgumentError("--seed must be between 0 and 2^31")
+    try:
+        scns = [parse_scenario(s) for s in (scenario or list(BUILTIN))]
+    except ValueError as e:
+        raise SimulationArgumentError(str(e)) from None
+    names = [s.name for s in scns]
+    if len(set(names)) != len(names):
+        raise SimulationArgumentError("a scenario is given twice")
+    seed_list = list(range(seed, seed + seeds))
+    anim = _parse_animate(animate, names, seed_list)
+    out_dir = out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SimulationArgumentError(f"--out: {out_dir} is not a directory")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SimulationArgumentError(f"--out: cannot create {out_dir}: {e.strerror}") from None
+
+    from cavplan.planning.planner import Planner
+    from cavplan.road.junction import load_builtin
+
+    err = Console(stderr=True)
+    with Progress(
+        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+        TimeElapsedColumn(), console=err, transient=True, disable=not sys.stderr.isatty(),
+    ) as bar:  # fmt: skip
+        task = bar.add_task("preparing the planner", total=len(scns) * seeds + 5)
+        planner = Planner(load_builtin("occluded_yield_junction"))
+
+        def step(msg: str) -> None:
+            bar.update(task, advance=1, description=msg)
+
+        episodes, rows = run_episodes(scns, seed_list, planner, anim, progress=step)
+        files = write_results(out_dir, episodes, rows, planner, anim, progress=step)
+    if as_json:
+        sys.stdout.write(files["summary"].read_text())
+        return
+    table = Table(title=f"cavplan simulate — {len(rows)} episodes")
+    cols = ("scenario", "n", "merged", "coll.", "t_PGA [s]", "spread [s]", "d_Lane min [m]",
+            "|jerk| max", "gap min [m]", "p99 [ms]")  # fmt: skip
+    for c in cols:
+        table.add_column(c, justify="right")
+    for r in category_summary(rows):
+        table.add_row(
+            r["scenario"], str(r["episodes"]), str(r["merged"]), str(r["collisions"]),
+            _fmt(r["t_pga_mean"]), _fmt(r["t_pga_spread"]), _fmt(r["min_d_lane"], 3),
+            _fmt(r["max_abs_jerk"]), _fmt(r["min_gap"]), _fmt(r["plan_p99_ms"]),
+        )  # fmt: skip
+    console = Console()
+    console.print(table)
+    console.print(f"report: {files['report']}")
+
+
+def scenarios(
+    as_json: Annotated[bool, typer.Option("--json", help="print the definitions as JSON")] = False,
+) -> None:
+    """List the built-in scenarios (use NAME or NAME:key=value,... with `cavplan simulate`)."""
+    from cavplan.sim.scenario import BUILTIN
+
+    if as_json:
+        data = {k: v.model_dump() for k, v in BUILTIN.items()}
+        sys.stdout.write(json.dumps(data, indent=1) + "\n")
+        return
+    table = Table(title="built-in scenarios")
+    for c in ("name", "category", "main-road vehicles", "description"):
+        table.add_column(c)
+    for name, s in BUILTIN.items():
+        vehicles = ", ".join(
+            f"{v.lane} t_merge={v.t_merge:.1f} s" + (f" turns at x={v.turn_off_x:g} m"
+                                                      if v.turn_off_x is not None else "")
+            for v in s.vehicles
+        )  # fmt: skip
+        table.add_row(name, s.category, vehicles or "none", s.description)
+    Console().print(table)
+    Console().print(
+        "parameters (NAME:key=value,...): "
+        + ", ".join(k for k in ("duration", "ego_s0", "ego_v0", "jitter_t", "jitter_ego_v",
+                                "p_rel", "external", "physics_dt", "plan_rate", "infra_rate"))
+    )  # fmt: skip

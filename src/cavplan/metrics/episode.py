@@ -1,0 +1,107 @@
+"""Metrics of one closed-loop episode (paper Sec. V, plus safety and timing figures).
+
+All from the recorded physics-rate trajectory of the CAV and the planner records:
+
+* ``t_pga`` [s]: first time the CAV's centre is at or past s_PGA (None if never); ``t_merge``
+  likewise for the merge point s_exit;
+* ``min_d_lane`` [m]: minimum of d_Lane (eqs. 14–15) of the CAV's box on its lane (the minor
+  road, then the target lane) over the episode;
+* ``max_abs_jerk`` [m/s³]: maximum of |da/dt| of the executed acceleration, by central
+  differences at the physics step (the paper recovered jerk by numerical differentiation too);
+  ``p95_abs_jerk`` its 95th percentile; ``max_abs_a`` [m/s²]; ``max_lat_acc`` [m/s²] =
+  max |δ v² / (l (1 + (v/v_char)²))| (eq. 13);
+* ``min_gap`` [m]: smallest box-to-box distance to another vehicle (sampled at the planner
+  rate), ``min_ttc`` [s]: smallest time to collision on the target lane (None if never closing);
+* ``stop_time`` [s]: time at rest (v < 0.05 m/s) with the centre within 1 m of the yield-line
+  reference; ``emergency_cycles``: cycles that fell back to the emergency brake;
+* ``plan_p50_ms`` / ``plan_p99_ms``: planning time per cycle; ``p_risk_decision``: p_risk of the
+  last cycle before the CAV passed the yield line (the cycle that committed it to the merge),
+  and ``behavior_decision`` its behaviour.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from cavplan.metrics.lane_keeping import d_lane
+from cavplan.planning.planner import Planner
+from cavplan.safety.iss import STOP_TOLERANCE
+from cavplan.sim.episode import Episode
+from cavplan.sim.vehicle import VehicleModel, lateral_acceleration
+
+STANDSTILL = 0.05  # [m/s]
+
+
+def _first_time(t: np.ndarray, mask: np.ndarray) -> float | None:
+    i = np.flatnonzero(mask)
+    return None if i.size == 0 else float(t[i[0]])
+
+
+def _none_if_inf(x: float | None) -> float | None:
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def lane_margin(ep: Episode, planner: Planner) -> np.ndarray:
+    """d_Lane [m] at every recorded step (the ego lane's boundaries B_l, B_r)."""
+    lane = planner.junction.ego_lane
+    c = planner.config.vehicle
+    st = ep.state
+    return d_lane(st[:, 0], st[:, 1], st[:, 2], lane.left, lane.right, c.length, c.width)
+
+
+def jerk(ep: Episode) -> np.ndarray:
+    """Executed longitudinal jerk [m/s³] by central differences of the acceleration."""
+    if ep.t.size < 2:
+        return np.zeros_like(ep.t)
+    return np.gradient(ep.state[:, 5], ep.t)
+
+
+def episode_metrics(
+    ep: Episode, planner: Planner, model: VehicleModel | None = None, wall_s: float | None = None
+) -> dict:
+    """The summary row of one episode (module docstring); JSON-ready."""
+    j = planner.junction
+    model = model or VehicleModel(wheelbase=planner.config.vehicle.wheelbase)
+    st, t = ep.state, ep.t
+    v, a = st[:, 3], st[:, 5]
+    jk = np.abs(jerk(ep))
+    lat = np.abs(lateral_acceleration(v, st[:, 4], model))
+    dl = lane_margin(ep, planner)
+    times = np.array([p.total_ms for p in ep.plans])
+    at_line = (v < STANDSTILL) & (np.abs(ep.s - planner.s_stop_ref) < 1.0)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    before = [p for p in ep.plans if p.s <= planner.s_stop_ref + STOP_TOLERANCE]
+    decision = before[-1] if before and np.any(ep.s > planner.s_stop_ref + STOP_TOLERANCE) else None
+    behaviours = Counter(p.behavior for p in ep.plans)
+    sim_s = float(t[-1]) if t.size else 0.0
+    return {
+        "scenario": ep.scenario.name,
+        "category": ep.scenario.category,
+        "seed": ep.seed,
+        "outcome": ep.outcome,
+        "collision": ep.collision,
+        "collision_with": ep.collision_with,
+        "t_pga": _first_time(t, ep.s >= j.s_pga),
+        "t_merge": _first_time(t, ep.s >= j.s_exit),
+        "min_d_lane": float(np.min(dl)),
+        "max_abs_jerk": float(np.max(jk)),
+        "p95_abs_jerk": float(np.percentile(jk, 95)),
+        "max_abs_a": float(np.max(np.abs(a))),
+        "max_lat_acc": float(np.max(lat)),
+        "min_gap": _none_if_inf(ep.min_gap),
+        "min_ttc": _none_if_inf(ep.min_ttc),
+        "stop_time": float(np.count_nonzero(at_line) * dt),
+        "emergency_cycles": int(behaviours.get("fail_safe_emergency", 0)),
+        "committed_cycles": int(sum(p.committed for p in ep.plans)),
+        "plan_p50_ms": float(np.percentile(times, 50)) if times.size else None,
+        "plan_p99_ms": float(np.percentile(times, 99)) if times.size else None,
+        "p_risk_decision": None if decision is None else float(decision.p_risk),
+        "behavior_decision": None if decision is None else decision.behavior,
+        "behaviors": dict(behaviours),
+        "simulated_s": sim_s,
+        "wall_s": wall_s,
+        "real_time_factor": None if not wall_s else sim_s / wall_s,
+        "link": dict(ep.link_stats),
+    }

@@ -1,0 +1,131 @@
+"""Run a suite of episodes and write the results: summary.json, figures, animation, report.
+
+:func:`run_suite` is the engine of ``cavplan simulate``: one planner for all episodes (its
+compiled kernels load once), episodes in the order given, seeds ``seed, seed+1, …``; only the
+episode chosen for the animation records its bird's-eye frames.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cavplan.config import PlannerConfig
+from cavplan.metrics.episode import episode_metrics
+from cavplan.planning.planner import Planner
+from cavplan.road.junction import load_builtin
+from cavplan.sim.episode import Episode, run_episode
+from cavplan.sim.scenario import Scenario
+
+
+@dataclass
+class SuiteResult:
+    """Episodes (in run order), their summary rows and the written files."""
+
+    episodes: list[Episode]
+    rows: list[dict]
+    files: dict[str, Path]
+
+
+def jsonable(value):
+    """Plain JSON values: numpy scalars converted, non-finite floats as null."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return jsonable(value.item())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def run_episodes(
+    scenarios: Sequence[Scenario],
+    seeds: Sequence[int],
+    planner: Planner | None = None,
+    animate: tuple[str, int] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[list[Episode], list[dict]]:
+    """Every scenario with every seed; frames only for the ``animate`` (name, seed) episode."""
+    planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
+    episodes, rows = [], []
+    for scn in scenarios:
+        for seed in seeds:
+            frames = animate is not None and animate == (scn.name, seed)
+            t0 = time.perf_counter()
+            ep = run_episode(scn, seed, planner, record_frames=frames)
+            wall = time.perf_counter() - t0
+            episodes.append(ep)
+            rows.append(episode_metrics(ep, planner, wall_s=wall))
+            if progress:
+                progress(f"{scn.name} seed {seed}: {ep.outcome}")
+    return episodes, rows
+
+
+def category_summary(rows: list[dict]) -> list[dict]:
+    """Per scenario: episodes, outcomes, t_PGA mean and spread (max − min), worst metrics."""
+    out = []
+    for name in dict.fromkeys(r["scenario"] for r in rows):
+        rs = [r for r in rows if r["scenario"] == name]
+        tp = np.array([r["t_pga"] for r in rs if r["t_pga"] is not None], dtype=float)
+        gaps = [r["min_gap"] for r in rs if r["min_gap"] is not None]
+        out.append(
+            {
+                "scenario": name,
+                "category": rs[0]["category"],
+                "episodes": len(rs),
+                "merged": sum(r["outcome"] == "merged" for r in rs),
+                "collisions": sum(r["collision"] for r in rs),
+                "t_pga_mean": float(tp.mean()) if tp.size else None,
+                "t_pga_spread": float(tp.max() - tp.min()) if tp.size else None,
+                "min_d_lane": min(r["min_d_lane"] for r in rs),
+                "max_abs_jerk": max(r["max_abs_jerk"] for r in rs),
+                "min_gap": min(gaps) if gaps else None,
+                "stop_time_mean": float(np.mean([r["stop_time"] for r in rs])),
+                "plan_p99_ms": max(r["plan_p99_ms"] or 0.0 for r in rs),
+            }
+        )
+    return out
+
+
+def write_results(
+    out_dir: Path, episodes: list[Episode], rows: list[dict], planner: Planner,
+    animate: tuple[str, int] | None, progress: Callable[[str], None] | None = None,
+) -> dict[str, Path]:  # fmt: skip
+    """summary.json, the PNG figures, the animation (if its episode ran) and report.html."""
+    from cavplan.viz import episode_plots, report
+    from cavplan.viz.animation import animate_episode
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files: dict[str, Path] = {}
+    summary = {"episodes": rows, "scenarios": category_summary(rows)}
+    files["summary"] = out_dir / "summary.json"
+    files["summary"].write_text(json.dumps(jsonable(summary), indent=1) + "\n")
+    for name, fn in (
+        ("st", episode_plots.st_by_category),
+        ("d_lane", episode_plots.d_lane_over_s),
+        ("vaj", episode_plots.velocity_acceleration_jerk),
+        ("t_pga", episode_plots.arrival_times),
+    ):
+        path = fn(episodes, planner, out_dir)
+        if path is not None:
+            files[name] = path
+        if progress:
+            progress(f"figure {name}")
+    if animate is not None:
+        ep = next((e for e in episodes if (e.scenario.name, e.seed) == animate), None)
+        if ep is not None and ep.frames:
+            files["animation"] = animate_episode(ep, planner, out_dir / "episode.gif")
+            if progress:
+                progress("animation")
+    files["report"] = report.write_report(out_dir, rows, summary["scenarios"], files)
+    return files
