@@ -33,7 +33,7 @@ def test_committed_merge_takes_the_least_risky_feasible_candidate(past):
     inp = _input(s0, 1.0, -45.0)
     res = PLANNER.plan(inp, exhaustive=True, keep_candidates=True)
     assert PLANNER.committed(np.array([s0, 1.0, 0.0]), res_ctx(s0))
-    assert res.committed and res.feasible and res.behavior == "merge"
+    assert res.past_pnr and res.risk_relaxed and res.feasible and res.behavior == "merge"
     merges = [c for c in res.candidates if np.any(c.kind == "merge")][0]
     ok = merges.status == "feasible"
     assert ok.any()
@@ -51,11 +51,28 @@ def res_ctx(s0):
 def test_same_situation_before_the_line_stops():
     s0 = PLANNER.s_stop_ref - 3.0
     res = PLANNER.plan(_input(s0, 1.0, -45.0))
-    assert not res.committed
+    assert not res.past_pnr and not res.risk_relaxed
     assert res.behavior in ("gentle_stop", "fail_safe")
     assert res.p_risk <= PLANNER.config.risk.p_risk_max
 
 
 def test_not_committed_within_the_stop_tolerance_or_after_the_pga():
-    for s0 in (PLANNER.s_stop_ref, PLANNER.s_stop_ref + STOP_TOLERANCE, J.s_pga + 0.1):
-        assert not PLANNER.committed(np.array([s0, 1.0, 0.0]), res_ctx(s0))
+    for s0 in (PLANNER.s_stop_ref, PLANNER.s_stop_ref + STOP_TOLERANCE - 0.01, J.s_pga + 0.1):
+        assert not PLANNER.committed(np.array([s0, 0.0, 0.0]), res_ctx(s0))
+
+
+@pytest.mark.parametrize("v0", [1.0, 2.0, 4.0])
+def test_committed_exactly_when_the_emergency_brake_ends_past_the_line(v0):
+    """Hand kinematics: from (v0, a0 = 0) the brake ramps to a_min at jerk J, so it travels
+    v0 τ − J τ³/6 during the ramp τ = |a_min|/J (if v0 lasts that long) and then
+    v1²/(2|a_min|) with v1 = v0 − J τ²/2. Committed iff s0 + that distance > line + tolerance."""
+    lim = PLANNER.config.limits
+    a, jk = -lim.a_min, lim.jerk_emergency
+    tau = a / jk
+    v1 = v0 - jk * tau**2 / 2
+    assert v1 > 0  # the ramp completes for these speeds
+    dist = v0 * tau - jk * tau**3 / 6 + v1**2 / (2 * a)
+    line = PLANNER.s_stop_ref + STOP_TOLERANCE
+    for margin, expected in ((0.02, False), (-0.02, True)):
+        s0 = line - dist - margin
+        assert PLANNER.committed(np.array([s0, v0, 0.0]), res_ctx(s0)) is expected

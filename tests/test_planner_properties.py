@@ -215,7 +215,7 @@ def check_plan(
     bad = np.flatnonzero(res.v > v_lim + 0.05 + grace)
     assert bad.size == 0, (res.behavior, t[bad], res.s[bad], res.v[bad], v_lim[bad])
     assert math.isfinite(res.p_risk) and 0.0 <= res.p_risk <= 1.0
-    assert res.committed or res.p_risk <= CONFIG.risk.p_risk_max + 1e-12
+    assert res.risk_relaxed or res.p_risk <= CONFIG.risk.p_risk_max + 1e-12
     return res
 
 

@@ -185,12 +185,55 @@ def machine() -> dict:
     }
 
 
+SIM_SCENARIO = "gap:duration=30,past_pga=130"  # runs the full 30 s (the route is long enough)
+
+
+def run_simulation(episodes: int, progress=None) -> dict:
+    """Real-time factor of the closed loop: simulated s per wall s (and per CPU s of this
+    process; everything runs in one thread) for ``episodes`` seeds of a 30 s gap episode with
+    the default 10 ms physics step and 10 Hz planner. The planner is built (and its kernels
+    loaded) before timing; each episode's share of planning time is reported too."""
+    from cavplan.sim.episode import run_episode
+    from cavplan.sim.scenario import parse_scenario
+
+    planner = Planner(load_builtin("occluded_yield_junction"))
+    scn = parse_scenario(SIM_SCENARIO)
+    run_episode(parse_scenario("gap:duration=2"), 0, planner, record_frames=False)  # warm-up
+    rows = []
+    for seed in range(episodes):
+        w0, c0 = time.perf_counter(), time.process_time()
+        ep = run_episode(scn, seed, planner, record_frames=False)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        plan_s = sum(p.total_ms for p in ep.plans) / 1e3
+        rows.append(
+            {
+                "seed": seed,
+                "outcome": ep.outcome,
+                "simulated_s": float(ep.t[-1]),
+                "wall_s": wall,
+                "cpu_s": cpu,
+                "real_time_factor": float(ep.t[-1]) / wall,
+                "planning_share": plan_s / wall,
+            }
+        )
+        if progress:
+            progress()
+    rtf = [r["real_time_factor"] for r in rows]
+    return {
+        "scenario": SIM_SCENARIO,
+        "episodes": rows,
+        "real_time_factor_median": float(np.median(rtf)),
+        "real_time_factor_min": float(np.min(rtf)),
+    }
+
+
 def run(
     options: tuple[int, ...] = (100, 1000),
     cycles: int = 300,
     memory_cycles: int = 0,
     map_name: str = "occluded_yield_junction",
     progress=None,
+    sim_episodes: int = 0,
 ) -> dict:
     junction = load_builtin(map_name)
     out = {
@@ -199,4 +242,6 @@ def run(
     }
     if memory_cycles:
         out["memory"] = run_memory(junction, max(options), memory_cycles, progress)
+    if sim_episodes:
+        out["simulation"] = run_simulation(sim_episodes, progress)
     return out

@@ -6,6 +6,7 @@ import json
 import sys
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
@@ -37,6 +38,9 @@ def bench(
     memory_cycles: Annotated[
         int, typer.Option(help="extra run of N cycles for peak memory and RSS growth (0: off)")
     ] = 0,
+    sim_episodes: Annotated[
+        int, typer.Option(help="30 s closed-loop episodes for the real-time factor (0: off)")
+    ] = 3,
 ) -> None:
     """Planning-cycle time on the merge snapshot with five objects, and the floor ratio.
 
@@ -50,7 +54,9 @@ def bench(
         raise BenchArgumentError("--cycles must be between 1 and 1000000")
     if not 0 <= memory_cycles <= 1_000_000:
         raise BenchArgumentError("--memory-cycles must be between 0 and 1000000")
-    total = cycles * len(counts) + memory_cycles
+    if not 0 <= sim_episodes <= 100:
+        raise BenchArgumentError("--sim-episodes must be between 0 and 100")
+    total = cycles * len(counts) + memory_cycles + sim_episodes
     with Progress(
         "[progress.description]{task.description}",
         BarColumn(),
@@ -61,7 +67,10 @@ def bench(
         disable=not sys.stderr.isatty(),
     ) as bar:
         task = bar.add_task("planning cycles", total=total)
-        out = bench_mod.run(counts, cycles, memory_cycles, progress=lambda: bar.advance(task))
+        out = bench_mod.run(
+            counts, cycles, memory_cycles, progress=lambda: bar.advance(task),
+            sim_episodes=sim_episodes,
+        )  # fmt: skip
     if as_json:
         sys.stdout.write(json.dumps(out) + "\n")
         return
@@ -82,6 +91,14 @@ def bench(
         console.print(
             f"memory: peak RSS {m['peak_rss_mb']:.1f} MiB, growth {m['rss_growth_mb']:+.2f} MiB "
             f"between cycle 1,000 and {m['memory_cycles']:,}"
+        )
+    if "simulation" in out:
+        sim = out["simulation"]
+        share = np.median([e["planning_share"] for e in sim["episodes"]])
+        console.print(
+            f"simulation ({sim['scenario']}): real-time factor median "
+            f"{sim['real_time_factor_median']:.1f}×, min {sim['real_time_factor_min']:.1f}× "
+            f"over {len(sim['episodes'])} episodes; planning {100 * share:.0f} % of the wall time"
         )
     console.print(f"machine: {out['machine']}")
 

@@ -182,10 +182,13 @@ def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -
         # ends. The jerk-optimal profile to rest at a free position over T is
         # v(t) = (T−t)² (v0 + (2v0/T + a0) t)/T², ≥ 0 for all T if a0 ≥ 0 and for
         # T ≤ 3 v0/|a0| if a0 < 0, covering ds = v0 T/2 + a0 T²/12 (no overshoot into v < 0)
-        t_max = 3.0 * v0 / -a0 if a0 < 0.0 else 2.0
-        # (near rest T_max can be below the shortest segment: the overshoot of the clipped T
-        # is then of order v0 and stays within the v ≥ 0 tolerance)
-        t_stop = np.maximum(t_max * np.linspace(0.5, 1.0, max(n // 2, 1)), sp.min_segment_time)
+        k = max(n // 2, 2)
+        if a0 < 0.0:
+            # (near rest T_max can be below the shortest segment: the overshoot of the clipped
+            # T is then of order v0 and stays within the v ≥ 0 tolerance)
+            t_stop = np.maximum(3.0 * v0 / -a0 * np.linspace(0.5, 1.0, k), sp.min_segment_time)
+        else:  # short ones too: starting off, the line may be only centimetres ahead
+            t_stop = np.linspace(sp.min_segment_time, 2.0, k)
         s_stop = s0 + np.maximum(v0 * t_stop / 2.0 + a0 * t_stop**2 / 12.0, 0.0)
         keep = s_stop <= geo.s_stop + STOP_TOLERANCE
         t_stop, s_stop = t_stop[keep], s_stop[keep]

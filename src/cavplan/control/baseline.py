@@ -50,7 +50,7 @@ def steering_command(
     p: BaselineParams,
 ) -> float:  # fmt: skip
     """δ_cmd [rad] from the Frenet pose (s [m], d [m], Δψ [rad]) and speed v [m/s]."""
-    kappa_ref = float(route.kappa_at(np.array([s + max(v, 0.0) * p.t_preview]))[0])
+    kappa_ref = float(np.interp(s + max(v, 0.0) * p.t_preview, route.s, route.kappa))
     kappa = kappa_ref - p.k_d * d - p.k_psi * np.sin(dpsi)
     return float(np.arctan(model.wheelbase * (1.0 + (v / model.v_char) ** 2) * kappa))
 

@@ -14,8 +14,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from cavplan.environment.objects import ObjectState, Source
-from cavplan.environment.tracking import MultiTracker, TrackerParams, lane_prediction
+from cavplan.environment.objects import LanePrediction, ObjectState, Source
+from cavplan.environment.tracking import MultiTracker, TrackerParams, lane_predictions
 from cavplan.road.junction import Lane
 
 _TIE = 1e-3  # [m] preference for earlier lanes when two centre lines coincide (after the merge)
@@ -69,33 +69,31 @@ def track_objects(
     to ≥ 0 (the lanes are one-way); sigma_pos and sigma_v are the predicted standard deviations.
     """
     out = []
-    for tr in tracker.tracks:
-        if tr.hits < min_hits or tr.lane not in lanes:
-            continue
+    tracks = [tr for tr in tracker.tracks if tr.hits >= min_hits and tr.lane in lanes]
+    tau, mu, sigma, x0 = lane_predictions(tracks, t_now, horizon, dt, p)
+    for k, tr in enumerate(tracks):
         lane = lanes[tr.lane]
-        pred = lane_prediction(tr, t_now, horizon, dt, p)
-        s0 = float(pred.mu[0])
+        s0 = float(mu[k, 0])
         if not 0.0 <= s0 <= lane.centre.length:
             continue  # predicted off the end of its lane
-        xy = lane.centre.point_at(np.array([s0]))[0]
-        yaw = float(lane.centre.heading_at(np.array([s0]))[0])
-        dt_age = t_now - tr.t_last_update
-        P = tr.P
-        var_v = P[1, 1] + p.q * dt_age
+        c = lane.centre
+        x, y = float(np.interp(s0, c.s, c.xy[:, 0])), float(np.interp(s0, c.s, c.xy[:, 1]))
+        yaw = float(np.interp(s0, c.s, c.heading))
+        var_v = tr.P[1, 1] + p.q * (t_now - tr.t_last_update)
         out.append(
             ObjectState(
                 id=f"{prefix}{tr.id}",
-                x=float(xy[0]),
-                y=float(xy[1]),
+                x=x,
+                y=y,
                 yaw=yaw,
-                v=max(float(tr.x[1]), 0.0),
+                v=max(float(x0[k, 1]), 0.0),
                 source=source,
                 timestamp=float(t_now),
                 length=length,
                 width=width,
-                sigma_pos=float(pred.sigma[0]),
+                sigma_pos=float(sigma[k, 0]),
                 sigma_v=float(np.sqrt(var_v)),
-                prediction=pred,
+                prediction=LanePrediction(tr.lane, tau, mu[k], sigma[k]),
             )
         )
     return tuple(out)

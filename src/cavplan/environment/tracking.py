@@ -271,3 +271,34 @@ def lane_prediction(
     tau = dt * np.arange(int(np.floor(horizon / dt + 1e-9)) + 1)
     xk, Pk = predict(np.repeat(x0, tau.size, 0), np.repeat(P0, tau.size, 0), tau, p)
     return LanePrediction(track.lane, tau, xk[:, 0], np.sqrt(Pk[:, 0, 0]))
+
+
+def lane_predictions(
+    tracks: Sequence[Track],
+    t_now: float,
+    horizon: float = 10.0,
+    dt: float = 0.1,
+    p: TrackerParams = DEFAULT_PARAMS,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`lane_prediction` of many tracks at once, in closed form.
+
+    Returns (τ (K,), μ (N, K), σ (N, K), x₀ (N, 2)) with x₀, P₀ the states predicted from each
+    track's last update to t_now, μ(τ) = s₀ + v₀ τ and σ(τ)² = P₀,ss + 2 P₀,sv τ + P₀,vv τ² +
+    q τ³/3 — the same numbers as propagating F, Q step by step.
+    """
+    if not (horizon > 0 and dt > 0):
+        raise ValueError("lane_predictions: horizon and dt must be > 0")
+    tau = dt * np.arange(int(np.floor(horizon / dt + 1e-9)) + 1)
+    if not tracks:
+        z = np.zeros((0, tau.size))
+        return tau, z, z.copy(), np.zeros((0, 2))
+    age = t_now - np.array([tr.t_last_update for tr in tracks])
+    if np.any(age < 0):
+        raise ValueError(f"out-of-order prediction: t_now = {t_now} s is before a last update")
+    x0, P0 = predict(np.array([tr.x for tr in tracks]), np.array([tr.P for tr in tracks]), age, p)
+    mu = x0[:, 0, None] + x0[:, 1, None] * tau
+    var = (
+        P0[:, 0, 0, None] + 2.0 * P0[:, 0, 1, None] * tau + P0[:, 1, 1, None] * tau**2
+        + p.q * tau**3 / 3.0
+    )  # fmt: skip
+    return tau, mu, np.sqrt(var), x0

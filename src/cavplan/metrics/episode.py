@@ -15,8 +15,10 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
 * ``stop_time`` [s]: time at rest (v < 0.05 m/s) with the centre within 1 m of the yield-line
   reference; ``emergency_cycles``: cycles that fell back to the emergency brake;
 * ``plan_p50_ms`` / ``plan_p99_ms``: planning time per cycle; ``p_risk_decision``: p_risk of the
-  last cycle before the CAV passed the yield line (the cycle that committed it to the merge),
-  and ``behavior_decision`` its behaviour.
+  last cycle in which the CAV could still stop before the yield line, before it passed its
+  point of no return (the cycle that committed it to the merge), and ``behavior_decision`` its
+  behaviour; ``risk_relaxed_cycles``: cycles past that point in which no merge was within
+  p_risk,max and the least risky one was driven.
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ import numpy as np
 
 from cavplan.metrics.lane_keeping import d_lane
 from cavplan.planning.planner import Planner
-from cavplan.safety.iss import STOP_TOLERANCE
 from cavplan.sim.episode import Episode
 from cavplan.sim.vehicle import VehicleModel, lateral_acceleration
 
@@ -72,8 +73,8 @@ def episode_metrics(
     times = np.array([p.total_ms for p in ep.plans])
     at_line = (v < STANDSTILL) & (np.abs(ep.s - planner.s_stop_ref) < 1.0)
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    before = [p for p in ep.plans if p.s <= planner.s_stop_ref + STOP_TOLERANCE]
-    decision = before[-1] if before and np.any(ep.s > planner.s_stop_ref + STOP_TOLERANCE) else None
+    first_past = next((i for i, p in enumerate(ep.plans) if p.past_pnr), None)
+    decision = ep.plans[first_past - 1] if first_past else None
     behaviours = Counter(p.behavior for p in ep.plans)
     sim_s = float(t[-1]) if t.size else 0.0
     return {
@@ -94,7 +95,7 @@ def episode_metrics(
         "min_ttc": _none_if_inf(ep.min_ttc),
         "stop_time": float(np.count_nonzero(at_line) * dt),
         "emergency_cycles": int(behaviours.get("fail_safe_emergency", 0)),
-        "committed_cycles": int(sum(p.committed for p in ep.plans)),
+        "risk_relaxed_cycles": int(sum(p.risk_relaxed for p in ep.plans)),
         "plan_p50_ms": float(np.percentile(times, 50)) if times.size else None,
         "plan_p99_ms": float(np.percentile(times, 99)) if times.size else None,
         "p_risk_decision": None if decision is None else float(decision.p_risk),

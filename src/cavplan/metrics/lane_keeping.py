@@ -22,16 +22,14 @@ def box_corners(x, y, yaw, length, width) -> np.ndarray:
     x, y, yaw, length, width = np.broadcast_arrays(
         *(np.asarray(q, dtype=float) for q in (x, y, yaw, length, width))
     )
-    t = np.stack([np.cos(yaw), np.sin(yaw)], -1)
-    n = np.stack([-np.sin(yaw), np.cos(yaw)], -1)
-    c = np.stack([x, y], -1)
-    hl, hw = 0.5 * length[..., None, None], 0.5 * width[..., None, None]
-    signs = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
-    return (
-        c[..., None, :]
-        + signs[:, 0, None] * hl * t[..., None, :]
-        + signs[:, 1, None] * hw * n[..., None, :]
-    )
+    c, s = np.cos(yaw), np.sin(yaw)
+    lx, ly = 0.5 * length * c, 0.5 * length * s  # half length along the heading
+    wx, wy = -0.5 * width * s, 0.5 * width * c  # half width to the left
+    out = np.empty(x.shape + (4, 2))
+    for k, (sl, sw) in enumerate(((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0))):
+        out[..., k, 0] = x + sl * lx + sw * wx
+        out[..., k, 1] = y + sl * ly + sw * wy
+    return out
 
 
 def d_lane(

@@ -316,7 +316,7 @@ class Planner:
         t_traj = t_risk = 0.0
         check_args = self._check_args(x0, ctx, rel)
         committed = self.committed(x0, ctx)
-        committed_relaxed = False
+        risk_relaxed = False
         for level in sorted({g.importance for g in groups}, reverse=True):
             lv = [g for g in groups if g.importance == level]
             t1 = time.perf_counter()
@@ -340,7 +340,7 @@ class Planner:
             cost = base + cfg.cost.w_risk * np.nan_to_num(p_risk, nan=0.0)
             if relaxed:  # least risk first, then the cost
                 cost = cost + COMMITTED_RISK_WEIGHT * np.nan_to_num(p_risk, nan=0.0)
-                committed_relaxed = True
+                risk_relaxed = True
             ok = reason == "feasible"
             kinds = np.concatenate([np.full(g.batch.size, g.kind, dtype=object) for g in lv])
             rows = np.concatenate([np.arange(g.batch.size) for g in lv])
@@ -360,20 +360,24 @@ class Planner:
         cands = None
         if keep_candidates:
             cands = tuple(sets)
-        return replace(result, committed=committed_relaxed, timings_ms=timings, candidates=cands)
+        return replace(
+            result, past_pnr=committed, risk_relaxed=risk_relaxed, timings_ms=timings,
+            candidates=cands,
+        )  # fmt: skip
 
     def committed(self, x0: np.ndarray, ctx: SituationContext) -> bool:
-        """True once the CAV is past the yield line (beyond the stop tolerance) and before the
-        PGA in the merge context: it can no longer stop before the conflict zone, so braking is
-        no longer the safe reaction — clearing the zone is. If then no merge candidate is
-        within p_risk,max, the least risky one that passes S_C is taken (ties by cost; the
-        result says ``committed=True``), and the emergency brake remains only if none passes
-        S_C. With a candidate within the limit, Algorithm 1 chooses as usual."""
-        return (
-            ctx.kind == "merge"
-            and float(x0[0]) > self.s_stop_ref + STOP_TOLERANCE
-            and float(x0[0]) < self.junction.s_pga
-        )
+        """True once even the emergency brake would end past the yield line (beyond the stop
+        tolerance), before the PGA in the merge context: the CAV can no longer stop before the
+        conflict zone, so braking is no longer the safe reaction — clearing the zone is. If
+        then no merge candidate is within p_risk,max, the least risky one that passes S_C is
+        taken (ties by cost; the result says ``risk_relaxed=True``), and the emergency brake
+        remains only if none passes S_C. With a candidate within the limit, Algorithm 1 chooses
+        as usual."""
+        if ctx.kind != "merge" or float(x0[0]) >= self.junction.s_pga:
+            return False
+        lim = self.config.limits
+        s_brake = emergency_brake(x0, self.t, lim.a_min, lim.jerk_emergency)[0]
+        return float(s_brake[-1]) > self.s_stop_ref + STOP_TOLERANCE
 
     def _risk(self, traj, passage, base, reason, rel, exhaustive):
         """p_risk per candidate (NaN where not evaluated) and the final status per candidate."""

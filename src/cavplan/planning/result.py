@@ -29,9 +29,9 @@ class PlanResult:
     """The optimal longitudinal trajectory T*_∥ and the chosen behaviour option B*.
 
     behavior: kind of B* ("merge", "gentle_stop", …, or "fail_safe_emergency" when no option was
-    valid); feasible: False only for that emergency fallback. committed: the CAV was past the
-    yield line and no merge was within p_risk,max, so the least risky one was taken
-    (Planner.committed). Arrays
+    valid); feasible: False only for that emergency fallback. past_pnr: even the emergency brake
+    would end past the yield line (Planner.committed); risk_relaxed: past the PNR no merge was
+    within p_risk,max, so the least risky one was taken. Arrays
     t, s, v, a, j on the grid
     [s, m, m/s, m/s², m/s³]; targets (N_t, 3) and target_times (N_t,) of B*; t_pga [s] or None.
     """
@@ -58,7 +58,8 @@ class PlanResult:
     end_of_sight: float
     relevant_objects: tuple[str, ...]
     dropped_objects: dict[str, tuple[str, ...]]
-    committed: bool = False
+    past_pnr: bool = False
+    risk_relaxed: bool = False
     timings_ms: dict[str, float] = field(default_factory=dict)
     candidates: tuple[CandidateSet, ...] | None = None
 
@@ -69,7 +70,8 @@ class PlanResult:
             "importance": self.importance,
             "context": self.context,
             "feasible": self.feasible,
-            "committed": self.committed,
+            "past_pnr": self.past_pnr,
+            "risk_relaxed": self.risk_relaxed,
             "cost": self.cost,
             "p_risk": self.p_risk,
             "t_pga": self.t_pga,

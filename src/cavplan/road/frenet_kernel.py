@@ -91,3 +91,22 @@ def frenet_project(
         s_out[p] = s
         d_out[p] = -(px - fx) * math.sin(psi) + (py - fy) * math.cos(psi)
     return s_out, d_out
+
+
+@numba.njit(cache=True, nogil=True)
+def nearest_in_window(s_path, xy, px, py, s_lo, s_hi):  # pragma: no cover - compiled
+    """Index of the vertex nearest to (px, py) among those with s in [s_lo, s_hi] (the
+    nearest one to that range if it holds none)."""
+    n = s_path.shape[0]
+    lo = np.searchsorted(s_path, s_lo)
+    hi = np.searchsorted(s_path, s_hi, side="right")
+    lo = min(max(lo, 0), n - 1)
+    hi = min(max(hi, lo + 1), n)
+    best = lo
+    best_d = np.inf
+    for k in range(lo, hi):
+        d = (xy[k, 0] - px) ** 2 + (xy[k, 1] - py) ** 2
+        if d < best_d:
+            best_d = d
+            best = k
+    return best

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from cavplan.road.frenet_kernel import frenet_project
+from cavplan.road.frenet_kernel import frenet_project, nearest_in_window
 
 FloatArray = NDArray[np.float64]
 
@@ -259,15 +259,12 @@ class ReferencePath:
         step; on an S-curve it also keeps to the part of the path the vehicle is on).
         Returns (s [m], d [m]) as floats."""
         pts = _as_points(xy)
-        lo = int(np.searchsorted(self.s, s_guess - window))
-        hi = int(np.searchsorted(self.s, s_guess + window)) + 1
-        lo, hi = max(min(lo, self.s.size - 1), 0), min(max(hi, lo + 1), self.s.size)
-        cand = self.xy[lo:hi]
-        k = lo + int(np.argmin((cand[:, 0] - pts[0, 0]) ** 2 + (cand[:, 1] - pts[0, 1]) ** 2))
-        max_step = self._max_step
+        k = nearest_in_window(
+            self.s, self.xy, pts[0, 0], pts[0, 1], s_guess - window, s_guess + window
+        )
         s, d = frenet_project(
-            self.s, self.xy, self.heading, pts, np.array([k], dtype=np.int64), max_step,
-            _NEWTON_ITERATIONS, _NEWTON_TOL, _FALLBACK_TOL,
+            self.s, self.xy, self.heading, pts[:1], np.array([k], dtype=np.int64),
+            self._max_step, _NEWTON_ITERATIONS, _NEWTON_TOL, _FALLBACK_TOL,
         )  # fmt: skip
         return float(s[0]), float(d[0])
 

@@ -60,7 +60,8 @@ class PlanRecord:
     context: str
     n_ego: int
     n_ext: int
-    committed: bool = False
+    past_pnr: bool = False
+    risk_relaxed: bool = False
 
 
 @dataclass
@@ -160,34 +161,49 @@ def _truth(traffic: dict[str, tr.LaneTraffic], j: Junction) -> tuple[np.ndarray,
 
 
 def _ego_obstacle(
-    x: np.ndarray, lane: Lane, length: float, width: float
-) -> tuple[float, float] | None:
+    x: np.ndarray, lane: Lane, length: float, width: float, traffic: tr.LaneTraffic,
+    s_guess: float,
+) -> tuple[float, float] | None:  # fmt: skip
     """(centre s [m], v [m/s]) of the CAV as an obstacle for the vehicles on ``lane``, or None.
 
     A driver on the lane brakes for the CAV once a corner of its box is on the lane (|d| <
     width/2) while the CAV does not drive against the lane: the obstacle's rear is the most
-    upstream corner on the lane, its speed the CAV's speed along the lane (≥ 0).
+    upstream corner on the lane, its speed the CAV's speed along the lane (≥ 0). Nobody needs
+    to brake (None) if no vehicle on the lane is behind the CAV. ``s_guess`` [m]: the CAV's
+    approximate arc length on the lane (the projection searches ±30 m around it).
     """
+    if traffic.n == 0:
+        return None
     reach = 0.5 * np.hypot(length, width)
-    if not (lane.centre.xy[0, 1] - 0.5 * lane.width - reach <= x[1]):  # far south of the lane
+    s_c, d_c = lane.centre.to_frenet_near(x[:2], s_guess, window=30.0)
+    if abs(d_c) > 0.5 * lane.width + reach or not np.any(traffic.s < s_c + reach):
         return None
+    along = float(np.cos(x[2] - np.interp(s_c, lane.centre.s, lane.centre.heading)))
+    if along < 0.0:
+        return None
+    if abs(d_c) + 0.5 * width < 0.5 * lane.width and along > 0.999:  # inside, aligned
+        return s_c, float(x[3]) * along
     corners = box_corners(x[0], x[1], x[2], length, width)
-    s_c, d_c = lane.centre.to_frenet(corners)
-    on = np.abs(d_c) < 0.5 * lane.width
-    heading = float(lane.centre.heading_at(np.array([float(np.mean(s_c))]))[0])
-    along = float(np.cos(x[2] - heading))
-    if not on.any() or along < 0.0:
+    s_k, d_k = lane.centre.to_frenet(corners)
+    on = np.abs(d_k) < 0.5 * lane.width
+    if not on.any():
         return None
-    return float(np.min(s_c[on])) + 0.5 * length, float(x[3]) * along
+    return float(np.min(s_k[on])) + 0.5 * length, float(x[3]) * along
 
 
-def _ttc(x: np.ndarray, lane: Lane, traffic: tr.LaneTraffic, ego_len: float) -> float:
-    """Time to collision [s] with the nearest vehicle ahead and behind on the target lane once
-    the CAV drives along it (|d| < 1 m, |Δψ| < 30°); inf if not closing."""
-    s, d, dpsi = lane.centre.pose_to_frenet(x[None, :2], np.array([x[2]]))
-    if traffic.n == 0 or abs(d[0]) >= 1.0 or abs(dpsi[0]) >= np.deg2rad(30.0):
+def _ttc(
+    x: np.ndarray, lane: Lane, traffic: tr.LaneTraffic, ego_len: float, s_guess: float
+) -> float:
+    """Time to collision [s] with the vehicles ahead and behind on the target lane once the
+    CAV drives along it (|d| < 1 m, |Δψ| < 30°); inf if nobody is closing in. ``s_guess``:
+    the CAV's approximate arc length on the lane."""
+    if traffic.n == 0:
         return np.inf
-    s_e, v_e = float(s[0]), float(x[3] * np.cos(dpsi[0]))
+    s_e, d = lane.centre.to_frenet_near(x[:2], s_guess, window=30.0)
+    dpsi = float(wrap_angle(x[2] - np.interp(s_e, lane.centre.s, lane.centre.heading)))
+    if abs(d) >= 1.0 or abs(dpsi) >= np.deg2rad(30.0):
+        return np.inf
+    v_e = float(x[3] * np.cos(dpsi))
     gap = np.abs(traffic.s - s_e) - 0.5 * (traffic.length + ego_len)
     closing = np.where(traffic.s > s_e, v_e - traffic.v, traffic.v - v_e)
     ok = (closing > 1e-6) & (gap > 0)
@@ -250,7 +266,7 @@ def run_episode(
         if pending:
             pending = _admit(traffic, pending, t, j)
         s_e, d_e = route.to_frenet_near(x[:2], s_e)
-        dpsi_e = float(wrap_angle(x[2] - route.heading_at(np.array([s_e]))[0]))
+        dpsi_e = float(wrap_angle(x[2] - np.interp(s_e, route.s, route.heading)))
         ts[k], states[k], s_log[k], d_log[k] = t, x, s_e, d_e
         plan_tick = k % plan_every == 0
         near_road = x[1] > y_near
@@ -327,14 +343,17 @@ def run_episode(
                     plan.context,
                     len(ego_objs),
                     len(ext_objs),
-                    plan.committed,
+                    plan.past_pnr,
+                    plan.risk_relaxed,
                 )  # fmt: skip
             )
             if others.shape[0]:
                 ego_box = vehicle_boxes(x[None, :3], ego_len, ego_w)[0]
                 boxes = vehicle_boxes(others[:, :3], others[:, 4], others[:, 5])
                 min_gap = min(min_gap, float(np.min(shapely.distance(ego_box, boxes))))
-            min_ttc = min(min_ttc, _ttc(x, j.target_lane, traffic["target"], ego_len))
+            if near_road:
+                ttc = _ttc(x, j.target_lane, traffic["target"], ego_len, s_e + j.target_offset)
+                min_ttc = min(min_ttc, ttc)
             if record_frames:
                 frames.append(
                     Frame(
@@ -353,7 +372,11 @@ def run_episode(
             t - t_plan, s_e, float(x[3]), planner.t, plan.s, plan.v, plan.a, ctrl
         )
         x = step_fast(x, np.array([delta_cmd, a_cmd]), dt, vp)
-        obstacle = _ego_obstacle(x, j.target_lane, ego_len, ego_w)
+        obstacle = None
+        if near_road:
+            obstacle = _ego_obstacle(
+                x, j.target_lane, ego_len, ego_w, traffic["target"], s_e + j.target_offset
+            )
         for name in traffic:
             if name == "target" and obstacle is not None:
                 traffic[name] = tr.step_fast(

@@ -48,27 +48,58 @@ def jsonable(value):
     return value
 
 
+_WORKER_PLANNER: Planner | None = None
+
+
+def _worker_init() -> None:
+    global _WORKER_PLANNER
+    _WORKER_PLANNER = Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
+
+
+def _worker_run(job: tuple[Scenario, int, bool]) -> tuple[Episode, dict]:
+    scn, seed, frames = job
+    return _run_one(scn, seed, _WORKER_PLANNER, frames)
+
+
+def _run_one(scn: Scenario, seed: int, planner: Planner, frames: bool) -> tuple[Episode, dict]:
+    t0 = time.perf_counter()
+    ep = run_episode(scn, seed, planner, record_frames=frames)
+    return ep, episode_metrics(ep, planner, wall_s=time.perf_counter() - t0)
+
+
 def run_episodes(
     scenarios: Sequence[Scenario],
     seeds: Sequence[int],
     planner: Planner | None = None,
     animate: tuple[str, int] | None = None,
     progress: Callable[[str], None] | None = None,
+    workers: int = 1,
 ) -> tuple[list[Episode], list[dict]]:
-    """Every scenario with every seed; frames only for the ``animate`` (name, seed) episode."""
-    planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
-    episodes, rows = [], []
-    for scn in scenarios:
-        for seed in seeds:
-            frames = animate is not None and animate == (scn.name, seed)
-            t0 = time.perf_counter()
-            ep = run_episode(scn, seed, planner, record_frames=frames)
-            wall = time.perf_counter() - t0
-            episodes.append(ep)
-            rows.append(episode_metrics(ep, planner, wall_s=wall))
+    """Every scenario with every seed; frames only for the ``animate`` (name, seed) episode.
+
+    ``workers`` > 1 runs the episodes in that many processes (each with its own planner);
+    the results are the same as with one (every episode has its own seeded generators), only
+    the measured times differ.
+    """
+    jobs = [(scn, seed, animate == (scn.name, seed)) for scn in scenarios for seed in seeds]
+    results: list[tuple[Episode, dict]] = []
+    if workers > 1 and len(jobs) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = mp.get_context("spawn")  # no fork of numba/threads state
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
+            for job, res in zip(jobs, pool.map(_worker_run, jobs), strict=True):
+                results.append(res)
+                if progress:
+                    progress(f"{job[0].name} seed {job[1]}: {res[0].outcome}")
+    else:
+        planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
+        for scn, seed, frames in jobs:
+            results.append(_run_one(scn, seed, planner, frames))
             if progress:
-                progress(f"{scn.name} seed {seed}: {ep.outcome}")
-    return episodes, rows
+                progress(f"{scn.name} seed {seed}: {results[-1][0].outcome}")
+    return [r[0] for r in results], [r[1] for r in results]
 
 
 def category_summary(rows: list[dict]) -> list[dict]:

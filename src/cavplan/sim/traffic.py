@@ -30,6 +30,7 @@ numpy Generator passed to :func:`spawn`.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -231,25 +232,34 @@ def accelerations(
     return np.clip(a, -p.a_phys, p.a_max)
 
 
+@functools.lru_cache(maxsize=64)
 def idm_param_vector(p: IDMParams) -> FloatArray:
-    """Parameters in the layout of :mod:`cavplan.sim.kernels` (A_MAX … TURN_DIST)."""
-    return np.array(
-        [p.a_max, p.b_comf, p.T, p.s0, p.delta, p.a_phys, p.turn_speed, p.turn_distance]
-    )
+    """Parameters in the layout of :mod:`cavplan.sim.kernels` (A_MAX … TURN_DIST); read-only."""
+    vec = np.array([p.a_max, p.b_comf, p.T, p.s0, p.delta, p.a_phys, p.turn_speed, p.turn_distance])
+    vec.setflags(write=False)
+    return vec
 
 
-def _unchecked(t: LaneTraffic, idx: IntArray, s: FloatArray, v: FloatArray) -> LaneTraffic:
-    """The vehicles ``idx`` of ``t`` with new s and v, without re-validating (internal)."""
+def _unchecked(t: LaneTraffic, idx: IntArray | None, s: FloatArray, v: FloatArray) -> LaneTraffic:
+    """The vehicles ``idx`` (None: all, in order) of ``t`` with new s and v, without
+    re-validating (internal). Unchanged read-only arrays are shared, not copied."""
     out = object.__new__(LaneTraffic)
-    for name, val in (
-        ("ids", t.ids[idx]), ("s", s[idx]), ("v", v[idx]), ("v0", t.v0[idx]),
-        ("length", t.length[idx]), ("exit_s", t.exit_s[idx]),
-    ):  # fmt: skip
-        val.setflags(write=False)
+    if idx is None:
+        vals = (("ids", t.ids), ("s", s), ("v", v), ("v0", t.v0), ("length", t.length),
+                ("exit_s", t.exit_s))  # fmt: skip
+    else:
+        vals = (("ids", t.ids[idx]), ("s", s[idx]), ("v", v[idx]), ("v0", t.v0[idx]),
+                ("length", t.length[idx]), ("exit_s", t.exit_s[idx]))  # fmt: skip
+    for name, val in vals:
+        if val.flags.writeable:
+            val.setflags(write=False)
         object.__setattr__(out, name, val)
     object.__setattr__(out, "lane_length", t.lane_length)
     object.__setattr__(out, "params", t.params)
     return out
+
+
+_NO_OBSTACLE = np.zeros(0)
 
 
 def step_fast(
@@ -261,15 +271,21 @@ def step_fast(
     t = traffic
     if t.n == 0:
         return t
-    m = 0 if obstacle_s is None else len(obstacle_s)
-    o_s = np.asarray(obstacle_s if m else np.zeros(0), dtype=float)
-    o_v = np.broadcast_to(np.asarray(0.0 if obstacle_v is None else obstacle_v, float), (m,))
-    o_l = t.params.length if obstacle_length is None else obstacle_length
-    o_l = np.broadcast_to(np.asarray(o_l, dtype=float), (m,))
+    if obstacle_s is None:
+        o_s = o_v = o_l = _NO_OBSTACLE
+    else:
+        o_s = np.asarray(obstacle_s, dtype=float).reshape(-1)
+        m = o_s.shape[0]
+        o_v = np.broadcast_to(np.asarray(0.0 if obstacle_v is None else obstacle_v, float), (m,))
+        o_l = t.params.length if obstacle_length is None else obstacle_length
+        o_l = np.ascontiguousarray(np.broadcast_to(np.asarray(o_l, dtype=float), (m,)))
+        o_v = np.ascontiguousarray(o_v)
     s_new, v_new, keep = idm_step(
-        t.s, t.v, t.v0, t.length, t.exit_s, o_s, np.ascontiguousarray(o_v),
-        np.ascontiguousarray(o_l), idm_param_vector(t.params), float(dt), t.lane_length,
+        t.s, t.v, t.v0, t.length, t.exit_s, o_s, o_v, o_l, idm_param_vector(t.params),
+        float(dt), t.lane_length,
     )  # fmt: skip
+    if keep.all() and (t.n < 2 or np.all(s_new[1:] >= s_new[:-1])):
+        return _unchecked(t, None, s_new, v_new)
     idx = np.flatnonzero(keep)
     idx = idx[np.argsort(s_new[idx], kind="stable")]
     return _unchecked(t, idx, s_new, v_new)
@@ -317,5 +333,6 @@ def poses(
     if traffic.n == 0:
         empty = np.zeros(0)
         return empty, empty.copy(), empty.copy(), empty.copy()
-    xy = lane.centre.point_at(traffic.s)
-    return xy[:, 0], xy[:, 1], lane.centre.heading_at(traffic.s), traffic.v.copy()
+    c, s = lane.centre, np.clip(traffic.s, 0.0, lane.centre.length)
+    x, y = np.interp(s, c.s, c.xy[:, 0]), np.interp(s, c.s, c.xy[:, 1])
+    return x, y, np.interp(s, c.s, c.heading), traffic.v.copy()
