@@ -95,6 +95,16 @@ def test_gap_and_turn_off_merge_between_the_extremes(rows):
     assert t_off.max() - t_off.min() > 3.0 * (free.max() - free.min())
 
 
+def test_following_a_minor_road_vehicle_keeps_its_distance(rows):
+    """The vehicle ahead yields, merges and drives on; the CAV follows it (eq. 4) and merges
+    later than on a free road, never closer than 2 m box to box."""
+    free = _t_pga(rows["no_traffic"])
+    for r in rows["follow"]:
+        assert r["min_gap"] is not None and r["min_gap"] >= 2.0, r
+        assert r["behaviors"].get("follow", 0) + r["behaviors"].get("follow_to_pga", 0) > 0
+    assert _t_pga(rows["follow"]).min() > free.max() + 1.0
+
+
 def test_the_committing_cycle_respected_the_risk_limit(rows):
     p_max = PlannerConfig().risk.p_risk_max
     n = 0

@@ -197,3 +197,27 @@ def test_update_shrinks_position_variance_and_keeps_p_spd(s, v, z, dt):
     assert Pu[0, 0, 0] <= P[0, 0, 0] and Pu[0, 0, 0] <= p.sigma_s**2 + 1e-12
     np.testing.assert_allclose(Pu, np.swapaxes(Pu, -1, -2))
     assert np.all(np.linalg.eigvalsh(Pu) > 0) and nis[0] >= 0
+
+
+def test_manoeuvring_object_is_reacquired_not_duplicated():
+    """An object at 10 m/s brakes at 8 m/s² to rest: a constant-velocity track falls out of its
+    gate, but the detections stay within the re-acquisition distance, so there is always one
+    track, with one id. Without re-acquisition (distance 0) duplicates appear (the control)."""
+
+    def run(reacquire: float):
+        p = TrackerParams(q=0.05, sigma_s=0.1, reacquire_distance=reacquire)
+        trk = MultiTracker()
+        ids, counts = set(), []
+        for k in range(40):
+            t = 0.1 * k
+            tb = min(t, 1.25)  # at rest from 1.25 s on
+            s_true = 10.0 * tb - 4.0 * tb * tb
+            trk = track_step(trk, Detections(["a"], [s_true], t, [np.nan]), t, p)
+            counts.append(len(trk))
+            ids |= {tr.id for tr in trk}
+        return counts, ids
+
+    counts, ids = run(3.0)
+    assert max(counts) == 1 and len(ids) == 1
+    counts0, ids0 = run(0.0)
+    assert max(counts0) > 1 or len(ids0) > 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -60,6 +61,10 @@ def simulate(
         str,
         typer.Option(help="episode to animate: NAME[@SEED], 'auto' (a gap episode) or 'none'"),
     ] = "auto",
+    workers: Annotated[
+        int | None,
+        typer.Option(help="worker processes (default: 2 if there are 2 or more CPUs, else 1)"),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print summary.json to stdout")] = False,
 ) -> None:
     """Closed-loop simulation of the occluded junction: episodes, metrics, figures, report.
@@ -71,6 +76,10 @@ def simulate(
     from cavplan.sim.runner import category_summary, run_episodes, write_results
     from cavplan.sim.scenario import BUILTIN, parse_scenario
 
+    if workers is None:
+        workers = 2 if (os.cpu_count() or 1) >= 2 else 1
+    if not 1 <= workers <= 64:
+        raise SimulationArgumentError("--workers must be between 1 and 64")
     if not 1 <= seeds <= 1000:
         raise SimulationArgumentError("--seeds must be between 1 and 1000")
     if not 0 <= seed <= 2**31:
@@ -106,7 +115,9 @@ def simulate(
         def step(msg: str) -> None:
             bar.update(task, advance=1, description=msg)
 
-        episodes, rows = run_episodes(scns, seed_list, planner, anim, progress=step)
+        episodes, rows = run_episodes(
+            scns, seed_list, planner, anim, progress=step, workers=workers
+        )
         files = write_results(out_dir, episodes, rows, planner, anim, progress=step)
     if as_json:
         sys.stdout.write(files["summary"].read_text())

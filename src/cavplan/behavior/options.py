@@ -176,27 +176,47 @@ def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -
         n, lo, hi = sp.failsafe_times, 0.6, 1.0
     times = (t_nom * (np.linspace(lo, hi, n) if n > 1 else np.array([hi])))[:, None]
     states = np.tile(np.array([s_f, 0.0, 0.0]), (n, 1))[:, None, :]
-    a0 = float(x0[2])
-    if s0 >= geo.s_stop - 0.5 and (v0 > 0.0 or a0 > 0.0):
-        # at the line and still moving (or starting to): also stop where the motion itself
-        # ends. The jerk-optimal profile to rest at a free position over T is
-        # v(t) = (T−t)² (v0 + (2v0/T + a0) t)/T², ≥ 0 for all T if a0 ≥ 0 and for
-        # T ≤ 3 v0/|a0| if a0 < 0, covering ds = v0 T/2 + a0 T²/12 (no overshoot into v < 0)
-        k = max(n // 2, 2)
-        if a0 < 0.0:
-            # (near rest T_max can be below the shortest segment: the overshoot of the clipped
-            # T is then of order v0 and stays within the v ≥ 0 tolerance)
-            t_stop = np.maximum(3.0 * v0 / -a0 * np.linspace(0.5, 1.0, k), sp.min_segment_time)
-        else:  # short ones too: starting off, the line may be only centimetres ahead
-            t_stop = np.linspace(sp.min_segment_time, 2.0, k)
-        s_stop = s0 + np.maximum(v0 * t_stop / 2.0 + a0 * t_stop**2 / 12.0, 0.0)
-        keep = s_stop <= geo.s_stop + STOP_TOLERANCE
-        t_stop, s_stop = t_stop[keep], s_stop[keep]
-        if t_stop.size:
-            extra = np.stack([s_stop, np.zeros_like(s_stop), np.zeros_like(s_stop)], -1)
-            states = np.concatenate([states, extra[:, None, :]])
-            times = np.concatenate([times, t_stop[:, None]])
-    return _group(kind, states, times, sp.min_segment_time)
+    groups = _group(kind, states, times, sp.min_segment_time)
+    return groups + _free_stops(kind, s0, v0, float(x0[2]), geo, cfg)
+
+
+def _free_stops(
+    kind: str, s0: float, v0: float, a0: float, geo: Geometry, cfg: PlannerConfig
+) -> list[OptionGroup]:
+    """At the line and still moving (or starting to): stops where the motion itself ends.
+
+    The jerk-optimal profile to rest at a free position over T is
+    v(t) = (T−t)² (v0 + (2v0/T + a0) t)/T², ≥ 0 for all T if a0 ≥ 0 and for T ≤ 3 v0/|a0| if
+    a0 < 0, covering ds = v0 T/2 + a0 T²/12: no overshoot into v < 0. T is sampled from one
+    grid step up to that bound (or 2 s), plus the two T whose stop ends just short of the
+    line + tolerance; stops beyond it are dropped. (Nearly at rest with a strong deceleration
+    the bound is below one grid step; T = one step then overshoots by O(v0²) only.)
+    """
+    sp = cfg.sampling
+    if s0 < geo.s_stop - 0.5 or not (v0 > 0.0 or a0 > 0.0):
+        return []
+    t_min = sp.dt
+    braking = a0 < -1e-9
+    t_max = min(3.0 * v0 / -a0, sp.T_pred) if braking else max(2.0, min(3.0 * v0, sp.T_pred))
+    t_stop = np.linspace(t_min, max(t_max, t_min), max(sp.stop_times, 2))
+    room = geo.s_stop + STOP_TOLERANCE - s0  # a0 T²/12 + v0 T/2 = room
+    if room > 0.0 and v0 > 0.0:
+        if abs(a0) <= 1e-9:
+            t_line = 2.0 * room / v0
+        else:
+            disc = 0.25 * v0 * v0 + a0 * room / 3.0
+            t_line = (np.sqrt(disc) - 0.5 * v0) / (a0 / 6.0) if disc >= 0.0 else np.inf
+        if 0.0 < t_line <= t_max:
+            t_stop = np.concatenate([t_stop, t_line * np.array([0.9, 0.97])])
+    t_stop = np.maximum(t_stop, t_min)
+    ds = np.maximum(v0 * t_stop / 2.0 + (a0 if braking or a0 > 0 else 0.0) * t_stop**2 / 12.0, 0)
+    s_f = s0 + ds
+    keep = s_f <= geo.s_stop + STOP_TOLERANCE
+    if not keep.any():
+        return []
+    t_stop, s_f = t_stop[keep], s_f[keep]
+    states = np.stack([s_f, np.zeros_like(s_f), np.zeros_like(s_f)], -1)[:, None, :]
+    return _group(kind, states, t_stop[:, None], t_min)
 
 
 def follow_gap(v_ego: np.ndarray, v_lead: np.ndarray, lead_length: float, cfg: PlannerConfig):

@@ -44,6 +44,9 @@ class TrackerParams(BaseModel):
     gate: float = Field(6.63, gt=0, description="Mahalanobis gate d² (χ²₁ 99 %) [-]")
     max_coast: float = Field(1.0, ge=0, description="coast time before a track is dropped [s]")
     sigma_v0: float = Field(3.0, gt=0, description="initial speed std of a new track [m/s]")
+    reacquire_distance: float = Field(
+        3.0, ge=0, description="an unassociated detection this close to a track resets it [m]"
+    )
     v0: float = Field(0.0, description="initial speed mean of a new track [m/s]")
 
 
@@ -183,8 +186,10 @@ def track_step(
     Detections are processed in groups of equal timestamp, oldest first: every track is predicted
     from its last update to the group time, pairs on the same lane with d² ≤ gate are associated
     by global nearest neighbour and updated, unassociated detections start new tracks
-    (x = [z, v_meas or v0], P = diag(σ_s², σ_v0²)). Tracks not updated for more than max_coast
-    are dropped
+    (x = [z, v_meas or v0], P = diag(σ_s², σ_v0²)) — unless one lies within
+    ``reacquire_distance`` of the prediction of a track of its lane that was not updated in this
+    group: that track is re-initialised there (same id; the object manoeuvred out of its gate).
+    Tracks not updated for more than max_coast are dropped
     (t − t_last_update > max_coast); the others coast (their state stays at the last update).
 
     Raises ValueError("out-of-order ...") if t is before the tracker time or a detection is older
@@ -227,6 +232,20 @@ def track_step(
                 r, c = r[ok], c[ok]
                 x[r], P[r], _ = update(xp[r], Pp[r], z[c], p)
                 tlu[r], hits[r], used[c] = tg, hits[r] + 1, True
+        if ids.size and (~used).any() and p.reacquire_distance > 0:
+            # a detection outside every gate but right at a track of its lane (the object
+            # manoeuvred): re-acquire that track instead of starting a duplicate
+            xp, Pp = predict(x, P, tg - tlu, p)
+            for c in np.flatnonzero(~used):
+                same = (lanes == zl[c]) & (tlu < tg)  # not already updated in this group
+                if not same.any():
+                    continue
+                dist = np.where(same, np.abs(xp[:, 0] - z[c]), np.inf)
+                r = int(np.argmin(dist))
+                if dist[r] <= p.reacquire_distance:
+                    v_init = zv[c] if np.isfinite(zv[c]) else xp[r, 1]
+                    x[r], P[r] = np.array([z[c], v_init]), P0
+                    tlu[r], hits[r], used[c] = tg, hits[r] + 1, True
         k = int(np.count_nonzero(~used))
         if k:
             ids = np.concatenate([ids, next_id + np.arange(k)])

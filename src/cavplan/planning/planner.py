@@ -51,6 +51,7 @@ from cavplan.road.visibility import end_of_sight_upstream
 from cavplan.safety.iss import STOP_TOLERANCE, Passageway, passageway
 
 RISK_CHUNK = 64
+STANDSTILL_SPEED = 1e-3  # [m/s] at or below it a negative initial acceleration is taken as 0
 COMMITTED_RISK_WEIGHT = 1e6  # lexicographic (p_risk, cost) order of a committed merge
 
 
@@ -132,7 +133,10 @@ class Planner:
             )
         lim = self.config.limits
         a0 = float(np.clip(e.a, lim.a_min, lim.a_max))
-        return np.array([float(s[0]), max(float(e.v), 0.0), a0]), float(d[0])
+        v0 = max(float(e.v), 0.0)
+        if v0 <= STANDSTILL_SPEED:
+            a0 = max(a0, 0.0)  # at rest the brakes hold the vehicle: it does not decelerate
+        return np.array([float(s[0]), v0, a0]), float(d[0])
 
     def _geometry(self, ctx: SituationContext) -> Geometry:
         j = self.junction

@@ -33,12 +33,14 @@ from cavplan.road.junction import Junction, Lane, load_builtin
 from cavplan.road.path import wrap_angle
 from cavplan.sim import traffic as tr
 from cavplan.sim.mec import ExternalReceiver, MecServer, SimulatedLink
+from cavplan.sim.minor_road import LeadVehicle, desired_speed, gap_acceptable, with_desired_speed
 from cavplan.sim.perception import vehicle_boxes
 from cavplan.sim.scenario import Scenario
 from cavplan.sim.sensing import EgoPerception, default_infra_sensors, sense
 from cavplan.sim.vehicle import VehicleModel, param_vector, step_fast
 
 SELF_GATE = 2.5  # [m]
+LEAD_ID = 100  # id of the minor-road vehicle ahead of the CAV
 OTHER_WIDTH = 1.8  # [m] width of the main-road vehicles
 _NEAR = 9.0  # [m] centre distance below which boxes are tested for overlap
 
@@ -148,11 +150,14 @@ def _admit(
 
 
 def _truth(traffic: dict[str, tr.LaneTraffic], j: Junction) -> tuple[np.ndarray, list[str]]:
+    """Ground truth (N, 6: x, y, yaw, v, length, width) and ids of all other vehicles; the
+    ``"minor"`` entry of ``traffic`` drives along the ego route (the ego lane)."""
     rows, ids = [], []
     if all(t.n == 0 for t in traffic.values()):
         return np.zeros((0, 6)), ids
-    for name, lane in _lanes(j).items():
-        t = traffic[name]
+    lanes = {**_lanes(j), "minor": j.ego_lane}
+    for name, t in traffic.items():
+        lane = lanes[name]
         x, y, yaw, v = tr.poses(t, lane)
         for k in range(t.n):
             rows.append((x[k], y[k], yaw[k], v[k], t.length[k], OTHER_WIDTH))
@@ -189,6 +194,33 @@ def _ego_obstacle(
     if not on.any():
         return None
     return float(np.min(s_k[on])) + 0.5 * length, float(x[3]) * along
+
+
+def _step_lead(
+    traffic: dict[str, tr.LaneTraffic], j: Junction, lead: LeadVehicle, released: bool,
+    v_curve: float, s_merge_target: float, dt: float,
+) -> tuple[dict[str, tr.LaneTraffic], bool]:  # fmt: skip
+    """One step of the minor-road vehicle (:mod:`cavplan.sim.minor_road`); returns the traffic
+    (the vehicle moved to the target lane once past the curve exit) and the release flag."""
+    m = traffic["minor"]
+    m = with_desired_speed(m, desired_speed(m.s, j, v_curve, lead.b_curve))
+    front = float(m.s[0] + 0.5 * m.length[0])
+    if not released and front >= j.s_stop - 5.0:
+        released = gap_acceptable(traffic["target"], s_merge_target, lead.critical_gap)
+    if released:
+        m = tr.step_fast(m, dt)
+    else:  # a standing obstacle: the IDM stops with its front s0 before the yield line
+        m = tr.step_fast(m, dt, [j.s_stop + m.params.s0], [0.0], 0.0)
+    out = dict(traffic)
+    if m.n and m.s[0] >= j.s_exit:
+        moved = tr.spawn(
+            j.target_lane, [float(m.s[0]) + j.target_offset], [float(m.v[0])], j.v_sl,
+            desired_speed=[j.v_sl], ids=[int(m.ids[0])],
+        )  # fmt: skip
+        out["target"] = tr.join(out["target"], moved)
+        m = m.select(np.zeros(m.n, dtype=bool))
+    out["minor"] = m
+    return out, released
 
 
 def _ttc(
@@ -229,6 +261,18 @@ def run_episode(
     )
     traffic = {name: tr.spawn(lane, [], [], j.v_sl) for name, lane in _lanes(j).items()}
     pending = _admit(traffic, _entries(scn, j, r_traffic), 0.0, j)
+    lead = scn.lead
+    released = True
+    if lead is not None:
+        v_lead = scn.ego_v0 if lead.v is None else lead.v
+        traffic["minor"] = tr.spawn(
+            j.ego_lane, [scn.ego_s0 + lead.gap], [v_lead], j.v_sl, desired_speed=[max(v_lead, 0.1)],
+            ids=[LEAD_ID],
+        )  # fmt: skip
+        released = False
+        radius = min(j.params.s_curve_radius, j.params.turn_radius)
+        v_curve = float(np.sqrt(cfg.limits.a_perp_max * radius))
+        s_merge_target = j.s_exit + j.target_offset
     route = j.ego_route
     v0 = max(scn.ego_v0 + scn.jitter_ego_v * float(r_init.standard_normal()), 0.0)
     xy0 = route.point_at(np.array([scn.ego_s0]))[0]
@@ -372,12 +416,14 @@ def run_episode(
             t - t_plan, s_e, float(x[3]), planner.t, plan.s, plan.v, plan.a, ctrl
         )
         x = step_fast(x, np.array([delta_cmd, a_cmd]), dt, vp)
+        if lead is not None and traffic["minor"].n:
+            traffic, released = _step_lead(traffic, j, lead, released, v_curve, s_merge_target, dt)
         obstacle = None
         if near_road:
             obstacle = _ego_obstacle(
                 x, j.target_lane, ego_len, ego_w, traffic["target"], s_e + j.target_offset
             )
-        for name in traffic:
+        for name in ("target", "opposite"):
             if name == "target" and obstacle is not None:
                 traffic[name] = tr.step_fast(
                     traffic[name], dt, [obstacle[0]], [obstacle[1]], ego_len

@@ -20,10 +20,11 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from cavplan.sim.mec import LinkParams
+from cavplan.sim.minor_road import LeadVehicle
 
 EGO_FREE_MERGE_TIME = 17.7  # [s], see the module docstring
 
-Category = Literal["no_traffic", "before", "gap", "behind", "stop", "turn_off", "custom"]
+Category = Literal["no_traffic", "before", "gap", "behind", "stop", "turn_off", "follow", "custom"]
 
 
 class MainRoadVehicle(BaseModel):
@@ -53,6 +54,7 @@ class Scenario(BaseModel):
     ego_s0: float = Field(60.0, ge=0, le=110, description="CAV start on the approach [m]")
     ego_v0: float = Field(8.33, ge=0, le=12, description="CAV initial speed [m/s]")
     vehicles: tuple[MainRoadVehicle, ...] = ()
+    lead: LeadVehicle | None = Field(None, description="a vehicle ahead on the minor road")
     jitter_t: float = Field(0.3, ge=0, description="std of each t_merge per seed [s]")
     jitter_ego_v: float = Field(0.2, ge=0, description="std of the CAV's initial speed [m/s]")
     p_rel: float = Field(0.98, ge=0, le=1, description="reliability of L_ext [-]")
@@ -106,6 +108,14 @@ BUILTIN: dict[str, Scenario] = {
             vehicles=tuple(_v(T0 - 1.0 + 2.2 * k) for k in range(4)),
         ),
         Scenario(
+            name="follow",
+            category="follow",
+            description="a vehicle ahead of the CAV on the minor road yields to a car from the "
+            "left, merges, and the CAV follows it",
+            vehicles=(_v(T0 - 4.0),),
+            lead=LeadVehicle(gap=30.0),
+        ),
+        Scenario(
             name="turn_off",
             category="turn_off",
             description="a vehicle from the left turns right off the main road before the merge "
@@ -133,7 +143,7 @@ def parse_scenario(text: str) -> Scenario:
         key = key.strip()
         if not eq or not key:
             raise ValueError(f"scenario parameter '{item}' is not key=value")
-        if key in ("vehicles", "link", "name"):
+        if key in ("vehicles", "link", "name", "lead"):
             raise ValueError(f"scenario parameter '{key}' cannot be set on the command line")
         if key not in Scenario.model_fields:
             raise ValueError(f"unknown scenario parameter '{key}' for '{name}'")

@@ -1,0 +1,91 @@
+"""`cavplan simulate` and `cavplan scenarios`: outputs on disk, JSON keys, one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cavplan.sim.scenario import BUILTIN
+from test_cli import assert_one_line_error, run
+
+SUMMARY_KEYS = {"scenario", "seed", "outcome", "t_pga", "min_d_lane", "max_abs_jerk", "collision",
+                "plan_p99_ms", "max_abs_a", "max_lat_acc", "min_gap", "min_ttc", "p_risk_decision",
+                "stop_time"}  # fmt: skip
+
+
+def test_simulate_writes_the_report(tmp_path, capsys):
+    out = tmp_path / "run"
+    code, stdout, err = run(
+        ["simulate", "no_traffic:duration=25", "stop:duration=6", "--seeds", "2", "--seed", "5",
+         "--out", str(out), "--animate", "stop@6"], capsys,
+    )  # fmt: skip
+    assert code == 0, err
+    for name in ("summary.json", "report.html", "st_by_category.png", "d_lane.png",
+                 "v_a_jerk.png", "t_pga.png", "episode.gif"):  # fmt: skip
+        assert (out / name).stat().st_size > 500, name
+    summary = json.loads((out / "summary.json").read_text())
+    rows = summary["episodes"]
+    assert [(r["scenario"], r["seed"]) for r in rows] == [
+        ("no_traffic", 5),
+        ("no_traffic", 6),
+        ("stop", 5),
+        ("stop", 6),
+    ]
+    for r in rows:
+        assert SUMMARY_KEYS <= set(r)
+    assert {r["outcome"] for r in rows if r["scenario"] == "no_traffic"} == {"merged"}
+    assert {r["outcome"] for r in rows if r["scenario"] == "stop"} == {"timeout"}  # 6 s only
+    assert [s["scenario"] for s in summary["scenarios"]] == ["no_traffic", "stop"]
+    html = (out / "report.html").read_text()
+    assert "episode.gif" in html and "st_by_category.png" in html and "<table>" in html
+    assert "report:" in stdout
+
+
+def test_simulate_json_to_stdout(tmp_path, capsys):
+    code, stdout, err = run(
+        ["simulate", "behind:duration=3", "--seeds", "1", "--out", str(tmp_path), "--animate",
+         "none", "--json"], capsys,
+    )  # fmt: skip
+    assert code == 0, err
+    data = json.loads(stdout)
+    assert data["episodes"][0]["scenario"] == "behind"
+    assert not (tmp_path / "episode.gif").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["simulate", "nope"], "unknown scenario"),
+        (["simulate", "gap:p_rel=2"], "p_rel"),
+        (["simulate", "gap:foo=1"], "unknown scenario parameter"),
+        (["simulate", "gap:duration"], "key=value"),
+        (["simulate", "gap:vehicles=1"], "cannot be set"),
+        (["simulate", "gap", "gap"], "twice"),
+        (["simulate", "--seeds", "0"], "--seeds"),
+        (["simulate", "gap", "--animate", "stop"], "--animate"),
+        (["simulate", "gap", "--animate", "gap@x"], "--animate"),
+        (["simulate", "--bogus"], "bogus"),
+    ],
+)
+def test_simulate_bad_input_is_a_one_line_error(argv, needle, capsys, tmp_path):
+    code, out, err = run([*argv, "--out", str(tmp_path / "o")], capsys)
+    assert_one_line_error(code, out, err)
+    assert needle in err
+
+
+def test_scenarios_lists_the_builtins(capsys):
+    code, out, _ = run(["scenarios", "--json"], capsys)
+    assert code == 0
+    data = json.loads(out)
+    assert list(data) == list(BUILTIN)
+    assert {d["category"] for d in data.values()} == {
+        "no_traffic",
+        "before",
+        "gap",
+        "behind",
+        "stop",
+        "turn_off",
+    }
+    code, out, _ = run(["scenarios"], capsys)
+    assert code == 0 and "turn_off" in out
