@@ -86,6 +86,7 @@ def test_scenarios_lists_the_builtins(capsys):
         "behind",
         "stop",
         "turn_off",
+        "follow",
     }
     code, out, _ = run(["scenarios"], capsys)
     assert code == 0 and "turn_off" in out

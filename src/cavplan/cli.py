@@ -18,9 +18,8 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -29,6 +28,7 @@ from typer.exceptions import TyperException
 from cavplan import __version__
 from cavplan.cli_bench import BenchArgumentError, bench, snapshots
 from cavplan.cli_sim import SimulationArgumentError, scenarios, simulate
+from cavplan.io.jsonable import jsonable
 from cavplan.io.snapshot import SnapshotError, load_snapshot, resolve
 from cavplan.planning.planner import InvalidPlanningInput, Planner
 from cavplan.planning.result import PlanResult
@@ -67,21 +67,6 @@ class CliError(Exception):
 
 
 # ---------------------------------------------------------------------------- helpers
-
-
-def _jsonable(value: Any) -> Any:
-    """Plain JSON values: numpy scalars/arrays converted, non-finite floats as null."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return _jsonable(value.item())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def _fmt(value: float | None, unit: str = "", digits: int = 3) -> str:
@@ -170,7 +155,7 @@ def plan(
         plot_st(result, junction, plot, objects=rel.risk_objects)
 
     if as_json:
-        sys.stdout.write(json.dumps(_jsonable(result.to_dict()), allow_nan=False) + "\n")
+        sys.stdout.write(json.dumps(jsonable(result.to_dict()), allow_nan=False) + "\n")
         sys.stdout.flush()
         return
     console = Console()

@@ -8,7 +8,6 @@ episode chosen for the animation records its bird's-eye frames.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -17,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from cavplan.config import PlannerConfig
+from cavplan.io.jsonable import jsonable
 from cavplan.metrics.episode import episode_metrics
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
@@ -31,21 +31,6 @@ class SuiteResult:
     episodes: list[Episode]
     rows: list[dict]
     files: dict[str, Path]
-
-
-def jsonable(value):
-    """Plain JSON values: numpy scalars converted, non-finite floats as null."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return jsonable(value.item())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 _WORKER_PLANNER: Planner | None = None
