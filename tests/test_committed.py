@@ -34,7 +34,7 @@ def test_committed_merge_takes_the_least_risky_feasible_candidate(past):
     res = PLANNER.plan(inp, exhaustive=True, keep_candidates=True)
     assert PLANNER.committed(np.array([s0, 1.0, 0.0]), res_ctx(s0))
     assert res.past_pnr and res.risk_relaxed and res.feasible and res.behavior == "merge"
-    merges = [c for c in res.candidates if np.any(c.kind == "merge")][0]
+    merges = [c for c in res.candidates if np.any(c.kind == "merge")][-1]  # the relaxed pass
     ok = merges.status == "feasible"
     assert ok.any()
     assert res.p_risk == pytest.approx(float(np.nanmin(merges.p_risk[ok])), abs=1e-12)
@@ -76,3 +76,20 @@ def test_committed_exactly_when_the_emergency_brake_ends_past_the_line(v0):
     for margin, expected in ((0.02, False), (-0.02, True)):
         s0 = line - dist - margin
         assert PLANNER.committed(np.array([s0, v0, 0.0]), res_ctx(s0)) is expected
+
+
+def test_past_the_pnr_a_valid_stop_still_beats_a_risky_merge():
+    """Review case: 2.75 m before the line at 3.5 m/s, accelerating at 2 m/s², a car 60 m
+    away (every merge too risky). The jerk-bounded emergency brake would end past the line
+    (past the PNR), but a stop candidate still passes S_C: Algorithm 1 must take it, not relax
+    the risk of a merge."""
+    s0 = PLANNER.s_stop_ref - 2.75
+    xy = J.ego_route.point_at(np.array([s0]))[0]
+    yaw = float(J.ego_route.heading_at(np.array([s0]))[0])
+    car = ObjectState("car", -30.0, -1.75, 0.0, J.v_sl, "external", 0.0, sigma_pos=0.3)
+    inp = PlanningInput(EgoState(float(xy[0]), float(xy[1]), yaw, 3.5, 2.0, 0.0), (car,), 0.99,
+                        0.0, 0.0)  # fmt: skip
+    res = PLANNER.plan(inp)
+    assert res.past_pnr
+    assert res.behavior in ("gentle_stop", "fail_safe") and not res.risk_relaxed
+    assert res.s[-1] <= PLANNER.s_stop_ref + STOP_TOLERANCE + 1e-6

@@ -1,6 +1,6 @@
 """Closed-loop simulation of the built-in scenarios against the paper's expectations (Sec. V).
 
-All six built-in scenarios run with 20 seeds each (two worker processes). The expectations are
+All seven built-in scenarios run with 20 seeds each (two worker processes). The expectations are
 the paper's qualitative ones, made quantitative with margins well above the seed-to-seed
 spread: without others the arrival time t_f at the PGA hardly varies; merging before another
 road user looks like merging without; merging behind arrives later; stopping shows a standstill
@@ -105,15 +105,15 @@ def test_following_a_minor_road_vehicle_keeps_its_distance(rows):
     assert _t_pga(rows["follow"]).min() > free.max() + 1.0
 
 
-def test_the_committing_cycle_respected_the_risk_limit(rows):
+def test_every_merge_had_a_committing_cycle_within_the_risk_limit(rows):
+    """Every episode passed its point of no return after a cycle that could still stop and
+    chose to go (a merge or a follow-to-PGA within p_risk,max), not by sliding into it."""
     p_max = PlannerConfig().risk.p_risk_max
-    n = 0
     for rs in rows.values():
         for r in rs:
-            if r["p_risk_decision"] is not None:
-                n += 1
-                assert r["p_risk_decision"] <= p_max + 1e-12, r
-    assert n == sum(len(rs) for rs in rows.values())
+            assert r["p_risk_decision"] is not None, r
+            assert r["p_risk_decision"] <= p_max + 1e-12, r
+            assert r["behavior_decision"] in ("merge", "follow_to_pga"), r
 
 
 def test_same_seed_same_summary(planner):
@@ -153,9 +153,9 @@ def test_occluded_vehicle_only_in_the_external_list(planner):
 
     ep = run_episode(BUILTIN["behind"], 0, planner, record_frames=True)
     hidden = in_view = seen = 0
-    visible_since: dict[int, float] = {}
+    visible_since: dict[str, float] = {}
     for f in ep.frames:
-        for k, o in enumerate(f.others):
+        for k, o in zip(f.other_ids, f.others, strict=True):
             if o[1] > 0.0:  # the opposite lane's vehicle
                 continue
             blocked = LineString([f.ego[:2], o[:2]]).crosses(J.house)

@@ -180,20 +180,25 @@ def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -
     return groups + _free_stops(kind, s0, v0, float(x0[2]), geo, cfg)
 
 
+FREE_STOP_WINDOW = 2.0  # [m] before the yield line where the free stops are added
+
+
 def _free_stops(
     kind: str, s0: float, v0: float, a0: float, geo: Geometry, cfg: PlannerConfig
 ) -> list[OptionGroup]:
-    """At the line and still moving (or starting to): stops where the motion itself ends.
+    """Within ``FREE_STOP_WINDOW`` [m] of the line and still moving (or starting to): stops
+    where the motion itself ends.
 
     The jerk-optimal profile to rest at a free position over T is
     v(t) = (T−t)² (v0 + (2v0/T + a0) t)/T², ≥ 0 for all T if a0 ≥ 0 and for T ≤ 3 v0/|a0| if
     a0 < 0, covering ds = v0 T/2 + a0 T²/12: no overshoot into v < 0. T is sampled from one
     grid step up to that bound (or 2 s), plus the two T whose stop ends just short of the
-    line + tolerance; stops beyond it are dropped. (Nearly at rest with a strong deceleration
-    the bound is below one grid step; T = one step then overshoots by O(v0²) only.)
+    line + tolerance; stops beyond it are dropped, and so are those whose acceleration leaves
+    [a_min, a_max] between the grid points (short T from speed). (Nearly at rest with a strong
+    deceleration the bound is below one grid step; T = one step then overshoots by O(v0²).)
     """
     sp = cfg.sampling
-    if s0 < geo.s_stop - 0.5 or not (v0 > 0.0 or a0 > 0.0):
+    if s0 < geo.s_stop - FREE_STOP_WINDOW or not (v0 > 0.0 or a0 > 0.0):
         return []
     t_min = sp.dt
     braking = a0 < -1e-9
@@ -215,6 +220,17 @@ def _free_stops(
     if not keep.any():
         return []
     t_stop, s_f = t_stop[keep], s_f[keep]
+    # the grid check samples every dt only: keep the stops whose acceleration stays within
+    # [a_min, a_max] everywhere, from a(t) = ((T−t)² c − 2 (T−t)(v0 + c t))/T², c = 2v0/T + a0
+    u = np.linspace(0.0, 1.0, 41)[None, :] * t_stop[:, None]
+    T = t_stop[:, None]
+    c = 2.0 * v0 / T + a0
+    acc = ((T - u) ** 2 * c - 2.0 * (T - u) * (v0 + c * u)) / T**2
+    lim = cfg.limits
+    ok = np.all((acc >= lim.a_min) & (acc <= max(lim.a_max, a0)), axis=1)
+    if not ok.any():
+        return []
+    t_stop, s_f = t_stop[ok], s_f[ok]
     states = np.stack([s_f, np.zeros_like(s_f), np.zeros_like(s_f)], -1)[:, None, :]
     return _group(kind, states, t_stop[:, None], t_min)
 

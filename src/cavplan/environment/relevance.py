@@ -5,7 +5,8 @@ Rules, in order (each dropped object is reported with its reason):
    stale — older than max_object_age. A stale or missing external message, or p_rel below
    p_rel_min, makes the planner fall back to L_ego alone (reason "external_unused").
 2. duplicate — an external object within the nearest-neighbour gate of an ego object: the pair
-   is one object, and the estimate with the smaller position σ is kept (the ego's on a tie).
+   is one object, and the estimate with the smaller position σ predicted to t_now is kept (the
+   ego's on a tie).
 3. lane — on a priority lane (the target lane, heading within the gate) the object enters the
    risk model; on the ego path ahead of the ego it is a lead vehicle (eq. 4); on the opposite lane
    it is ignored under the rational-driver assumption; elsewhere it is off the route.
@@ -99,6 +100,15 @@ def _predict_along(
     return mu, sig, v
 
 
+def _sigma_now(obj: ObjectState, t_now: float) -> float:
+    """Position σ [m] of an object predicted to t_now: from its own prediction if it has one,
+    else σ_pos² + (σ_v · age)² (the estimates of a pair are compared at the same time)."""
+    age = max(t_now - obj.timestamp, 0.0)
+    if obj.prediction is not None:
+        return float(np.interp(age, obj.prediction.t, obj.prediction.sigma))
+    return float(np.hypot(obj.sigma_pos, obj.sigma_v * age))
+
+
 def extract_relevant_objects(
     junction: Junction,
     s_ego: float,
@@ -138,7 +148,7 @@ def extract_relevant_objects(
         else:
             kept.append(obj)
     ego_objs = [o for o in kept if o.source == "ego"]
-    final: list[ObjectState | None] = list(ego_objs)
+    final: list[ObjectState] = list(ego_objs)
     if ego_objs:
         exy = np.array([[o.x, o.y] for o in ego_objs])
     for o in kept:
@@ -148,12 +158,11 @@ def extract_relevant_objects(
         i = int(np.argmin(dist)) if dist.size else -1
         if i < 0 or dist[i] > env.duplicate_gate:
             final.append(o)
-        elif final[i] is not None and o.sigma_pos < final[i].sigma_pos:
+        elif _sigma_now(o, inp.t_now) < _sigma_now(final[i], inp.t_now):
             drop("duplicate", final[i])  # the external estimate is the more accurate one
             final[i] = o
         else:
             drop("duplicate", o)
-    final = [o for o in final if o is not None]
 
     gate = np.deg2rad(env.heading_gate_deg)
     tl, route = junction.target_lane, junction.ego_route

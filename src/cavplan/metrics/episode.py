@@ -7,7 +7,8 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
 * ``min_d_lane`` [m]: minimum of d_Lane (eqs. 14–15) of the CAV's box on its lane (the minor
   road, then the target lane) over the episode;
 * ``max_abs_jerk`` [m/s³]: maximum of |da/dt| of the executed acceleration, by central
-  differences at the physics step (the paper recovered jerk by numerical differentiation too);
+  differences at the physics step (the paper recovered jerk by numerical differentiation too),
+  while the CAV moves (the instant of coming to rest is left out, see :func:`rolling`);
   ``p95_abs_jerk`` its 95th percentile; ``max_abs_a`` [m/s²]; ``max_lat_acc`` [m/s²] =
   max |δ v² / (l (1 + (v/v_char)²))| (eq. 13);
 * ``min_gap`` [m]: smallest box-to-box distance to another vehicle (sampled at the planner
@@ -59,6 +60,18 @@ def jerk(ep: Episode) -> np.ndarray:
     return np.gradient(ep.state[:, 5], ep.t)
 
 
+def rolling(ep: Episode) -> np.ndarray:
+    """Samples (T,) whose difference stencil lies where the CAV moves (v ≥ STANDSTILL at the
+    sample and both neighbours): at the moment of stopping the brakes' hold sets a to 0 within
+    one physics step, a jump whose difference quotient scales with 1/dt and says nothing
+    about the planned motion."""
+    v = ep.state[:, 3] >= STANDSTILL
+    out = v.copy()
+    out[1:] &= v[:-1]
+    out[:-1] &= v[1:]
+    return out
+
+
 def episode_metrics(
     ep: Episode, planner: Planner, model: VehicleModel | None = None, wall_s: float | None = None
 ) -> dict:
@@ -67,7 +80,8 @@ def episode_metrics(
     model = model or VehicleModel(wheelbase=planner.config.vehicle.wheelbase)
     st, t = ep.state, ep.t
     v, a = st[:, 3], st[:, 5]
-    jk = np.abs(jerk(ep))
+    moving = rolling(ep)
+    jk = np.abs(jerk(ep))[moving] if moving.any() else np.zeros(1)
     lat = np.abs(lateral_acceleration(v, st[:, 4], model))
     dl = lane_margin(ep, planner)
     times = np.array([p.total_ms for p in ep.plans])

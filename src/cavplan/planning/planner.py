@@ -52,7 +52,6 @@ from cavplan.safety.iss import STOP_TOLERANCE, Passageway, passageway
 
 RISK_CHUNK = 64
 STANDSTILL_SPEED = 1e-3  # [m/s] at or below it a negative initial acceleration is taken as 0
-COMMITTED_RISK_WEIGHT = 1e6  # lexicographic (p_risk, cost) order of a committed merge
 
 
 def _next_lower_limit(v_max, s0: float, v_now: float) -> tuple[float, float] | None:
@@ -321,30 +320,31 @@ class Planner:
         check_args = self._check_args(x0, ctx, rel)
         committed = self.committed(x0, ctx)
         risk_relaxed = False
-        for level in sorted({g.importance for g in groups}, reverse=True):
+        levels = sorted({g.importance for g in groups}, reverse=True)
+        # Algorithm 1; past the PNR a second pass takes the least risky merge, but only if no
+        # class (stops included) had a valid candidate in the first
+        passes = [(lv, False) for lv in levels]
+        if committed and any(g.kind == "merge" for g in groups):
+            passes.append((max(g.importance for g in groups if g.kind == "merge"), True))
+        for level, relax in passes:
+            if chosen is not None:
+                break
             lv = [g for g in groups if g.importance == level]
             t1 = time.perf_counter()
             traj, reason, passage = self._evaluate_level(x0, lv, check_args)
             t2 = t3 = time.perf_counter()
             base = traj.cost_jerk + cfg.cost.w_tf * traj.cost_time
-            checked = reason
-            p_risk, reason = self._risk(traj, passage, base, checked, rel, exhaustive)
-            relaxed = False
-            if committed and not np.any(reason == "feasible") and np.any(reason == "risk"):
-                # no merge within p_risk,max, but stopping is no longer possible: least risk
-                p_risk, reason = self._risk(traj, passage, base, checked, rel, True)
+            p_risk, reason = self._risk(traj, passage, base, reason, rel, exhaustive or relax)
+            if relax:
                 reason = np.where(reason == "risk", "feasible", reason)
-                relaxed = True
             t4 = time.perf_counter()
             t_traj, t_risk = t_traj + t2 - t1, t_risk + t4 - t3
-            evaluated += traj.size
-            for r in reason:
-                if r not in ("", "feasible"):
-                    rejections[r] = rejections.get(r, 0) + 1
+            if not relax:
+                evaluated += traj.size
+                for r in reason:
+                    if r not in ("", "feasible"):
+                        rejections[r] = rejections.get(r, 0) + 1
             cost = base + cfg.cost.w_risk * np.nan_to_num(p_risk, nan=0.0)
-            if relaxed:  # least risk first, then the cost
-                cost = cost + COMMITTED_RISK_WEIGHT * np.nan_to_num(p_risk, nan=0.0)
-                risk_relaxed = True
             ok = reason == "feasible"
             kinds = np.concatenate([np.full(g.batch.size, g.kind, dtype=object) for g in lv])
             rows = np.concatenate([np.arange(g.batch.size) for g in lv])
@@ -354,10 +354,14 @@ class Planner:
                     CandidateSet(kinds, np.full(traj.size, level), traj, reason, cost, p_risk)
                 )
             if ok.any():
-                k = int(np.flatnonzero(ok)[np.argmin(cost[ok])])
+                idx = np.flatnonzero(ok)
+                if relax:  # least risk first, ties by cost
+                    k = int(idx[np.lexsort((cost[idx], np.nan_to_num(p_risk[idx], nan=0.0)))[0]])
+                    risk_relaxed = True
+                else:
+                    k = int(idx[np.argmin(cost[idx])])
                 g = lv[gidx[k]]
                 chosen = (g, int(rows[k]), traj, k, float(cost[k]), float(p_risk[k]), passage)
-                break
         timings.update(trajectories_and_constraints_ms=t_traj * 1e3, risk_ms=t_risk * 1e3)
         result = self._result(chosen, x0, ctx, rel, total_options, evaluated, rejections)
         timings["total_ms"] = (time.perf_counter() - tick) * 1e3
@@ -373,10 +377,11 @@ class Planner:
         """True once even the emergency brake would end past the yield line (beyond the stop
         tolerance), before the PGA in the merge context: the CAV can no longer stop before the
         conflict zone, so braking is no longer the safe reaction — clearing the zone is. If
-        then no merge candidate is within p_risk,max, the least risky one that passes S_C is
-        taken (ties by cost; the result says ``risk_relaxed=True``), and the emergency brake
-        remains only if none passes S_C. With a candidate within the limit, Algorithm 1 chooses
-        as usual."""
+        then no class of Algorithm 1 has a valid candidate (no merge within p_risk,max and no
+        stop that passes S_C), the least risky merge that passes S_C is taken (ties by cost;
+        the result says ``risk_relaxed=True``); the emergency brake remains only if none
+        passes S_C. Otherwise Algorithm 1 chooses as usual. (The emergency brake's jerk is
+        bounded, the stop candidates' is not, so a stop can exist past this point.)"""
         if ctx.kind != "merge" or float(x0[0]) >= self.junction.s_pga:
             return False
         lim = self.config.limits

@@ -73,6 +73,7 @@ class Frame:
     t: float
     ego: np.ndarray  # (4,) x, y, yaw, v
     others: np.ndarray  # (N, 6) x, y, yaw, v, length, width (ground truth)
+    other_ids: tuple[str, ...]  # (N,) ids of the vehicles in ``others``
     ego_objects: np.ndarray  # (M, 2) x, y of L_ego
     ext_objects: np.ndarray  # (K, 2) x, y of L_ext (as delivered, own echo removed)
     plan_xy: np.ndarray  # (P, 2) planned positions along the route
@@ -314,11 +315,14 @@ def run_episode(
         ts[k], states[k], s_log[k], d_log[k] = t, x, s_e, d_e
         plan_tick = k % plan_every == 0
         near_road = x[1] > y_near
-        if plan_tick or near_road or (scn.external and k % infra_every == infra_offset):
+        minor_present = lead is not None and traffic["minor"].n > 0
+        check = near_road or minor_present
+        if plan_tick or check or (scn.external and k % infra_every == infra_offset):
             others, other_ids = _truth(traffic, j)
 
-        # collision check (boxes overlap); the main-road vehicles cannot be near before
-        if near_road and others.shape[0]:
+        # collision check (boxes overlap): main-road vehicles cannot be near before the CAV is
+        # near the main road; the minor-road vehicle ahead can always be
+        if check and others.shape[0]:
             near = np.hypot(others[:, 0] - x[0], others[:, 1] - x[1]) < _NEAR
             if near.any():
                 ego_box = vehicle_boxes(x[None, :3], ego_len, ego_w)[0]
@@ -404,6 +408,7 @@ def run_episode(
                         t,
                         x[:4].copy(),
                         others.copy(),
+                        tuple(other_ids),
                         np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
                         np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2),
                         route.point_at(plan.s[::5]),

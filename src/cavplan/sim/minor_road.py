@@ -28,7 +28,7 @@ from cavplan.sim import traffic as tr
 class LeadVehicle(BaseModel):
     """The minor-road vehicle ahead of the CAV (SI units)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     gap: float = Field(30.0, gt=5.0, description="initial centre distance ahead of the CAV [m]")
     v: float | None = Field(None, ge=0, description="initial speed [m/s] (default: as the CAV)")

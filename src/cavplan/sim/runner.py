@@ -36,9 +36,9 @@ class SuiteResult:
 _WORKER_PLANNER: Planner | None = None
 
 
-def _worker_init() -> None:
+def _worker_init(config: PlannerConfig, junction) -> None:
     global _WORKER_PLANNER
-    _WORKER_PLANNER = Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
+    _WORKER_PLANNER = Planner(junction, config)
 
 
 def _worker_run(job: tuple[Scenario, int, bool]) -> tuple[Episode, dict]:
@@ -62,24 +62,28 @@ def run_episodes(
 ) -> tuple[list[Episode], list[dict]]:
     """Every scenario with every seed; frames only for the ``animate`` (name, seed) episode.
 
-    ``workers`` > 1 runs the episodes in that many processes (each with its own planner);
+    ``workers`` > 1 runs the episodes in that many processes (each with its own planner, of
+    the given planner's junction and configuration);
     the results are the same as with one (every episode has its own seeded generators), only
     the measured times differ.
     """
     jobs = [(scn, seed, animate == (scn.name, seed)) for scn in scenarios for seed in seeds]
+    planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
     results: list[tuple[Episode, dict]] = []
     if workers > 1 and len(jobs) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
         ctx = mp.get_context("spawn")  # no fork of numba/threads state
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
+        with ProcessPoolExecutor(
+            workers, mp_context=ctx, initializer=_worker_init,
+            initargs=(planner.config, planner.junction),
+        ) as pool:  # fmt: skip
             for job, res in zip(jobs, pool.map(_worker_run, jobs), strict=True):
                 results.append(res)
                 if progress:
                     progress(f"{job[0].name} seed {job[1]}: {res[0].outcome}")
     else:
-        planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
         for scn, seed, frames in jobs:
             results.append(_run_one(scn, seed, planner, frames))
             if progress:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from cavplan.sim.mec import LinkParams
 from cavplan.sim.minor_road import LeadVehicle
@@ -30,7 +30,7 @@ Category = Literal["no_traffic", "before", "gap", "behind", "stop", "turn_off", 
 class MainRoadVehicle(BaseModel):
     """One main-road vehicle (SI units)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     lane: Literal["target", "opposite"] = "target"
     t_merge: float = Field(description="time it would pass the merge point x = 0 [s]")
@@ -43,9 +43,13 @@ class MainRoadVehicle(BaseModel):
 
 
 class Scenario(BaseModel):
-    """A closed-loop episode definition (SI units)."""
+    """A closed-loop episode definition (SI units).
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    The clock must be consistent: 1/plan_rate and 1/infra_rate must be whole multiples of
+    physics_dt (within 1e-6 relative) and 0 ≤ infra_phase < 1/infra_rate; all numbers finite.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     name: str
     category: Category = "custom"
@@ -60,13 +64,26 @@ class Scenario(BaseModel):
     p_rel: float = Field(0.98, ge=0, le=1, description="reliability of L_ext [-]")
     external: bool = Field(True, description="infrastructure sensors and MEC connected")
     link: LinkParams = LinkParams()
-    physics_dt: float = Field(0.01, gt=0, le=0.05, description="physics step [s]")
-    plan_rate: float = Field(10.0, gt=0, le=100, description="planner rate [Hz]")
-    infra_rate: float = Field(10.0, gt=0, le=100, description="MEC publication rate [Hz]")
+    physics_dt: float = Field(0.01, ge=0.001, le=0.05, description="physics step [s]")
+    plan_rate: float = Field(10.0, ge=0.5, le=100, description="planner rate [Hz]")
+    infra_rate: float = Field(10.0, ge=0.5, le=100, description="MEC publication rate [Hz]")
     infra_phase: float = Field(
         0.05, ge=0, description="infrastructure sampling offset after a planner tick [s]"
     )
     past_pga: float = Field(15.0, ge=0, description="episode ends this far past the PGA [m]")
+
+    @model_validator(mode="after")
+    def _check_clock(self) -> Scenario:
+        for name in ("plan_rate", "infra_rate"):
+            steps = 1.0 / (getattr(self, name) * self.physics_dt)
+            if steps < 1.0 - 1e-9 or abs(steps - round(steps)) > 1e-6 * steps:
+                raise ValueError(
+                    f"1/{name} = {1.0 / getattr(self, name):.6g} s is not a whole number of "
+                    f"physics steps of {self.physics_dt:g} s"
+                )
+        if self.infra_phase >= 1.0 / self.infra_rate:
+            raise ValueError("infra_phase must be below the infrastructure period 1/infra_rate")
+        return self
 
 
 def _v(t_merge: float, **kw) -> MainRoadVehicle:
@@ -155,4 +172,5 @@ def parse_scenario(text: str) -> Scenario:
     except ValidationError as e:
         err = e.errors()[0]
         loc = ".".join(str(x) for x in err["loc"])
-        raise ValueError(f"scenario '{name}': {loc}: {err['msg']}") from None
+        where = f"{loc}: " if loc else ""
+        raise ValueError(f"scenario '{name}': {where}{err['msg']}") from None
