@@ -66,6 +66,12 @@ def test_simulate_json_to_stdout(tmp_path, capsys):
         (["simulate", "gap", "--animate", "stop"], "--animate"),
         (["simulate", "gap", "--animate", "gap@x"], "--animate"),
         (["simulate", "--bogus"], "bogus"),
+        (["simulate", "gap:jitter_t=inf"], "finite"),
+        (["simulate", "gap:ego_s0=nan"], "finite"),
+        (["simulate", "gap:plan_rate=30"], "whole number of physics steps"),
+        (["simulate", "gap:physics_dt=0.05,plan_rate=100"], "whole number"),
+        (["simulate", "gap:infra_phase=0.5"], "infra_phase"),
+        (["simulate", "gap:physics_dt=1e-9"], "physics_dt"),
     ],
 )
 def test_simulate_bad_input_is_a_one_line_error(argv, needle, capsys, tmp_path):

@@ -82,3 +82,27 @@ def test_arrival_time_is_the_first_crossing():
     t_true = float(np.real(roots[np.isreal(roots)][0]))
     m = episode_metrics(ep, PLANNER)
     assert m["t_pga"] == pytest.approx(t_true, abs=0.011)  # one physics step
+
+
+def test_standstill_at_the_line_and_the_stopping_instant():
+    """Braking at 1 m/s² from 2 m/s to rest exactly at the yield-line reference, then 4 s at
+    rest: stop_time = 4 s (± one step) by hand, and the jump of a to 0 at the instant of
+    stopping (the brakes hold) is not counted as jerk — the rolling jerk is 0."""
+    dt = 0.01
+    t = np.arange(0.0, 6.0 + dt / 2, dt)
+    t_stop = 2.0
+    s_end = PLANNER.s_stop_ref
+    tau = np.minimum(t, t_stop)
+    s = s_end - 2.0 + 2.0 * tau - 0.5 * tau**2  # reaches s_end at t_stop
+    v = np.maximum(2.0 - t, 0.0)
+    a = np.where(t < t_stop, -1.0, 0.0)
+    xy = J.ego_route.point_at(s)
+    yaw = J.ego_route.heading_at(s)
+    state = np.column_stack([xy[:, 0], xy[:, 1], yaw, v, np.zeros_like(t), a])
+    ep = Episode(BUILTIN["stop"], 1, t, state, s, np.zeros_like(t), [], [], 3.0, None, False,
+                 None, "timeout")  # fmt: skip
+    m = episode_metrics(ep, PLANNER)
+    assert m["stop_time"] == pytest.approx(4.0, abs=0.06)  # v < 0.05 from t = 1.95 s on
+    assert m["max_abs_jerk"] == pytest.approx(0.0, abs=1e-9)
+    assert m["max_abs_a"] == 1.0
+    assert m["min_gap"] == 3.0
