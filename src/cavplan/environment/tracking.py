@@ -234,8 +234,8 @@ def track_step(
                 tlu[r], hits[r], used[c] = tg, hits[r] + 1, True
         if ids.size and (~used).any() and p.reacquire_distance > 0:
             # a detection outside every gate but right at a track of its lane (the object
-            # manoeuvred): re-acquire that track instead of starting a duplicate
-            xp, Pp = predict(x, P, tg - tlu, p)
+            # manoeuvred): re-acquire that track instead of starting a duplicate (xp of the
+            # association above is still the prediction of every track not updated here)
             for c in np.flatnonzero(~used):
                 same = (lanes == zl[c]) & (tlu < tg)  # not already updated in this group
                 if not same.any():

@@ -273,7 +273,8 @@ def _evaluate_check_poly(
     """_evaluate_poly and _check_grid fused row by row (the row is still in cache).
 
     Compiled with fastmath: its inputs are finite by construction (the planner validates x₀,
-    `options._group` drops non-finite targets, segment durations are ≥ min_segment_time), so the
+    `options._group` drops non-finite targets, segment durations are ≥ min_segment_time, or ≥ one
+    grid step for the free stops at the yield line), so the
     NaN test of `_check_row` is moot here; `check_grid` keeps it for arbitrary arrays.
     """
     slack, a_lo, a_hi, v_neg_tol, v_tol, out = _check_setup(lim, t, s.shape[0])
