@@ -30,6 +30,9 @@ def _parse_options(text: str) -> tuple[int, ...]:
 
 
 def bench(
+    target: Annotated[
+        str, typer.Argument(help="planner (default): planning cycles; lateral: the NMPC")
+    ] = "planner",
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
     options: Annotated[
         str, typer.Option(help="comma-separated behaviour-option counts to benchmark")
@@ -41,13 +44,24 @@ def bench(
     sim_episodes: Annotated[
         int, typer.Option(help="30 s closed-loop episodes for the real-time factor (0: off)")
     ] = 3,
+    every: Annotated[int, typer.Option(help="lateral: replay every N-th recorded OCP")] = 1,
+    all_solvers: Annotated[
+        bool, typer.Option("--all-solvers", help="lateral: also CasADi sqpmethod and fatrop")
+    ] = False,
 ) -> None:
-    """Planning-cycle time on the merge snapshot with five objects, and the floor ratio.
+    """Planning-cycle time on the merge snapshot with five objects, and the floor ratio; or,
+    with ``lateral``, the NMPC's solve time against IPOPT on recorded closed-loop OCPs.
 
     The floor, measured in the same run, evaluates s, v, a of the same candidates on the same
     grid and nothing else; floor_ratio = median over cycles of cycle time / floor time.
     """
     from cavplan import bench as bench_mod
+
+    if target == "lateral":
+        _bench_lateral(as_json, every, all_solvers)
+        return
+    if target != "planner":
+        raise BenchArgumentError(f"unknown bench target {target!r} (planner, lateral)")
 
     counts = _parse_options(options)
     if not 1 <= cycles <= 1_000_000:
@@ -101,6 +115,49 @@ def bench(
             f"over {len(sim['episodes'])} episodes; planning {100 * share:.0f} % of the wall time"
         )
     console.print(f"machine: {out['machine']}")
+
+
+def _bench_lateral(as_json: bool, every: int, all_solvers: bool) -> None:
+    from cavplan.bench import machine
+    from cavplan.bench_lateral import collect_problems, run_lateral
+    from cavplan.control.nmpc import NmpcParams
+
+    if not 1 <= every <= 1000:
+        raise BenchArgumentError("--every must be between 1 and 1000")
+    console = Console(stderr=True)
+    if sys.stderr.isatty():
+        console.print("recording the OCPs of 4 closed-loop episodes …")
+    problems = collect_problems(every=every)
+    with Progress(
+        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+        TimeElapsedColumn(), console=console, transient=True, disable=not sys.stderr.isatty(),
+    ) as bar:  # fmt: skip
+        task = bar.add_task("OCP solves", total=len(problems))
+        out = run_lateral(problems, NmpcParams(), all_solvers, lambda: bar.advance(task))
+    out["machine"] = machine()
+    if as_json:
+        sys.stdout.write(json.dumps(out) + "\n")
+        return
+    table = Table(title=f"cavplan bench lateral — {out['problems']} recorded OCPs, "
+                        f"N = {out['horizon_steps']}, Δt = {out['dt']} s")  # fmt: skip
+    for col in ("solver", "p50 ms", "p99 ms", "max ms", "iterations (mean/max)", "failed"):
+        table.add_column(col, justify="right")
+    for name in ("al-gn", "ipopt", "sqpmethod", "fatrop"):
+        if name in out:
+            r = out[name]
+            table.add_row(name, f"{r['p50_ms']:.2f}", f"{r['p99_ms']:.2f}", f"{r['max_ms']:.2f}",
+                          f"{r['iterations_mean']:.1f} / {r['iterations_max']}",
+                          str(r["failed"]))  # fmt: skip
+    out_console = Console()
+    out_console.print(table)
+    out_console.print(
+        f"IPOPT (tol 1e-8) / al-gn median time: {out['ipopt_ratio']:.1f}×; cost of al-gn "
+        f"relative to IPOPT: median {100 * out['cost_rel_diff']:+.3f} %, p95 "
+        f"{100 * out['cost_rel_diff_p95']:+.3f} %, max {100 * out['cost_rel_diff_max']:+.3f} % "
+        f"({out['compared']} compared); largest constraint violation "
+        f"{out['max_violation']:.4f}"
+    )
+    out_console.print(f"machine: {out['machine']}")
 
 
 def snapshots() -> None:

@@ -5,8 +5,8 @@ ego senses, tracks and plans; the infrastructure senses ``infra_phase`` [s] afte
 tick at ``infra_rate`` [Hz], the MEC publishes L_ext stamped with the sensing time and the link
 delivers it 10–20 ms later. A planning cycle at time t only uses what has arrived by t: its own
 tracks and the newest delivered L_ext; the ego state (pose, speed, acceleration) is known
-exactly. The plan is tracked by the baseline controller from the same physics step on (the
-computation time is measured, not simulated).
+exactly. The plan is tracked from the same physics step on by the lateral NMPC (default) or
+the baseline follower, ``scn.controller`` (the computation time is measured, not simulated).
 
 Main-road vehicles follow the rules (IDM along their lane, priority over the CAV), but brake for
 the CAV once its box overlaps their lane. The CAV's own detection in L_ext (the infrastructure
@@ -25,7 +25,9 @@ import numpy as np
 import shapely
 
 from cavplan.config import PlannerConfig
-from cavplan.control.baseline import BaselineParams, acceleration_command, steering_command
+from cavplan.control.baseline import BaselineParams
+from cavplan.control.nmpc import NmpcParams
+from cavplan.control.tracking import BaselineTracker, NmpcTracker, SolveRecord
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.metrics.lane_keeping import box_corners
 from cavplan.planning.planner import Planner
@@ -97,6 +99,7 @@ class Episode:
     collision_with: str | None
     outcome: str
     link_stats: dict = field(default_factory=dict)
+    control: list[SolveRecord] = field(default_factory=list)  # NMPC solves (empty: baseline)
 
 
 def _lanes(j: Junction) -> dict[str, Lane]:
@@ -243,19 +246,44 @@ def _ttc(
     return float(np.min(gap[ok] / closing[ok])) if ok.any() else np.inf
 
 
+def make_tracker(
+    scn: Scenario, route, model: VehicleModel, a_perp_max: float,
+    controller: BaselineParams | NmpcParams | None = None,
+) -> BaselineTracker | NmpcTracker:  # fmt: skip
+    """The tracker ``scn.controller`` names, with ``controller`` as its settings (default: the
+    vehicle's parameters and the planner's a⊥,max for the NMPC, the baseline gains)."""
+    if scn.controller == "baseline":
+        if controller is not None and not isinstance(controller, BaselineParams):
+            raise ValueError("the baseline controller takes BaselineParams")
+        return BaselineTracker(route, model, controller or BaselineParams())
+    if controller is not None and not isinstance(controller, NmpcParams):
+        raise ValueError("the NMPC controller takes NmpcParams")
+    params = controller or NmpcParams(
+        wheelbase=model.wheelbase, v_char=model.v_char, delta_max=model.delta_max,
+        delta_rate_max=model.delta_rate_max, a_min=model.a_min, a_max=model.a_max,
+        a_perp_max=a_perp_max,
+    )  # fmt: skip
+    # the lead times are the nominal actuator lags (VehicleModel defaults), not the simulated
+    # ones: a scenario with another steer_lag tests the robustness to the mismatch
+    return NmpcTracker(route, params, rate=scn.control_rate)
+
+
 def run_episode(
     scn: Scenario,
     seed: int,
     planner: Planner | None = None,
-    controller: BaselineParams | None = None,
+    controller: BaselineParams | NmpcParams | None = None,
     model: VehicleModel | None = None,
     record_frames: bool = True,
+    tracker: BaselineTracker | NmpcTracker | None = None,
 ) -> Episode:
-    """Simulate one episode of ``scn`` with ``seed`` (module docstring)."""
+    """Simulate one episode of ``scn`` with ``seed`` (module docstring). ``controller``
+    overrides the settings of the tracker ``scn.controller`` selects (its type must match);
+    ``tracker`` replaces the tracker altogether (it must be fresh)."""
     planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
     j, cfg = planner.junction, planner.config
-    ctrl = controller or BaselineParams()
-    model = model or VehicleModel(wheelbase=cfg.vehicle.wheelbase)
+    model = model or VehicleModel(wheelbase=cfg.vehicle.wheelbase, tau_delta=scn.steer_lag)
+    tracker = tracker or make_tracker(scn, j.ego_route, model, cfg.limits.a_perp_max, controller)
     ego_len, ego_w = cfg.vehicle.length, cfg.vehicle.width
     r_traffic, r_ego, r_infra, r_link, r_init = (
         np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5)
@@ -276,8 +304,8 @@ def run_episode(
         s_merge_target = j.s_exit + j.target_offset
     route = j.ego_route
     v0 = max(scn.ego_v0 + scn.jitter_ego_v * float(r_init.standard_normal()), 0.0)
-    xy0 = route.point_at(np.array([scn.ego_s0]))[0]
-    yaw0 = float(route.heading_at(np.array([scn.ego_s0]))[0])
+    xy0 = route.from_frenet(np.array([scn.ego_s0]), np.array([scn.ego_d0]))[0]
+    yaw0 = float(route.heading_at(np.array([scn.ego_s0]))[0]) + scn.ego_dpsi0
     x = np.array([xy0[0], xy0[1], yaw0, v0, 0.0, 0.0])
 
     perception = EgoPerception(j)
@@ -416,9 +444,8 @@ def run_episode(
                 )
 
         # control and physics
-        delta_cmd = steering_command(s_e, d_e, dpsi_e, float(x[3]), route, model, ctrl)
-        a_cmd = acceleration_command(
-            t - t_plan, s_e, float(x[3]), planner.t, plan.s, plan.v, plan.a, ctrl
+        delta_cmd, a_cmd = tracker.command(
+            t, x, s_e, d_e, dpsi_e, planner.t, plan.s, plan.v, plan.a, t_plan
         )
         x = step_fast(x, np.array([delta_cmd, a_cmd]), dt, vp)
         if lead is not None and traffic["minor"].n:
@@ -459,4 +486,5 @@ def run_episode(
             "received": receiver.received,
             "out_of_order": receiver.out_of_order,
         },
+        control=list(tracker.log),
     )

@@ -71,6 +71,13 @@ class Scenario(BaseModel):
         0.05, ge=0, description="infrastructure sampling offset after a planner tick [s]"
     )
     past_pga: float = Field(15.0, ge=0, description="episode ends this far past the PGA [m]")
+    controller: Literal["nmpc", "baseline"] = Field(
+        "nmpc", description="trajectory tracking: the lateral NMPC or the baseline follower"
+    )
+    control_rate: float = Field(20.0, ge=1, le=100, description="NMPC re-solve rate [Hz]")
+    ego_d0: float = Field(0.0, ge=-1, le=1, description="CAV initial lateral offset [m]")
+    ego_dpsi0: float = Field(0.0, ge=-0.3, le=0.3, description="CAV initial heading error [rad]")
+    steer_lag: float = Field(0.1, gt=0, le=1, description="steering actuator time constant [s]")
 
     @model_validator(mode="after")
     def _check_clock(self) -> Scenario:
