@@ -177,3 +177,14 @@ def test_occluded_vehicle_only_in_the_external_list(planner):
                     seen += near(f.ego_objects)
     assert hidden >= 10 and in_view >= 10
     assert seen >= 0.9 * in_view
+
+
+def test_lane_keeping_with_the_nmpc_paper_fig3(rows):
+    """Paper Fig. 3 / issue 4: every merge through the S-curve (140 here: all scenarios and
+    seeds, nominal start) keeps min d_Lane ≥ 0.2 m and |a⊥| ≤ 1.45 m/s² + 0.05 (model mismatch:
+    the NMPC's model has no actuator lag)."""
+    for rs in rows.values():
+        for r in rs:
+            assert r["controller"] == "nmpc"
+            assert r["min_d_lane"] >= 0.2, r
+            assert r["max_lat_acc"] <= PlannerConfig().limits.a_perp_max + 0.05, r

@@ -7,8 +7,9 @@ same run, by IPOPT to a tight tolerance (1e-8, warm-started from the same guess)
 reference optimum; optionally by CasADi's ``sqpmethod`` and ``fatrop`` too (the measurement
 behind the choice of the default). Reported: p50 / p99 solve time [ms] and iterations per
 solver, ``ipopt_ratio`` = IPOPT's median time / al-gn's median time, and the relative cost
-difference (J_al-gn − J_IPOPT) / J_IPOPT (median, p95, max over the problems where both
-succeeded), plus the largest constraint violation of the al-gn solutions.
+difference (J_al-gn − J_IPOPT) / max(J_IPOPT, 10⁻³) (median, p95, max over the problems where
+both succeeded; the floor keeps standstill OCPs, whose optimum is ~10⁻⁶, from dividing by
+zero), plus the largest constraint violation of the al-gn solutions.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 from cavplan.control import nmpc
 from cavplan.control.tracking import NmpcTracker
 
+COST_FLOOR = 1e-3  # denominator floor: a standing vehicle's optimum is ~1e-6
 LATERAL_SCENARIOS = (
     "no_traffic:duration=25",
     "gap:duration=25",
@@ -96,7 +98,7 @@ def run_lateral(problems: list[tuple], params: nmpc.NmpcParams, others: bool = F
     a, b = res["al-gn"], res["ipopt"]
     both = np.array(a["ok"]) & np.array(b["ok"])
     rel = (np.array(a["cost"])[both] - np.array(b["cost"])[both]) / np.maximum(
-        np.abs(np.array(b["cost"])[both]), 1e-9
+        np.abs(np.array(b["cost"])[both]), COST_FLOOR
     )
     out.update(
         p50_ms=out["al-gn"]["p50_ms"],

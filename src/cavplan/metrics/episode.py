@@ -15,6 +15,8 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
   rate), ``min_ttc`` [s]: smallest time to collision on the target lane (None if never closing);
 * ``stop_time`` [s]: time at rest (v < 0.05 m/s) with the centre within 1 m of the yield-line
   reference; ``emergency_cycles``: cycles that fell back to the emergency brake;
+* ``nmpc_p50_ms`` / ``nmpc_p99_ms``: lateral NMPC solve time; ``nmpc_fallbacks``: solves
+  replaced by the shifted previous solution or the fail-safe (None / 0 with the baseline).
 * ``plan_p50_ms`` / ``plan_p99_ms``: planning time per cycle; ``p_risk_decision``: p_risk of the
   last cycle in which the CAV could still stop before the yield line, before it passed its
   point of no return (the cycle that committed it to the merge), and ``behavior_decision`` its
@@ -91,6 +93,7 @@ def episode_metrics(
     decision = ep.plans[first_past - 1] if first_past else None
     behaviours = Counter(p.behavior for p in ep.plans)
     sim_s = float(t[-1]) if t.size else 0.0
+    ctrl_ms = np.array([c.solve_ms for c in ep.control])
     return {
         "scenario": ep.scenario.name,
         "category": ep.scenario.category,
@@ -112,6 +115,10 @@ def episode_metrics(
         "risk_relaxed_cycles": int(sum(p.risk_relaxed for p in ep.plans)),
         "plan_p50_ms": float(np.percentile(times, 50)) if times.size else None,
         "plan_p99_ms": float(np.percentile(times, 99)) if times.size else None,
+        "controller": ep.scenario.controller,
+        "nmpc_p50_ms": float(np.percentile(ctrl_ms, 50)) if ctrl_ms.size else None,
+        "nmpc_p99_ms": float(np.percentile(ctrl_ms, 99)) if ctrl_ms.size else None,
+        "nmpc_fallbacks": int(sum(c.source != "solver" for c in ep.control)),
         "p_risk_decision": None if decision is None else float(decision.p_risk),
         "behavior_decision": None if decision is None else decision.behavior,
         "behaviors": dict(behaviours),
