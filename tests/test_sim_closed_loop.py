@@ -125,7 +125,14 @@ def test_same_seed_same_summary(planner):
     from cavplan.metrics.episode import episode_metrics
 
     scn = parse_scenario("gap:duration=24")
-    timing = {"wall_s", "real_time_factor", "plan_p50_ms", "plan_p99_ms"}
+    timing = {
+        "wall_s",
+        "real_time_factor",
+        "plan_p50_ms",
+        "plan_p99_ms",
+        "nmpc_p50_ms",
+        "nmpc_p99_ms",
+    }
 
     def summary(seed):
         m = episode_metrics(run_episode(scn, seed, planner, record_frames=False), planner)
