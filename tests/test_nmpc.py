@@ -100,7 +100,7 @@ def test_riccati_step_equals_the_condensed_newton_system():
         Q[k] = m @ m.T
     R = np.stack([np.diag(rng.uniform(0.5, 2, 2)) for _ in range(n)])
     q, r = rng.normal(size=(n + 1, 6)), rng.normal(size=(n, 2))
-    du = fm.lqr_step(A, B, Q, R, np.zeros((n, 2, 6)), q, r)
+    du = fm.lqr_step(A, B, Q, R, q, r)
     G = fm.condense(A, B)  # (n, 6, 2n): x_{k+1} sensitivities
     H = np.zeros((2 * n, 2 * n))
     g = r.ravel().copy()

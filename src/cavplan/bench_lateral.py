@@ -19,7 +19,6 @@ import time
 import numpy as np
 
 from cavplan.control import nmpc
-from cavplan.control.tracking import NmpcTracker
 
 COST_FLOOR = 1e-3  # denominator floor: a standing vehicle's optimum is ~1e-6
 LATERAL_SCENARIOS = (
@@ -44,9 +43,8 @@ def collect_problems(scenarios=LATERAL_SCENARIOS, seed: int = 0, every: int = 1)
     for spec in scenarios:
         scn = parse_scenario(spec)
         model = VehicleModel(wheelbase=planner.config.vehicle.wheelbase, tau_delta=scn.steer_lag)
-        base = make_tracker(scn, planner.junction.ego_route, model,
-                            planner.config.limits.a_perp_max)  # fmt: skip
-        tracker = NmpcTracker(base.route, base.params, rate=scn.control_rate, record=True)
+        tracker = make_tracker(scn, planner.junction.ego_route, model,
+                               planner.config.limits.a_perp_max, record=True)  # fmt: skip
         run_episode(scn, seed, planner, record_frames=False, tracker=tracker)
         out.extend(tracker.problems[::every])
     return out

@@ -8,9 +8,10 @@ u_a [m/s³]); along the horizon the route curvature is linearised, κ(s) = κ̄ 
 
 Everything here is pure and allocation-light: the right-hand side with its analytic Jacobian,
 one RK4 step with the exact derivative of the RK4 map (the variational equations pushed through
-the four stages), a rollout over the horizon, and the condensed sensitivities
-G = ∂(x_1 … x_N)/∂(u_0 … u_{N−1}) that the Gauss–Newton SQP of :mod:`cavplan.control.nmpc`
-uses. The same model in CasADi symbols (for the reference NLP) is
+the four stages), a rollout over the horizon, the Riccati (LQR) Newton step that the
+augmented-Lagrangian solver of :mod:`cavplan.control.nmpc` uses, and the condensed
+sensitivities G = ∂(x_1 … x_N)/∂(u_0 … u_{N−1}) (the tests' independent check of that step).
+The same model in CasADi symbols (for the reference NLP) is
 :func:`cavplan.control.nmpc.frenet_rhs`; tests check one against the other.
 """
 
@@ -192,13 +193,13 @@ def lateral_acceleration_grad(v: np.ndarray, delta: np.ndarray, l: float, v_char
 
 
 @nb.njit(cache=True)
-def lqr_step(A, B, Q, R, M, q, r):
+def lqr_step(A, B, Q, R, q, r):
     """Newton step of a linear-quadratic problem along a dynamically consistent rollout.
 
-    Minimises Σ_k ½ δx_kᵀ Q_k δx_k + q_kᵀ δx_k + ½ δu_kᵀ R_k δu_k + r_kᵀ δu_k + δu_kᵀ M_k δx_k
+    Minimises Σ_k ½ δx_kᵀ Q_k δx_k + q_kᵀ δx_k + ½ δu_kᵀ R_k δu_k + r_kᵀ δu_k
     (k = 0 … N for the states, 0 … N−1 for the inputs) subject to δx_{k+1} = A_k δx_k + B_k δu_k,
     δx_0 = 0, by the Riccati recursion; returns δu (N, 2). ``Q`` (N+1, 6, 6), ``R`` (N, 2, 2)
-    positive definite, ``M`` (N, 2, 6), ``q`` (N+1, 6), ``r`` (N, 2). Equal to solving the
+    positive definite, ``q`` (N+1, 6), ``r`` (N, 2). Equal to solving the
     condensed system H δu = −g (tests check that)."""
     n = A.shape[0]
     K = np.empty((n, NU, NX))
@@ -236,7 +237,7 @@ def lqr_step(A, B, Q, R, M, q, r):
                     s_ += b[m, i] * PB[m, j]
                 quu[i, j] = s_
             for j in range(NX):
-                s_ = M[k, i, j]
+                s_ = 0.0
                 for m in range(NX):
                     s_ += b[m, i] * PA[m, j]
                 qux[i, j] = s_

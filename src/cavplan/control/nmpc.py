@@ -25,12 +25,14 @@ the NLP smooth and small (no table look-up inside it) while s − s̄ stays smal
 
 Solvers (``NmpcParams.solver``), all on the same OCP:
 
-- ``"gn-sqp"`` (default, chosen by measurement — ``cavplan bench lateral``): Gauss–Newton SQP in
-  single-shooting form. Each iteration rolls the model out (compiled RK4), takes the exact
-  derivatives of the RK4 map, condenses them into G = ∂x/∂u and solves the QP in the 2N input
-  increments with the linearised constraints by CasADi's ``conic`` interface (``qp_solver``,
-  default ``daqp``: dense active set), then a backtracking line search on an exact-penalty merit
-  function. Warm-started from the previous solution shifted by the elapsed time.
+- ``"al-gn"`` (default, chosen by measurement — ``cavplan bench lateral --all-solvers``): an
+  augmented Lagrangian (as the paper's GRAMPC) in single-shooting form. Each Gauss–Newton step
+  rolls the model out (compiled RK4), takes the exact derivatives of the RK4 map and solves the
+  quadratic model of the augmented Lagrangian by a Riccati recursion
+  (:func:`cavplan.control.frenet_model.lqr_step`), followed by an Armijo line search; after at
+  most ``_INNER_MAX`` steps (or when the merit stops falling) the multipliers are updated and ρ
+  is raised if the violation did not shrink. Warm-started from the previous solution shifted
+  by the elapsed time and its multipliers.
 - ``"sqpmethod"``, ``"fatrop"``, ``"ipopt"``: CasADi's ``nlpsol`` on the multiple-shooting NLP
   (variables x_0, u_0, x_1, …, x_N; per stage the RK4 gap, then the path constraints, the
   order fatrop's structure detection expects), built ONCE and re-solved with the time-varying
@@ -166,9 +168,9 @@ def _weights(p: NmpcParams) -> tuple[np.ndarray, np.ndarray]:
     return wx, wu
 
 
-_RES = (3, 4, 1, 2)
+_RES = (3, 4, 1, 2)  # state components of the residuals (v, a, d, dpsi)
 _INNER_MAX = 3  # Gauss–Newton steps between two multiplier updates
-_RHO_MAX = 1e5  # state components of the residuals (v, a, d, dpsi)
+_RHO_MAX = 1e5
 
 
 def ocp_cost(X: np.ndarray, U: np.ndarray, ref: Reference, p: NmpcParams, weights=None) -> float:
@@ -239,8 +241,7 @@ class LateralMpc:
     # ------------------------------------------------------------------ augmented Lagrangian
     def _constraints(self, X: np.ndarray, U: np.ndarray):
         """Scaled constraints c ≤ 0 (9N,): kinds 0–6 at the nodes 1 … N (a⊥ ≤ b, −a⊥ ≤ b,
-        ±δ ≤ δ_max, a ≤ a_max, a ≥ a_min, v ≥ 0), kinds 7–8 on the inputs (±u_δ ≤ δ̇_max);
-        also returns a⊥ at the nodes."""
+        ±δ ≤ δ_max, a ≤ a_max, a ≥ a_min, v ≥ 0), kinds 7–8 on the inputs (±u_δ ≤ δ̇_max)."""
         p = self.params
         xs = X[1:]
         a_perp = fm.lateral_acceleration(xs[:, 3], xs[:, 5], p.wheelbase, p.v_char)
@@ -251,7 +252,7 @@ class LateralMpc:
             (U[:, 0] - p.delta_rate_max) / p.delta_rate_max,
             (-U[:, 0] - p.delta_rate_max) / p.delta_rate_max,
         ])  # fmt: skip
-        return c, a_perp
+        return c
 
     def _gradients(self, X: np.ndarray) -> np.ndarray:
         """Gradients (7, N, 6) of the state constraints 0 … 6 of :meth:`_constraints` with
@@ -268,11 +269,12 @@ class LateralMpc:
         out[6, :, 3] = -1.0
         return out
 
-    def _al_merit(self, X, U, ref, lam, rho) -> float:
-        c, _ = self._constraints(X, U)
+    def _al_merit(self, X, U, ref, lam, rho) -> tuple[float, np.ndarray]:
+        """The augmented Lagrangian's value and the constraints c it was evaluated with."""
+        c = self._constraints(X, U)
         shifted = np.maximum(0.0, lam + rho * c)
         cost = ocp_cost(X, U, ref, self.params, (self._wx, self._wu))
-        return cost + float(np.sum(shifted**2 - lam**2)) / (2 * rho)
+        return cost + float(np.sum(shifted**2 - lam**2)) / (2 * rho), c
 
     def _solve_al(
         self, x0: np.ndarray, ref: Reference, U: np.ndarray, lam: np.ndarray, max_iter: int
@@ -289,9 +291,8 @@ class LateralMpc:
         wx2 = 2.0 * self._wx  # (N, 4)
         wu2 = 2.0 * self._wu  # (N, 2)
         res = list(_RES)
-        zeros_m = np.zeros((n, NU, NX))
         for it in range(1, max_iter + 1):  # noqa: B007
-            merit = self._al_merit(X, U, ref, lam, rho)
+            merit, c = self._al_merit(X, U, ref, lam, rho)
             # quadratic model of the augmented Lagrangian in (δx, δu): Gauss–Newton
             Q = np.zeros((n + 1, NX, NX))
             q = np.zeros((n + 1, NX))
@@ -300,7 +301,6 @@ class LateralMpc:
             R = np.zeros((n, NU, NU))
             R[:, 0, 0], R[:, 1, 1] = wu2[:, 0], wu2[:, 1]
             r_u = wu2 * U
-            c, _ = self._constraints(X, U)
             mult = lam + rho * c
             on = mult > 0.0
             if on.any():
@@ -312,7 +312,7 @@ class LateralMpc:
                 inv_rate = 1.0 / p.delta_rate_max
                 R[:, 0, 0] += rho * (a7[7] + a7[8]) * inv_rate**2
                 r_u[:, 0] += (m7[7] - m7[8]) * inv_rate
-            du = fm.lqr_step(A, B, Q, R, zeros_m, q, np.ascontiguousarray(r_u))
+            du = fm.lqr_step(A, B, Q, R, q, np.ascontiguousarray(r_u))
             if not np.all(np.isfinite(du)):
                 return X, U, "singular", it, lam
             du = du.ravel()
@@ -323,7 +323,7 @@ class LateralMpc:
             for _ in range(8):  # backtracking (Armijo) on the augmented Lagrangian
                 U_new = np.ascontiguousarray(U + step * du.reshape(n, NU))
                 X_new = fm.rollout(x0, U_new, h, r, l, vc)
-                m_new = self._al_merit(X_new, U_new, ref, lam, rho)
+                m_new, c_new = self._al_merit(X_new, U_new, ref, lam, rho)
                 if np.isfinite(m_new) and m_new <= merit + 1e-4 * step * slope:
                     accepted = True
                     break
@@ -331,13 +331,12 @@ class LateralMpc:
             inner += 1
             change = merit - m_new if accepted else 0.0
             if accepted:
-                U = U_new
+                U, c = U_new, c_new
                 X, A, B = fm.rollout_sens(x0, U, h, r, l, vc)
             inner_done = change <= self.tol * (1.0 + abs(merit)) or inner >= _INNER_MAX
             if not inner_done:
                 continue
             # outer update of the multipliers (and of ρ if the violation did not shrink)
-            c, _ = self._constraints(X, U)
             viol = float(np.max(c))
             if viol <= p.feas_tol and change <= self.tol * (1.0 + abs(merit)):
                 status = "converged"
@@ -383,7 +382,7 @@ class LateralMpc:
                 lbg += [0.0] * NX
                 ubg += [0.0] * NX
             else:
-                a_perp = x[5] * x[3] ** 2 / (p.wheelbase * (1.0 + (x[3] / p.v_char) ** 2))
+                a_perp = fm.lateral_acceleration(x[3], x[5], p.wheelbase, p.v_char)
                 self._ap_rows.append(len(lbg))
                 g.append(a_perp)
                 lbg.append(-p.a_perp_max)

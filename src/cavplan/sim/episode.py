@@ -248,10 +248,11 @@ def _ttc(
 
 def make_tracker(
     scn: Scenario, route, model: VehicleModel, a_perp_max: float,
-    controller: BaselineParams | NmpcParams | None = None,
+    controller: BaselineParams | NmpcParams | None = None, record: bool = False,
 ) -> BaselineTracker | NmpcTracker:  # fmt: skip
     """The tracker ``scn.controller`` names, with ``controller`` as its settings (default: the
-    vehicle's parameters and the planner's a⊥,max for the NMPC, the baseline gains)."""
+    vehicle's parameters and the planner's a⊥,max for the NMPC, the baseline gains);
+    ``record``: the NMPC tracker keeps every OCP it poses (:attr:`NmpcTracker.problems`)."""
     if scn.controller == "baseline":
         if controller is not None and not isinstance(controller, BaselineParams):
             raise ValueError("the baseline controller takes BaselineParams")
@@ -265,7 +266,7 @@ def make_tracker(
     )  # fmt: skip
     # the lead times are the nominal actuator lags (VehicleModel defaults), not the simulated
     # ones: a scenario with another steer_lag tests the robustness to the mismatch
-    return NmpcTracker(route, params, rate=scn.control_rate)
+    return NmpcTracker(route, params, rate=scn.control_rate, record=record)
 
 
 def run_episode(
