@@ -118,22 +118,7 @@ def test_riccati_step_equals_the_condensed_newton_system():
     np.testing.assert_allclose(G[k - 1][:, j], (Xp[k] - Xm[k]) / 2e-6, atol=1e-6)
 
 
-_HARD = pytest.mark.xfail(
-    strict=True,
-    reason="known limitation: from a cold start on a reference far above the curve "
-    "speed al-gn stops at a point 3 % above IPOPT's optimum (warm-started loop OCPs: see bench)",
-)
-
-
-@pytest.mark.parametrize(
-    "s0,v",
-    [
-        pytest.param(100.0, 9.0, marks=_HARD),
-        (110.0, 5.0),
-        (125.0, 4.2),
-        pytest.param(145.0, 4.2, marks=_HARD),
-    ],
-)
+@pytest.mark.parametrize("s0,v", [(100.0, 9.0), (110.0, 5.0), (125.0, 4.2), (145.0, 4.2)])
 def test_solution_satisfies_the_constraints_and_matches_ipopt(route, s0, v):
     """Cold starts solved to a tight tolerance: feasible, dynamically consistent, and within
     1 % of IPOPT's optimum."""

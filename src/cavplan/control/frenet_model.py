@@ -79,6 +79,20 @@ def rk4_sens(x, u, h, kb, dkb, sb, l, v_char, x_next, a_mat, b_mat):  # noqa: E7
 
 
 @nb.njit(cache=True)
+def _jac_mul(jx, m, out):
+    """out = jx @ m for the Jacobian's sparsity (rows 4, 5 zero; row 3 = e_4ᵀ; row 1 in
+    columns 2, 3; rows 0, 2 in columns 0–3 and 5)."""
+    for j in range(m.shape[1]):
+        m0, m1, m2, m3, m5 = m[0, j], m[1, j], m[2, j], m[3, j], m[5, j]
+        out[0, j] = jx[0, 0] * m0 + jx[0, 1] * m1 + jx[0, 2] * m2 + jx[0, 3] * m3
+        out[1, j] = jx[1, 2] * m2 + jx[1, 3] * m3
+        out[2, j] = jx[2, 0] * m0 + jx[2, 1] * m1 + jx[2, 2] * m2 + jx[2, 3] * m3 + jx[2, 5] * m5
+        out[3, j] = m[4, j]
+        out[4, j] = 0.0
+        out[5, j] = 0.0
+
+
+@nb.njit(cache=True)
 def _rk4_sens_work(x, u, h, kb, dkb, sb, l, v_char, x_next, a_mat, b_mat, f, jx, ju, xs,  # noqa: E741
                    dxs_dx, dxs_du, dk_dx, dk_du):  # fmt: skip
     """:func:`rk4_sens` with caller-provided work arrays (no allocation)."""
@@ -96,8 +110,8 @@ def _rk4_sens_work(x, u, h, kb, dkb, sb, l, v_char, x_next, a_mat, b_mat, f, jx,
         wi = h / 6.0 if (i == 0 or i == 3) else h / 3.0
         c = 0.5 * h if i < 2 else h
         rhs_jac(xs, u, kb, dkb, sb, l, v_char, f, jx, ju)
-        _matmul_into(dk_dx, jx, dxs_dx, 1.0, 0.0)
-        _matmul_into(dk_du, jx, dxs_du, 1.0, 0.0)
+        _jac_mul(jx, dxs_dx, dk_dx)
+        _jac_mul(jx, dxs_du, dk_du)
         for r in range(NX):
             x_next[r] += wi * f[r]
             for q in range(NX):
@@ -115,19 +129,38 @@ def _rk4_sens_work(x, u, h, kb, dkb, sb, l, v_char, x_next, a_mat, b_mat, f, jx,
 
 
 @nb.njit(cache=True)
+def rhs(x, u, kb, dkb, sb, l, v_char, f):  # noqa: E741
+    """f = ẋ (the first part of :func:`rhs_jac`), written into f."""
+    kappa = kb + dkb * (x[0] - sb)
+    v = x[3]
+    s_dot = v * np.cos(x[2]) / (1.0 - x[1] * kappa)
+    f[0] = s_dot
+    f[1] = v * np.sin(x[2])
+    f[2] = v * x[5] / (l * (1.0 + (v / v_char) ** 2)) - kappa * s_dot
+    f[3] = x[4]
+    f[4] = u[1]
+    f[5] = u[0]
+
+
+@nb.njit(cache=True)
+def _rk4_into(x, u, h, kb, dkb, sb, l, v_char, out, xs, f):  # noqa: E741
+    """out = one RK4 step of h [s] from x (work arrays xs, f; out must not alias x)."""
+    out[:] = x
+    xs[:] = x
+    for i in range(4):
+        rhs(xs, u, kb, dkb, sb, l, v_char, f)
+        wi = h / 6.0 if (i == 0 or i == 3) else h / 3.0
+        c = 0.5 * h if i < 2 else h
+        for r in range(NX):
+            out[r] += wi * f[r]
+            xs[r] = x[r] + c * f[r]
+
+
+@nb.njit(cache=True)
 def rk4(x, u, h, kb, dkb, sb, l, v_char):  # noqa: E741
     """One RK4 step of h [s] (no derivatives)."""
-    f = np.empty(NX)
-    jx = np.empty((NX, NX))
-    ju = np.empty((NX, NU))
-    out = x.copy()
-    xs = x.copy()
-    weights = (1.0, 2.0, 2.0, 1.0)
-    steps = (0.5, 0.5, 1.0, 0.0)
-    for i in range(4):
-        rhs_jac(xs, u, kb, dkb, sb, l, v_char, f, jx, ju)
-        out += h * weights[i] / 6.0 * f
-        xs = x + steps[i] * h * f
+    out = np.empty(NX)
+    _rk4_into(x, u, h, kb, dkb, sb, l, v_char, out, np.empty(NX), np.empty(NX))
     return out
 
 
@@ -138,8 +171,9 @@ def rollout(x0, U, h, ref, l, v_char):  # noqa: E741
     n = U.shape[0]
     X = np.empty((n + 1, NX))
     X[0] = x0
+    xs, f = np.empty(NX), np.empty(NX)
     for k in range(n):
-        X[k + 1] = rk4(X[k], U[k], h, ref[3, k], ref[4, k], ref[2, k], l, v_char)
+        _rk4_into(X[k], U[k], h, ref[3, k], ref[4, k], ref[2, k], l, v_char, X[k + 1], xs, f)
     return X
 
 

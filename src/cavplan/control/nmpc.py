@@ -26,13 +26,13 @@ the NLP smooth and small (no table look-up inside it) while s − s̄ stays smal
 Solvers (``NmpcParams.solver``), all on the same OCP:
 
 - ``"al-gn"`` (default, chosen by measurement — ``cavplan bench lateral --all-solvers``): an
-  augmented Lagrangian (as the paper's GRAMPC) in single-shooting form. Each Gauss–Newton step
-  rolls the model out (compiled RK4), takes the exact derivatives of the RK4 map and solves the
-  quadratic model of the augmented Lagrangian by a Riccati recursion
-  (:func:`cavplan.control.frenet_model.lqr_step`), followed by an Armijo line search; after at
-  most ``_INNER_MAX`` steps (or when the merit stops falling) the multipliers are updated and ρ
-  is raised if the violation did not shrink. Warm-started from the previous solution shifted
-  by the elapsed time and its multipliers.
+  augmented Lagrangian (as the paper's GRAMPC) in single-shooting form, one compiled kernel
+  (:mod:`cavplan.control.al_gn`). Each Gauss–Newton step rolls the model out (compiled RK4),
+  takes the exact derivatives of the RK4 map and solves the quadratic model of the augmented
+  Lagrangian by a Riccati recursion (:func:`cavplan.control.frenet_model.lqr_step`), followed by
+  an Armijo line search; when the merit stops falling (or after ``al_gn.INNER_MAX`` steps) the
+  multipliers are updated and ρ is raised if the violation did not shrink. Warm-started from
+  the previous solution shifted by the elapsed time and its multipliers.
 - ``"sqpmethod"``, ``"fatrop"``, ``"ipopt"``: CasADi's ``nlpsol`` on the multiple-shooting NLP
   (variables x_0, u_0, x_1, …, x_N; per stage the RK4 gap, then the path constraints, the
   order fatrop's structure detection expects), built ONCE and re-solved with the time-varying
@@ -56,6 +56,7 @@ import casadi as ca
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from cavplan.control import al_gn
 from cavplan.control import frenet_model as fm
 from cavplan.road.path import ReferencePath, wrap_angle
 
@@ -168,11 +169,6 @@ def _weights(p: NmpcParams) -> tuple[np.ndarray, np.ndarray]:
     return wx, wu
 
 
-_RES = (3, 4, 1, 2)  # state components of the residuals (v, a, d, dpsi)
-_INNER_MAX = 3  # Gauss–Newton steps between two multiplier updates
-_RHO_MAX = 1e5
-
-
 def ocp_cost(X: np.ndarray, U: np.ndarray, ref: Reference, p: NmpcParams, weights=None) -> float:
     """J (module docstring) of the states X (N+1, 6) and inputs U (N, 2), in numpy;
     ``weights``: :func:`_weights` of p, if already at hand."""
@@ -233,120 +229,30 @@ class LateralMpc:
         self.max_iter = p.max_iter if max_iter is None else max_iter
         self.t = p.dt * np.arange(p.steps + 1)
         self._wx, self._wu = _weights(p)
+        self._limits = np.array([p.wheelbase, p.v_char, p.a_perp_max, p.delta_max, p.a_min,
+                                 p.a_max, p.delta_rate_max])  # fmt: skip
         self._n_con = 7 * p.steps + 2 * p.steps
         self.multipliers = np.zeros(self._n_con)  # of the last augmented-Lagrangian solve
         if self.solver_name != "al-gn":
             self._build_nlp()
 
     # ------------------------------------------------------------------ augmented Lagrangian
-    def _constraints(self, X: np.ndarray, U: np.ndarray):
-        """Scaled constraints c ≤ 0 (9N,): kinds 0–6 at the nodes 1 … N (a⊥ ≤ b, −a⊥ ≤ b,
-        ±δ ≤ δ_max, a ≤ a_max, a ≥ a_min, v ≥ 0), kinds 7–8 on the inputs (±u_δ ≤ δ̇_max)."""
-        p = self.params
-        xs = X[1:]
-        a_perp = fm.lateral_acceleration(xs[:, 3], xs[:, 5], p.wheelbase, p.v_char)
-        c = np.concatenate([
-            (a_perp - self._a_bound) / p.a_perp_max, (-a_perp - self._a_bound) / p.a_perp_max,
-            (xs[:, 5] - p.delta_max) / p.delta_max, (-xs[:, 5] - p.delta_max) / p.delta_max,
-            xs[:, 4] - p.a_max, p.a_min - xs[:, 4], -xs[:, 3],
-            (U[:, 0] - p.delta_rate_max) / p.delta_rate_max,
-            (-U[:, 0] - p.delta_rate_max) / p.delta_rate_max,
-        ])  # fmt: skip
-        return c
-
-    def _gradients(self, X: np.ndarray) -> np.ndarray:
-        """Gradients (7, N, 6) of the state constraints 0 … 6 of :meth:`_constraints` with
-        respect to the node state x_{k+1}."""
-        p = self.params
-        n = p.steps
-        xs = X[1:]
-        gv, gd = fm.lateral_acceleration_grad(xs[:, 3], xs[:, 5], p.wheelbase, p.v_char)
-        out = np.zeros((7, n, NX))
-        out[0, :, 3], out[0, :, 5] = gv / p.a_perp_max, gd / p.a_perp_max
-        out[1] = -out[0]
-        out[2, :, 5], out[3, :, 5] = 1.0 / p.delta_max, -1.0 / p.delta_max
-        out[4, :, 4], out[5, :, 4] = 1.0, -1.0
-        out[6, :, 3] = -1.0
-        return out
-
-    def _al_merit(self, X, U, ref, lam, rho) -> tuple[float, np.ndarray]:
-        """The augmented Lagrangian's value and the constraints c it was evaluated with."""
-        c = self._constraints(X, U)
-        shifted = np.maximum(0.0, lam + rho * c)
-        cost = ocp_cost(X, U, ref, self.params, (self._wx, self._wu))
-        return cost + float(np.sum(shifted**2 - lam**2)) / (2 * rho), c
-
     def _solve_al(
         self, x0: np.ndarray, ref: Reference, U: np.ndarray, lam: np.ndarray, max_iter: int
     ):
-        """Gauss–Newton on the augmented Lagrangian with multiplier updates (module
-        docstring); returns X, U, status, iterations and the multipliers."""
+        """The compiled augmented-Lagrangian Gauss–Newton solver (:mod:`cavplan.control.al_gn`);
+        returns X, U, status, iterations and the multipliers."""
         p = self.params
-        n, h, l, vc = p.steps, p.dt, p.wheelbase, p.v_char
-        r = ref.rows()
-        rho = p.rho
-        U = np.ascontiguousarray(U, dtype=float)
-        X, A, B = fm.rollout_sens(x0, U, h, r, l, vc)
-        status, it, inner, last_viol = "max_iter", 0, 0, np.inf
-        wx2 = 2.0 * self._wx  # (N, 4)
-        wu2 = 2.0 * self._wu  # (N, 2)
-        res = list(_RES)
-        for it in range(1, max_iter + 1):  # noqa: B007
-            merit, c = self._al_merit(X, U, ref, lam, rho)
-            # quadratic model of the augmented Lagrangian in (δx, δu): Gauss–Newton
-            Q = np.zeros((n + 1, NX, NX))
-            q = np.zeros((n + 1, NX))
-            Q[1:, res, res] = wx2
-            q[1:, res] = wx2 * _residuals(X, ref)
-            R = np.zeros((n, NU, NU))
-            R[:, 0, 0], R[:, 1, 1] = wu2[:, 0], wu2[:, 1]
-            r_u = wu2 * U
-            mult = lam + rho * c
-            on = mult > 0.0
-            if on.any():
-                m7 = np.where(on, mult, 0.0).reshape(9, n)
-                a7 = on.reshape(9, n).astype(float)
-                grads = self._gradients(X)  # (7, N, 6)
-                Q[1:] += rho * np.einsum("kn,kni,knj->nij", a7[:7], grads, grads)
-                q[1:] += np.einsum("kn,kni->ni", m7[:7], grads)
-                inv_rate = 1.0 / p.delta_rate_max
-                R[:, 0, 0] += rho * (a7[7] + a7[8]) * inv_rate**2
-                r_u[:, 0] += (m7[7] - m7[8]) * inv_rate
-            du = fm.lqr_step(A, B, Q, R, q, np.ascontiguousarray(r_u))
-            if not np.all(np.isfinite(du)):
-                return X, U, "singular", it, lam
-            du = du.ravel()
-            # directional derivative of the augmented Lagrangian along du (for Armijo)
-            dX = fm.propagate(A, B, du.reshape(n, NU))
-            slope = float(np.sum(q * dX) + np.sum(r_u * du.reshape(n, NU)))
-            step, accepted = 1.0, False
-            for _ in range(8):  # backtracking (Armijo) on the augmented Lagrangian
-                U_new = np.ascontiguousarray(U + step * du.reshape(n, NU))
-                X_new = fm.rollout(x0, U_new, h, r, l, vc)
-                m_new, c_new = self._al_merit(X_new, U_new, ref, lam, rho)
-                if np.isfinite(m_new) and m_new <= merit + 1e-4 * step * slope:
-                    accepted = True
-                    break
-                step *= 0.5
-            inner += 1
-            change = merit - m_new if accepted else 0.0
-            if accepted:
-                U, c = U_new, c_new
-                X, A, B = fm.rollout_sens(x0, U, h, r, l, vc)
-            inner_done = change <= self.tol * (1.0 + abs(merit)) or inner >= _INNER_MAX
-            if not inner_done:
-                continue
-            # outer update of the multipliers (and of ρ if the violation did not shrink)
-            viol = float(np.max(c))
-            if viol <= p.feas_tol and change <= self.tol * (1.0 + abs(merit)):
-                status = "converged"
-                break
-            lam = np.maximum(0.0, lam + rho * c)
-            if viol > 0.25 * last_viol:
-                rho = min(rho * 4.0, _RHO_MAX)
-            last_viol = viol
-            inner = 0
-        return X, U, status, it, lam
+        h = p.dt
+        j0 = h * (p.w_v * (x0[3] - ref.v[0]) ** 2 + p.w_a * (x0[4] - ref.a[0]) ** 2
+                  + p.w_d * x0[1] ** 2 + p.w_phi * x0[2] ** 2)  # fmt: skip
+        X, U, code, it, lam = al_gn.solve(
+            x0, np.ascontiguousarray(U, dtype=float), h, ref.rows(), self._wx, self._wu,
+            float(j0), self._limits, np.ascontiguousarray(self._a_bound, dtype=float),
+            np.ascontiguousarray(lam, dtype=float), float(p.rho), float(self.tol),
+            float(p.feas_tol), int(max_iter),
+        )  # fmt: skip
+        return X, U, al_gn.STATUS[code], it, lam
 
     # ------------------------------------------------------------------ CasADi nlpsol
     def _build_nlp(self) -> None:
