@@ -29,11 +29,13 @@ from cavplan.control.baseline import BaselineParams
 from cavplan.control.nmpc import NmpcParams
 from cavplan.control.tracking import BaselineTracker, NmpcTracker, SolveRecord
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
+from cavplan.environment.reliability import ReliabilityEstimator
 from cavplan.metrics.lane_keeping import box_corners
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import Junction, Lane, load_builtin
 from cavplan.road.path import wrap_angle
 from cavplan.sim import traffic as tr
+from cavplan.sim.faults import apply_fault
 from cavplan.sim.mec import ExternalReceiver, MecServer, SimulatedLink
 from cavplan.sim.minor_road import LeadVehicle, desired_speed, gap_acceptable, with_desired_speed
 from cavplan.sim.perception import vehicle_boxes
@@ -66,6 +68,7 @@ class PlanRecord:
     n_ext: int
     past_pnr: bool = False
     risk_relaxed: bool = False
+    p_rel: float = 1.0
 
 
 @dataclass
@@ -100,6 +103,7 @@ class Episode:
     outcome: str
     link_stats: dict = field(default_factory=dict)
     control: list[SolveRecord] = field(default_factory=list)  # NMPC solves (empty: baseline)
+    evidence: list = field(default_factory=list)  # (t, p_rel, Evidence) per planning cycle
 
 
 def _lanes(j: Junction) -> dict[str, Lane]:
@@ -314,6 +318,8 @@ def run_episode(
     mec = MecServer(_lanes(j))
     link = SimulatedLink(scn.link, r_link)
     receiver = ExternalReceiver()
+    reliability = ReliabilityEstimator(j, scn.reliability)
+    evidence: list = []
 
     dt = scn.physics_dt
     n_steps = int(round(scn.duration / dt))
@@ -383,7 +389,9 @@ def run_episode(
                 np.concatenate([p[3] for p in parts]),
                 np.concatenate([np.full(p[1].size, p[4]) for p in parts]),
             )
-            link.send(msg, t)
+            msg = apply_fault(msg, scn.mec_fault, t, scn.fault_start, j, scn.fault_offset)
+            if msg is not None:
+                link.send(msg, t)
         receiver.accept(link.deliver(t))
 
         # planning cycle
@@ -399,9 +407,16 @@ def run_episode(
                     o for o in receiver.latest.objects
                     if np.hypot(o.x - x[0], o.y - x[1]) > SELF_GATE
                 )  # fmt: skip
+            if scn.p_rel is not None:
+                p_rel = scn.p_rel
+            elif scn.external:
+                p_rel = reliability.update(t, x[:2], ego_objs, ext_objs, ext_stamp)
+                evidence.append((t, p_rel, reliability.last))
+            else:
+                p_rel = 0.0
             inp = PlanningInput(
                 EgoState(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[5]), t),
-                ego_objs + ext_objs, scn.p_rel, t, ext_stamp,
+                ego_objs + ext_objs, p_rel, t, ext_stamp,
             )  # fmt: skip
             plan = planner.plan(inp)
             t_plan = t
@@ -422,6 +437,7 @@ def run_episode(
                     len(ext_objs),
                     plan.past_pnr,
                     plan.risk_relaxed,
+                    p_rel,
                 )  # fmt: skip
             )
             if others.shape[0]:
@@ -488,4 +504,5 @@ def run_episode(
             "out_of_order": receiver.out_of_order,
         },
         control=list(tracker.log),
+        evidence=evidence,
     )

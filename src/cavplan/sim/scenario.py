@@ -19,6 +19,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from cavplan.environment.reliability import ReliabilityParams
+from cavplan.sim.faults import MecFault
 from cavplan.sim.mec import LinkParams
 from cavplan.sim.minor_road import LeadVehicle
 
@@ -61,7 +63,14 @@ class Scenario(BaseModel):
     lead: LeadVehicle | None = Field(None, description="a vehicle ahead on the minor road")
     jitter_t: float = Field(0.3, ge=0, description="std of each t_merge per seed [s]")
     jitter_ego_v: float = Field(0.2, ge=0, description="std of the CAV's initial speed [m/s]")
-    p_rel: float = Field(0.98, ge=0, le=1, description="reliability of L_ext [-]")
+    p_rel: float | None = Field(
+        None, ge=0, le=1,
+        description="reliability of L_ext [-]: a fixed value, or None for the online estimate",
+    )  # fmt: skip
+    reliability: ReliabilityParams = ReliabilityParams()
+    mec_fault: MecFault = Field("none", description="fault of the MEC (sim.faults)")
+    fault_start: float = Field(0.0, ge=0, description="time the MEC fault starts [s]")
+    fault_offset: float = Field(4.0, description="position offset of the 'offset' fault [m]")
     external: bool = Field(True, description="infrastructure sensors and MEC connected")
     link: LinkParams = LinkParams()
     physics_dt: float = Field(0.01, ge=0.001, le=0.05, description="physics step [s]")

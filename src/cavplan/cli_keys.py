@@ -1,0 +1,60 @@
+"""`cavplan keys ...`: signing keys of the V2X message authentication (:mod:`cavplan.v2x.security`).
+
+``cavplan keys generate --id mec1 --out keys/`` writes ``keys/mec1.key.pem`` (private, mode 0600;
+give it to the MEC server) and ``keys/mec1.pub.pem`` (public; put it in the vehicle's trust-store
+directory). User errors raise :class:`typer.BadParameter`, which ``cavplan.cli.main`` prints as one
+``error:`` line with exit code 2.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+keys_app = typer.Typer(
+    name="keys",
+    help="Signing keys (ECDSA P-256, PEM files) of the V2X message authentication.",
+    add_completion=False,
+)
+
+
+@keys_app.callback(invoke_without_command=True)
+def _keys(ctx: typer.Context) -> None:
+    """Signing keys (ECDSA P-256, PEM files) of the V2X message authentication."""
+    if ctx.invoked_subcommand is None:  # like `cavplan` alone: print the help
+        typer.echo(ctx.get_help())
+        raise typer.Exit(0)
+
+
+@keys_app.command()
+def generate(
+    signer_id: Annotated[
+        str, typer.Option("--id", help="signer id, e.g. mec1 (1-64 of A-Z a-z 0-9 . _ -)")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="output directory (created if missing)")],
+    force: Annotated[bool, typer.Option("--force", help="overwrite existing key files")] = False,
+) -> None:
+    """Generate a key pair: OUT/ID.key.pem (private, mode 0600) and OUT/ID.pub.pem (public)."""
+    from cavplan.v2x.security import (
+        KeyFileError,
+        KeyFileExistsError,
+        check_signer_id,
+        generate_keys,
+    )
+
+    try:
+        check_signer_id(signer_id)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--id") from None
+    if out.exists() and not out.is_dir():
+        raise typer.BadParameter(f"{out} exists and is not a directory", param_hint="--out")
+    try:
+        private_path, public_path = generate_keys(out, signer_id, overwrite=force)
+    except KeyFileExistsError as exc:
+        raise typer.BadParameter(f"{exc} (use --force to overwrite)", param_hint="--out") from None
+    except KeyFileError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--out") from None
+    typer.echo(f"private key written to {private_path} (mode 0600, keep it secret)")
+    typer.echo(f"public key written to {public_path} (copy it to the receivers' trust store)")

@@ -1,0 +1,486 @@
+"""Signed envelopes for V2X messages: ECDSA P-256 authentication of L_ext (TS 103 097-like).
+
+The MEC server wraps every encoded message (e.g. an L_ext from :mod:`.codec`) in an envelope;
+the vehicle opens it and hands only authenticated, fresh, new payloads to the planner.
+
+Envelope (one MessagePack array, :class:`Envelope`, version :data:`ENVELOPE_VERSION`)::
+
+    [version, signer, t_gen, seq, digest, payload, signature]
+
+    version    int    format tag, currently 1
+    signer     str    signer id, 1-64 characters [A-Za-z0-9._-] (the key's file name stem)
+    t_gen      float  generation time [s] on the sender's clock (the planner's clock in simulation)
+    seq        int    sequence number, per signer, strictly increasing, 0 <= seq < 2**63
+    digest     bytes  SHA-256 of payload (32 bytes)
+    payload    bytes  the message itself
+    signature  bytes  ECDSA P-256 / SHA-256 as r || s (2 x 32 bytes, big endian), or nil when
+                      the envelope is unsigned (:func:`wrap_unsigned`, no-security mode)
+
+The signature covers the canonical byte string (:func:`to_be_signed`) ::
+
+    b"cavplan-v2x-sec\\0" | u8 version | u16 len(signer) | signer (UTF-8) | f64 t_gen | u64 seq
+    | digest                                              (all integers and floats big endian)
+
+so it binds the header and, through the digest, the payload; the MessagePack layout itself is not
+signed (re-encoding the same values is harmless). Overhead: about 120 bytes per message.
+
+:meth:`Verifier.open` rejects a message and counts it under the first check that fails, in order:
+
+``malformed``       not an envelope: garbage, truncated, wrong types or version, trailing bytes,
+                    non-finite t_gen (a plain payload without envelope is malformed too).
+``unsigned``        an envelope without signature while ``require_signature`` is set.
+``unknown_signer``  a signed envelope whose signer id is not in the trust store.
+``bad_signature``   digest does not match the payload (tampered payload), or the signature does
+                    not verify (tampered header, other key, wrong length).
+``future``          t_gen > t_now + future_tolerance (sender clock ahead or forged time).
+``stale``           t_now - t_gen > max_age (delayed or recorded message).
+``replayed``        seq not above the last accepted seq of that signer (duplicates included).
+
+Freshness and sequence state change only for authenticated messages, so forged traffic cannot
+block a genuine sender. With ``require_signature=False`` (no-security mode) unsigned envelopes
+are accepted after the digest, freshness and sequence checks on their *unauthenticated* header;
+signed envelopes are still verified in full. The sequence state then grows by one entry per
+claimed signer id.
+
+Limits: no certificates, no PKI chain, no revocation, no encryption — the trust store is a set of
+public keys read from PEM files (:func:`load_trust_store`), the signer id is the file name. The
+sequence state lives in memory: a sender that restarts at seq 0 is rejected as ``replayed`` until
+the receiver restarts too (give :class:`Signer` a larger ``first_seq``). Freshness needs the
+sender's and receiver's clocks within ``future_tolerance`` of each other.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import re
+import struct
+import threading
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, replace
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import msgspec
+from cryptography.exceptions import InvalidSignature, UnsupportedAlgorithm
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.hazmat.primitives.asymmetric.utils import (
+    decode_dss_signature,
+    encode_dss_signature,
+)
+from pydantic import BaseModel, ConfigDict, Field
+
+ENVELOPE_VERSION = 1
+DOMAIN_TAG = b"cavplan-v2x-sec\x00"  # domain separation of the signed bytes
+SIGNER_ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}"
+PRIVATE_KEY_SUFFIX = ".key.pem"
+PUBLIC_KEY_SUFFIX = ".pub.pem"
+SEQ_MAX = 2**63 - 1
+_COORD = 32  # bytes of one P-256 signature coordinate (r or s)
+_ECDSA = ec.ECDSA(hashes.SHA256())
+_TIME_SEQ = struct.Struct(">dQ")
+_SIGNER_RE = re.compile(SIGNER_ID_PATTERN)
+
+
+class KeyFileError(ValueError):
+    """A key file or trust store that is missing, unreadable or not an ECDSA P-256 PEM key."""
+
+
+class KeyFileExistsError(KeyFileError):
+    """:func:`generate_keys` would overwrite an existing key file."""
+
+
+class Envelope(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
+    """The wire layout of a (signed or unsigned) message; see the module docstring."""
+
+    version: int
+    signer: Annotated[str, msgspec.Meta(max_length=64)]
+    t_gen: float
+    seq: Annotated[int, msgspec.Meta(ge=0, le=SEQ_MAX)]
+    digest: Annotated[bytes, msgspec.Meta(min_length=32, max_length=32)]
+    payload: bytes
+    signature: bytes | None
+
+
+class Rejection(str, Enum):
+    """Why :meth:`Verifier.check` rejected a message (the value is the counter's name)."""
+
+    MALFORMED = "malformed"
+    UNSIGNED = "unsigned"
+    UNKNOWN_SIGNER = "unknown_signer"
+    BAD_SIGNATURE = "bad_signature"
+    FUTURE = "future"
+    STALE = "stale"
+    REPLAYED = "replayed"
+
+
+@dataclass(frozen=True, slots=True)
+class Verified:
+    """An opened message: the payload and its header (t_gen [s] on the sender's clock)."""
+
+    payload: bytes
+    signer: str
+    t_gen: float
+    seq: int
+    authenticated: bool  # False only for unsigned envelopes accepted in no-security mode
+
+
+@dataclass(slots=True)
+class VerifierCounts:
+    """Messages accepted and rejected by kind since the verifier was created."""
+
+    accepted: int = 0
+    malformed: int = 0
+    unsigned: int = 0
+    unknown_signer: int = 0
+    bad_signature: int = 0
+    future: int = 0
+    stale: int = 0
+    replayed: int = 0
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.as_dict().values()) - self.accepted
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class VerifierParams(BaseModel):
+    """Acceptance rules of :class:`Verifier` (times in s)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    max_age: float = Field(
+        0.5, gt=0, allow_inf_nan=False, description="largest accepted t_now − t_gen [s]"
+    )
+    future_tolerance: float = Field(
+        0.05,
+        ge=0,
+        allow_inf_nan=False,
+        description="largest accepted t_gen − t_now, the sender/receiver clock offset [s]",
+    )
+    require_signature: bool = Field(
+        True, description="reject unsigned envelopes (False: no-security mode)"
+    )
+
+
+# ---------------------------------------------------------------------------- envelope
+
+
+def check_signer_id(signer_id: str) -> str:
+    """Return ``signer_id`` if it matches :data:`SIGNER_ID_PATTERN`, else raise ValueError."""
+    if not isinstance(signer_id, str):
+        raise TypeError(f"signer id must be a str, not {type(signer_id).__name__}")
+    if _SIGNER_RE.fullmatch(signer_id) is None:
+        raise ValueError(
+            f"bad signer id {signer_id!r}: use 1-64 characters A-Z a-z 0-9 . _ - "
+            "(starting with a letter or digit)"
+        )
+    return signer_id
+
+
+def to_be_signed(version: int, signer: str, t_gen: float, seq: int, digest: bytes) -> bytes:
+    """The canonical bytes the signature covers (layout in the module docstring)."""
+    sid = signer.encode()
+    return b"".join(
+        (
+            DOMAIN_TAG,
+            struct.pack(">BH", version, len(sid)),
+            sid,
+            _TIME_SEQ.pack(t_gen, seq),
+            digest,
+        )
+    )
+
+
+def _check_args(payload: bytes, t_gen: float, seq: int) -> tuple[bytes, float]:
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise TypeError(f"payload must be bytes, not {type(payload).__name__}")
+    t_gen = float(t_gen)
+    if not math.isfinite(t_gen):
+        raise ValueError(f"t_gen must be finite, got {t_gen}")
+    if not 0 <= seq <= SEQ_MAX:
+        raise ValueError(f"sequence number {seq} is outside 0 … 2**63 − 1")
+    return bytes(payload), t_gen
+
+
+def wrap_unsigned(payload: bytes, t_gen: float, signer_id: str = "unsigned", seq: int = 0) -> bytes:
+    """An unsigned envelope (signature nil) of ``payload`` generated at ``t_gen`` [s]."""
+    payload, t_gen = _check_args(payload, t_gen, seq)
+    digest = hashlib.sha256(payload).digest()
+    env = Envelope(ENVELOPE_VERSION, check_signer_id(signer_id), t_gen, seq, digest, payload, None)
+    return msgspec.msgpack.encode(env)
+
+
+class Signer:
+    """Signs payloads as ``signer_id``, numbering them ``first_seq``, ``first_seq + 1``, …
+
+    ``private_key`` is an ECDSA P-256 private key (:func:`load_private_key`); ``None`` makes
+    unsigned, numbered envelopes (no-security mode). Thread-safe.
+    """
+
+    def __init__(
+        self,
+        signer_id: str,
+        private_key: ec.EllipticCurvePrivateKey | None,
+        first_seq: int = 0,
+    ) -> None:
+        if private_key is not None and not _is_p256(private_key, ec.EllipticCurvePrivateKey):
+            raise TypeError("private_key must be an ECDSA P-256 (secp256r1) private key")
+        if not 0 <= first_seq <= SEQ_MAX:
+            raise ValueError(f"first_seq {first_seq} is outside 0 … 2**63 − 1")
+        self.signer_id = check_signer_id(signer_id)
+        self._key = private_key
+        self._next_seq = first_seq
+        self._lock = threading.Lock()
+        self._encoder = msgspec.msgpack.Encoder()
+
+    @property
+    def next_seq(self) -> int:
+        """The sequence number the next message will carry."""
+        return self._next_seq
+
+    def sign(self, payload: bytes, t_gen: float) -> bytes:
+        """The encoded envelope of ``payload``, generated at ``t_gen`` [s, sender's clock]."""
+        payload, t_gen = _check_args(payload, t_gen, 0)
+        digest = hashlib.sha256(payload).digest()
+        with self._lock:
+            seq = self._next_seq
+            if seq > SEQ_MAX:
+                raise OverflowError("sequence numbers exhausted")
+            self._next_seq = seq + 1
+        signature = None
+        if self._key is not None:
+            tbs = to_be_signed(ENVELOPE_VERSION, self.signer_id, t_gen, seq, digest)
+            r, s = decode_dss_signature(self._key.sign(tbs, _ECDSA))
+            signature = r.to_bytes(_COORD, "big") + s.to_bytes(_COORD, "big")
+        env = Envelope(ENVELOPE_VERSION, self.signer_id, t_gen, seq, digest, payload, signature)
+        return self._encoder.encode(env)
+
+
+class Verifier:
+    """Opens envelopes against a trust store ``{signer id: P-256 public key}``; thread-safe.
+
+    Keeps the last accepted sequence number per signer and :attr:`counts` by outcome.
+    """
+
+    def __init__(
+        self,
+        trust: Mapping[str, ec.EllipticCurvePublicKey],
+        params: VerifierParams | None = None,
+    ) -> None:
+        for signer_id, key in trust.items():
+            check_signer_id(signer_id)
+            if not _is_p256(key, ec.EllipticCurvePublicKey):
+                raise TypeError(f"trust[{signer_id!r}] is not an ECDSA P-256 public key")
+        self.trust = dict(trust)
+        self.params = params if params is not None else VerifierParams()
+        self._decoder = msgspec.msgpack.Decoder(Envelope)
+        self._last_seq: dict[str, int] = {}
+        self._counts = VerifierCounts()
+        self._lock = threading.Lock()
+
+    @property
+    def counts(self) -> VerifierCounts:
+        """A snapshot of the counters."""
+        with self._lock:
+            return replace(self._counts)
+
+    def open(self, data: bytes, t_now: float) -> Verified | None:
+        """The verified message, or None if rejected (see :meth:`check`). Never raises for bad
+        ``data``."""
+        result = self.check(data, t_now)
+        return result if isinstance(result, Verified) else None
+
+    def check(self, data: bytes, t_now: float) -> Verified | Rejection:
+        """Like :meth:`open`, but returns the :class:`Rejection` instead of None.
+
+        ``t_now`` [s] is the receiver's clock. Raises only for a non-bytes ``data`` or a
+        non-finite ``t_now`` (errors of the calling program).
+        """
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise TypeError(f"data must be bytes, not {type(data).__name__}")
+        t_now = float(t_now)
+        if not math.isfinite(t_now):
+            raise ValueError(f"t_now must be finite, got {t_now}")
+        env = self._decode(data)
+        if isinstance(env, Rejection):
+            return self._count(env)
+        rejection = self._authenticate(env)
+        if rejection is not None:
+            return self._count(rejection)
+        p = self.params
+        if env.t_gen > t_now + p.future_tolerance:
+            return self._count(Rejection.FUTURE)
+        if t_now - env.t_gen > p.max_age:
+            return self._count(Rejection.STALE)
+        with self._lock:
+            if env.seq <= self._last_seq.get(env.signer, -1):
+                self._counts.replayed += 1
+                return Rejection.REPLAYED
+            self._last_seq[env.signer] = env.seq
+            self._counts.accepted += 1
+        return Verified(env.payload, env.signer, env.t_gen, env.seq, env.signature is not None)
+
+    def _decode(self, data: bytes) -> Envelope | Rejection:
+        try:
+            env = self._decoder.decode(data)
+        except (msgspec.DecodeError, ValueError):  # ValidationError is a DecodeError
+            return Rejection.MALFORMED
+        if env.version != ENVELOPE_VERSION or not math.isfinite(env.t_gen):
+            return Rejection.MALFORMED
+        return env
+
+    def _authenticate(self, env: Envelope) -> Rejection | None:
+        if env.signature is None:
+            if self.params.require_signature:
+                return Rejection.UNSIGNED
+        elif env.signer not in self.trust:
+            return Rejection.UNKNOWN_SIGNER
+        if hashlib.sha256(env.payload).digest() != env.digest:
+            return Rejection.BAD_SIGNATURE
+        if env.signature is None:
+            return None
+        if len(env.signature) != 2 * _COORD:
+            return Rejection.BAD_SIGNATURE
+        r = int.from_bytes(env.signature[:_COORD], "big")
+        s = int.from_bytes(env.signature[_COORD:], "big")
+        tbs = to_be_signed(env.version, env.signer, env.t_gen, env.seq, env.digest)
+        try:
+            self.trust[env.signer].verify(encode_dss_signature(r, s), tbs, _ECDSA)
+        except (InvalidSignature, ValueError):
+            return Rejection.BAD_SIGNATURE
+        return None
+
+    def _count(self, rejection: Rejection) -> Rejection:
+        with self._lock:
+            setattr(self._counts, rejection.value, getattr(self._counts, rejection.value) + 1)
+        return rejection
+
+
+# ---------------------------------------------------------------------------- key files
+
+
+def _is_p256(key: object, kind: type) -> bool:
+    return isinstance(key, kind) and isinstance(key.curve, ec.SECP256R1)
+
+
+def key_paths(out_dir: Path, signer_id: str) -> tuple[Path, Path]:
+    """The (private, public) key file paths of ``signer_id`` in ``out_dir``."""
+    check_signer_id(signer_id)
+    out_dir = Path(out_dir)
+    return out_dir / f"{signer_id}{PRIVATE_KEY_SUFFIX}", out_dir / f"{signer_id}{PUBLIC_KEY_SUFFIX}"
+
+
+def _write_file(path: Path, data: bytes, mode: int) -> None:
+    """Write ``data`` to a temporary file with ``mode`` and rename it onto ``path``."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)  # the umask may have cleared bits of ``mode``
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def generate_keys(out_dir: Path, signer_id: str, *, overwrite: bool = False) -> tuple[Path, Path]:
+    """Create an ECDSA P-256 key pair for ``signer_id`` in ``out_dir`` (made if missing).
+
+    Writes ``<id>.key.pem`` (PKCS#8, unencrypted, mode 0o600) and ``<id>.pub.pem``
+    (SubjectPublicKeyInfo, mode 0o644) and returns their paths. Raises
+    :class:`KeyFileExistsError` if either exists and not ``overwrite``, :class:`KeyFileError` if
+    they cannot be written, ValueError for a bad signer id.
+    """
+    private_path, public_path = key_paths(out_dir, signer_id)
+    if not overwrite:
+        existing = [str(p) for p in (private_path, public_path) if p.exists()]
+        if existing:
+            files = "key file " if len(existing) == 1 else "key files "
+            verb = " already exists" if len(existing) == 1 else " already exist"
+            raise KeyFileExistsError(files + " and ".join(existing) + verb)
+    key = ec.generate_private_key(ec.SECP256R1())
+    private_pem = key.private_bytes(
+        serialization.Encoding.PEM,
+        serialization.PrivateFormat.PKCS8,
+        serialization.NoEncryption(),
+    )
+    public_pem = key.public_key().public_bytes(
+        serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+    )
+    try:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        _write_file(private_path, private_pem, 0o600)
+        _write_file(public_path, public_pem, 0o644)
+    except OSError as exc:
+        raise KeyFileError(f"cannot write keys to {out_dir}: {exc.strerror or exc}") from None
+    return private_path, public_path
+
+
+def _read(path: Path, what: str) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise KeyFileError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+
+
+def load_private_key(path: Path) -> ec.EllipticCurvePrivateKey:
+    """The ECDSA P-256 private key in the unencrypted PEM file ``path``."""
+    data = _read(path, "private key")
+    try:
+        key = serialization.load_pem_private_key(data, password=None)
+    except (ValueError, TypeError, UnsupportedAlgorithm) as exc:
+        reason = " ".join(str(exc).split()[:12]) or type(exc).__name__
+        raise KeyFileError(f"{path}: not an unencrypted PEM private key ({reason})") from None
+    if not _is_p256(key, ec.EllipticCurvePrivateKey):
+        raise KeyFileError(f"{path}: not an ECDSA P-256 (secp256r1) private key")
+    return key
+
+
+def load_public_key(path: Path) -> ec.EllipticCurvePublicKey:
+    """The ECDSA P-256 public key in the PEM (SubjectPublicKeyInfo) file ``path``."""
+    data = _read(path, "public key")
+    try:
+        key = serialization.load_pem_public_key(data)
+    except (ValueError, TypeError, UnsupportedAlgorithm) as exc:
+        reason = " ".join(str(exc).split()[:12]) or type(exc).__name__
+        raise KeyFileError(f"{path}: not a PEM public key ({reason})") from None
+    if not _is_p256(key, ec.EllipticCurvePublicKey):
+        raise KeyFileError(f"{path}: not an ECDSA P-256 (secp256r1) public key")
+    return key
+
+
+def load_trust_store(source: Path | Iterable[Path]) -> dict[str, ec.EllipticCurvePublicKey]:
+    """``{signer id: public key}`` from a directory (every ``*.pub.pem`` in it), one file, or
+    several files/directories; the signer id is the file name without ``.pub.pem``."""
+    sources = [Path(source)] if isinstance(source, str | os.PathLike) else list(source)
+    files: list[Path] = []
+    for src in map(Path, sources):
+        if src.is_dir():
+            found = sorted(src.glob(f"*{PUBLIC_KEY_SUFFIX}"))
+            if not found:
+                raise KeyFileError(f"no *{PUBLIC_KEY_SUFFIX} files in {src}")
+            files.extend(found)
+        elif not src.exists():
+            raise KeyFileError(f"trust store {src} does not exist")
+        else:
+            files.append(src)
+    trust: dict[str, ec.EllipticCurvePublicKey] = {}
+    for path in files:
+        if not path.name.endswith(PUBLIC_KEY_SUFFIX):
+            raise KeyFileError(f"{path}: a trusted key's file name must end in {PUBLIC_KEY_SUFFIX}")
+        signer_id = path.name.removesuffix(PUBLIC_KEY_SUFFIX)
+        try:
+            check_signer_id(signer_id)
+        except ValueError as exc:
+            raise KeyFileError(f"{path}: {exc}") from None
+        if signer_id in trust:
+            raise KeyFileError(f"{path}: signer id {signer_id!r} appears twice in the trust store")
+        trust[signer_id] = load_public_key(path)
+    return trust

@@ -1,0 +1,134 @@
+"""p_rel (eq. 6): the Beta opinion against numerical integration, and the evidence rules on
+hand-built object lists at the junction (consistent lists, ghosts, offsets, missed objects,
+stale messages, no view), then in the closed loop with a faulty or dead MEC."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+from scipy.special import beta as beta_fn
+
+from cavplan.config import PlannerConfig
+from cavplan.environment.objects import ObjectState
+from cavplan.environment.reliability import (
+    ReliabilityEstimator,
+    ReliabilityParams,
+    p_rel_from_evidence,
+)
+from cavplan.road.junction import load_builtin
+
+J = load_builtin("occluded_yield_junction")
+P = ReliabilityParams()
+P_MIN = PlannerConfig().risk.p_rel_min
+EGO_AT_STOP = J.ego_route.point_at(np.array([J.s_stop]))[0]  # sees the main road both ways
+EGO_FAR = J.ego_route.point_at(np.array([20.0]))[0]  # far down the minor road: sees nothing
+
+
+def _car(oid: str, x: float, t: float, source: str = "external", v: float = 8.0) -> ObjectState:
+    return ObjectState(oid, x, -1.75, 0.0, v, source, t, sigma_pos=0.4)
+
+
+def _run(est, cycles, ego_xy, ego_fn, ext_fn, t0=0.0, stamp_lag=0.02):
+    out = []
+    for k in range(cycles):
+        t = t0 + 0.1 * k
+        out.append(est.update(t, ego_xy, ego_fn(t), ext_fn(t), t - stamp_lag))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("r,s", [(50, 1), (50, 5), (0, 0), (12.3, 0.7), (80, 20)])
+def test_p_rel_is_the_beta_tail_integral(r, s):
+    """1 − I_ϑ(α, β) against ∫_ϑ^1 Beta(x; α, β) dx by quadrature; MATH.md's examples."""
+    a, b = r + P.base_rate * P.prior_weight, s + (1 - P.base_rate) * P.prior_weight
+    tail, _ = quad(lambda x: x ** (a - 1) * (1 - x) ** (b - 1) / beta_fn(a, b), P.threshold, 1)
+    assert float(p_rel_from_evidence(r, s)) == pytest.approx(tail, rel=1e-7, abs=1e-12)
+    if (r, s) == (50, 1):
+        assert float(p_rel_from_evidence(r, s)) == pytest.approx(0.972, abs=1e-3)
+    if (r, s) == (50, 5):
+        assert float(p_rel_from_evidence(r, s)) == pytest.approx(0.494, abs=1e-3)
+
+
+def test_consistent_lists_keep_trust_and_free_space_counts():
+    """Both lists see the same car (0.5 m apart) or agree that the road is empty: p_rel stays
+    above p_rel_min for 30 s, and the evidence is positive in every cycle."""
+    est = ReliabilityEstimator(J)
+    p = _run(est, 300, EGO_AT_STOP,
+             lambda t: (_car("ego1", -30.0 + 8 * (t % 5), t, "ego"),),
+             lambda t: (_car("mec1", -30.5 + 8 * (t % 5), t),))  # fmt: skip
+    assert p.min() >= P_MIN
+    assert est.last.matched == 1 and est.last.negative == 0.0
+    est2 = ReliabilityEstimator(J)
+    p2 = _run(est2, 300, EGO_AT_STOP, lambda t: (), lambda t: ())
+    assert p2.min() >= P_MIN and est2.last.free_space
+
+
+@pytest.mark.parametrize("fault", ["ghost", "offset", "missed"])
+def test_a_discrepancy_in_the_mutual_view_drops_p_rel_below_the_threshold(fault):
+    """A ghost (L_ext only), an offset position (4 m) or a missed object (L_ego only) in the
+    mutual field of view: p_rel falls below p_rel_min within confirm_cycles + 1 cycles and
+    recovers only after many cycles of consistent evidence."""
+    est = ReliabilityEstimator(J)
+    ego = {
+        "ghost": lambda t: (),
+        "offset": lambda t: (_car("ego1", -20.0, t, "ego", 0.0),),
+        "missed": lambda t: (_car("ego1", -20.0, t, "ego", 0.0),),
+    }[fault]
+    ext = {
+        "ghost": lambda t: (_car("mec9", -20.0, t, v=0.0),),
+        "offset": lambda t: (_car("mec1", -16.0, t, v=0.0),),
+        "missed": lambda t: (),
+    }[fault]
+    assert _run(est, 20, EGO_AT_STOP, lambda t: (), lambda t: ())[-1] >= P_MIN
+    p = _run(est, P.confirm_cycles + 1, EGO_AT_STOP, ego, ext, t0=2.0)
+    assert p[-1] < P_MIN, p
+    count = {"ghost": est.last.ghosts, "offset": est.last.offset, "missed": est.last.missed}
+    assert count[fault] == 1
+    # back to consistent lists: trust returns, but not at once
+    back = _run(est, 400, EGO_AT_STOP, lambda t: (), lambda t: (), t0=3.0)
+    assert back[:20].max() < P_MIN
+    assert back[-1] >= P_MIN
+
+
+def test_a_silent_source_loses_trust_and_no_view_keeps_the_opinion():
+    """Messages stop (the newest gets older than max_age): p_rel falls below p_rel_min within
+    a few cycles. Far from the junction (no mutual view) and with fresh, empty messages the
+    opinion does not change at all."""
+    est = ReliabilityEstimator(J)
+    p0 = est.p_rel
+    far = _run(est, 100, EGO_FAR, lambda t: (), lambda t: (_car("mec1", -60.0, t),))
+    assert np.all(far == p0)  # the car at x = -60 is hidden from the minor road: no evidence
+    t = 10.0
+    ps = [est.update(t + 0.1 * k, EGO_AT_STOP, (), (), 9.95) for k in range(12)]
+    assert ps[4] >= P_MIN  # still fresh (age ≤ 0.5 s)
+    assert ps[-1] < P_MIN and est.last.stale
+
+
+def test_implausible_external_objects_are_negative_evidence():
+    est = ReliabilityEstimator(J)
+    bad = (
+        ObjectState("mec1", -20.0, -1.75, 0.0, 60.0, "external", 0.0),  # 60 m/s
+        ObjectState("mec2", -30.0, 40.0, 0.0, 5.0, "external", 0.0),  # off every lane
+        ObjectState("mec3", float("nan"), -1.75, 0.0, 5.0, "external", 0.0),
+    )
+    est.update(0.0, EGO_AT_STOP, (), bad, 0.0)
+    assert est.last.implausible == 3
+    assert est.last.negative == pytest.approx(3 * P.w_implausible)
+    assert est.p_rel < P_MIN
+
+
+def test_split_tracks_and_partly_hidden_objects_are_not_evidence_against_the_source():
+    """Two ego tracks of one car (a split track) next to one external object, and an external
+    car whose rear end is still behind the house, are not counted as misses."""
+    est = ReliabilityEstimator(J)
+    p = _run(est, 50, EGO_AT_STOP,
+             lambda t: (_car("ego1", -20.0, t, "ego", 0.0), _car("ego2", -19.6, t, "ego", 0.0)),
+             lambda t: (_car("mec1", -20.2, t, v=0.0),))  # fmt: skip
+    assert p.min() >= P_MIN and est.last.missed == 0
+    # from s = 140 m the ego sees the main road from x = -18.5 m on: a car centred at -17 m
+    # (its rear at -19.25 m hidden) is not a ghost; centred at -10 m (all of it seen) it is
+    ego_xy = J.ego_route.point_at(np.array([140.0]))[0]
+    for x, ghost in ((-17.0, False), (-10.0, True)):
+        est = ReliabilityEstimator(J)
+        _run(est, P.confirm_cycles, ego_xy, lambda t: (), lambda t, x=x: (_car("m", x, t, v=0),))
+        assert (est.last.ghosts == 1) == ghost, x
