@@ -21,7 +21,9 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
   last cycle in which the CAV could still stop before the yield line, before it passed its
   point of no return (the cycle that committed it to the merge), and ``behavior_decision`` its
   behaviour; ``risk_relaxed_cycles``: cycles past that point in which no merge was within
-  p_risk,max and the least risky one was driven.
+  p_risk,max and the least risky one was driven; ``decision_external``: whether that cycle
+  used L_ext; ``p_rel_min``: the lowest p_rel of the episode; ``fallback_reaction_s``: time
+  from the start of a MEC fault to the first cycle planned on L_ego alone (None without one).
 """
 
 from __future__ import annotations
@@ -74,6 +76,15 @@ def rolling(ep: Episode) -> np.ndarray:
     return out
 
 
+def _reaction(ep: Episode) -> float | None:
+    """Time [s] from the start of a MEC fault to the first cycle planned without L_ext."""
+    scn = ep.scenario
+    if scn.mec_fault == "none":
+        return None
+    t = next((p.t for p in ep.plans if p.t >= scn.fault_start and not p.use_external), None)
+    return None if t is None else float(t - scn.fault_start)
+
+
 def episode_metrics(
     ep: Episode, planner: Planner, model: VehicleModel | None = None, wall_s: float | None = None
 ) -> dict:
@@ -121,6 +132,9 @@ def episode_metrics(
         "nmpc_fallbacks": int(sum(c.source != "solver" for c in ep.control)),
         "p_risk_decision": None if decision is None else float(decision.p_risk),
         "behavior_decision": None if decision is None else decision.behavior,
+        "decision_external": None if decision is None else bool(decision.use_external),
+        "p_rel_min": min((p.p_rel for p in ep.plans), default=None),
+        "fallback_reaction_s": _reaction(ep),
         "behaviors": dict(behaviours),
         "simulated_s": sim_s,
         "wall_s": wall_s,

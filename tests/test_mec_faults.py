@@ -1,0 +1,52 @@
+"""Closed loop with a faulty or dead MEC: p_rel drops, the CAV falls back to its own
+perception (virtual objects at its own occlusion boundary), never commits to the merge on
+external information it no longer trusts, and still merges without a collision."""
+
+from __future__ import annotations
+
+import pytest
+
+from cavplan.config import PlannerConfig
+from cavplan.metrics.episode import episode_metrics
+from cavplan.planning.planner import Planner
+from cavplan.road.junction import load_builtin
+from cavplan.sim.episode import run_episode
+from cavplan.sim.scenario import parse_scenario
+
+PLANNER = Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
+P_MIN = PlannerConfig().risk.p_rel_min
+
+
+def _rows(spec: str, seeds) -> list[dict]:
+    scn = parse_scenario(spec)
+    return [episode_metrics(run_episode(scn, s, PLANNER, record_frames=False), PLANNER)
+            for s in seeds]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def healthy() -> list[dict]:
+    return _rows("gap:duration=35", range(3))
+
+
+@pytest.mark.parametrize("fault", ["outage", "ghost", "offset", "missing"])
+def test_a_faulty_mec_makes_the_cav_fall_back_and_merge_on_its_own(fault, healthy):
+    """The fault starts 14 s in, with the CAV about 9 m before the stop line (its view of the
+    main road opening) and a main-road vehicle ahead of the gap: the fallback engages within
+    1.5 s (an outage after max_age = 0.5 s; a discrepancy once the ego sees it for
+    confirm_cycles), the committing cycle used L_ego only, nothing collides, and the merge
+    comes no earlier than with the healthy MEC (waiting and looking costs time)."""
+    rows = _rows(f"gap:duration=35,mec_fault={fault},fault_start=14", range(3))
+    for r, h in zip(rows, healthy, strict=True):
+        assert not r["collision"], r
+        assert r["outcome"] == "merged", r
+        assert r["fallback_reaction_s"] is not None and r["fallback_reaction_s"] <= 1.5, r
+        assert r["p_rel_min"] < P_MIN
+        assert r["decision_external"] is False, r
+        assert r["t_pga"] >= h["t_pga"] - 0.2, (r["t_pga"], h["t_pga"])
+
+
+def test_the_healthy_mec_is_trusted_throughout(healthy):
+    for r in healthy:
+        assert r["p_rel_min"] >= P_MIN, r
+        assert r["decision_external"] is True, r
+        assert r["fallback_reaction_s"] is None
