@@ -19,6 +19,7 @@ Outcome: "collision" (boxes overlap; the episode stops), "merged" (centre past s
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,13 +36,13 @@ from cavplan.planning.planner import Planner
 from cavplan.road.junction import Junction, Lane, load_builtin
 from cavplan.road.path import wrap_angle
 from cavplan.sim import traffic as tr
-from cavplan.sim.faults import apply_fault
 from cavplan.sim.mec import ExternalReceiver, MecServer, SimulatedLink
 from cavplan.sim.minor_road import LeadVehicle, desired_speed, gap_acceptable, with_desired_speed
 from cavplan.sim.perception import vehicle_boxes
 from cavplan.sim.scenario import Scenario
 from cavplan.sim.sensing import EgoPerception, default_infra_sensors, sense
 from cavplan.sim.vehicle import VehicleModel, param_vector, step_fast
+from cavplan.v2x.link import InfraDetections, InProcessLink, MecFaultSpec, MecLink
 
 SELF_GATE = 2.5  # [m]
 LEAD_ID = 100  # id of the minor-road vehicle ahead of the CAV
@@ -281,10 +282,13 @@ def run_episode(
     model: VehicleModel | None = None,
     record_frames: bool = True,
     tracker: BaselineTracker | NmpcTracker | None = None,
+    transport: Callable[[SimulatedLink], MecLink] | None = None,
 ) -> Episode:
     """Simulate one episode of ``scn`` with ``seed`` (module docstring). ``controller``
     overrides the settings of the tracker ``scn.controller`` selects (its type must match);
-    ``tracker`` replaces the tracker altogether (it must be fresh)."""
+    ``tracker`` replaces the tracker altogether (it must be fresh); ``transport`` makes the
+    MEC link from the episode's simulated radio link (default: the MEC in this process,
+    :class:`cavplan.v2x.link.InProcessLink`; the caller closes what it made)."""
     planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
     j, cfg = planner.junction, planner.config
     model = model or VehicleModel(wheelbase=cfg.vehicle.wheelbase, tau_delta=scn.steer_lag)
@@ -315,8 +319,12 @@ def run_episode(
 
     perception = EgoPerception(j)
     infra = default_infra_sensors()
-    mec = MecServer(_lanes(j))
     link = SimulatedLink(scn.link, r_link)
+    fault = MecFaultSpec(scn.mec_fault, scn.fault_start, scn.fault_offset)
+    if transport is None:
+        mec_link: MecLink = InProcessLink(MecServer(_lanes(j)), link, j, fault)
+    else:
+        mec_link = transport(link)
     receiver = ExternalReceiver()
     reliability = ReliabilityEstimator(j, scn.reliability)
     evidence: list = []
@@ -381,18 +389,17 @@ def run_episode(
                 for i, sn in enumerate(infra)
             ]  # fmt: skip
             sensor = np.concatenate([np.full(p[1].size, p[0]) for p in parts])
-            msg = mec.process(
-                t,
-                sensor,
-                np.concatenate([p[1] for p in parts]),
-                np.concatenate([p[2] for p in parts]),
-                np.concatenate([p[3] for p in parts]),
-                np.concatenate([np.full(p[1].size, p[4]) for p in parts]),
+            mec_link.publish(
+                InfraDetections(
+                    t,
+                    sensor,
+                    np.concatenate([p[1] for p in parts]),
+                    np.concatenate([p[2] for p in parts]),
+                    np.concatenate([p[3] for p in parts]),
+                    np.concatenate([np.full(p[1].size, p[4]) for p in parts]),
+                )
             )
-            msg = apply_fault(msg, scn.mec_fault, t, scn.fault_start, j, scn.fault_offset)
-            if msg is not None:
-                link.send(msg, t)
-        receiver.accept(link.deliver(t))
+        receiver.accept(mec_link.deliver(t))
 
         # planning cycle
         if plan_tick:
@@ -498,8 +505,7 @@ def run_episode(
         collision_with=collision_with,
         outcome=outcome,
         link_stats={
-            "sent": link.sent,
-            "lost": link.lost,
+            **mec_link.stats(),
             "received": receiver.received,
             "out_of_order": receiver.out_of_order,
         },

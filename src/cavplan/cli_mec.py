@@ -1,0 +1,79 @@
+"""`cavplan mec`: the MEC server as its own process (:mod:`cavplan.v2x.mec_service`).
+
+It connects to (or listens on) Zenoh endpoints, takes infrastructure detections, tracks and
+predicts them, and publishes the signed environment model L_ext. ``cavplan simulate --link
+zenoh`` starts it by itself; run it by hand to serve a simulator elsewhere on loopback. User
+errors raise :class:`typer.BadParameter` (one ``error:`` line, exit code 2).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def mec(
+    connect: Annotated[
+        list[str] | None, typer.Option(help="Zenoh endpoint to connect to (repeatable)")
+    ] = None,
+    listen: Annotated[
+        list[str] | None, typer.Option(help="Zenoh endpoint to listen on (repeatable)")
+    ] = None,
+    prefix: Annotated[str, typer.Option(help="key-expression prefix")] = "cavplan",
+    key_file: Annotated[
+        Path | None, typer.Option(help="PEM private key (cavplan keys generate); none: unsigned")
+    ] = None,
+    signer_id: Annotated[str, typer.Option(help="signer id written into the envelopes")] = "mec",
+    asn1: Annotated[
+        Path | None, typer.Option(help="ASN.1 directory of the ETSI CPM: encode L_ext as CPM")
+    ] = None,
+    fault: Annotated[
+        str, typer.Option(help="inject a fault: none, outage, offset, ghost, missing")
+    ] = "none",
+    fault_start: Annotated[float, typer.Option(help="time the fault starts [s]")] = 0.0,
+    idle_timeout: Annotated[
+        float, typer.Option(help="exit after this long without detections [s]")
+    ] = 30.0,
+    max_runtime: Annotated[float, typer.Option(help="exit after this long in any case [s]")] = 3600,
+) -> None:
+    """MEC server: detections in over Zenoh, signed L_ext out (default endpoint: connect to
+    tcp/127.0.0.1:7447, where `cavplan simulate --link zenoh` listens)."""
+    from pydantic import ValidationError
+
+    from cavplan.road.junction import load_builtin
+    from cavplan.v2x.codec import CodecError
+    from cavplan.v2x.link import LinkError
+    from cavplan.v2x.mec_service import MecServiceParams, serve
+    from cavplan.v2x.security import KeyFileError, load_private_key
+    from cavplan.v2x.zenoh_link import DEFAULT_ENDPOINT, ZenohParams
+
+    if fault not in ("none", "outage", "offset", "ghost", "missing"):
+        raise typer.BadParameter(f"unknown fault {fault!r}", param_hint="--fault")
+    if not connect and not listen:
+        connect = [DEFAULT_ENDPOINT]
+    try:
+        params = MecServiceParams(
+            zenoh=ZenohParams(connect=tuple(connect or ()), listen=tuple(listen or ()),
+                              prefix=prefix),  # fmt: skip
+            key_file=key_file, signer_id=signer_id, asn1_dir=asn1, fault=fault,
+            fault_start=fault_start, idle_timeout=idle_timeout, max_runtime=max_runtime,
+        )  # fmt: skip
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(x) for x in err["loc"])
+        raise typer.BadParameter(f"{where}: {err['msg']}") from None
+    if key_file is not None:
+        try:
+            load_private_key(key_file)
+        except KeyFileError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--key-file") from None
+    try:
+        stats = serve(params, load_builtin("occluded_yield_junction"), log=typer.echo)
+    except (LinkError, CodecError) as exc:
+        raise typer.BadParameter(str(exc)) from None
+    typer.echo(
+        f"mec: {stats['batches']} batches, {stats['published']} messages published, "
+        f"{stats['bad_input']} bad inputs; stopped ({stats['reason']})"
+    )

@@ -1,0 +1,115 @@
+"""The MEC server as its own process (``cavplan mec``): detections in, signed L_ext out.
+
+For each batch of infrastructure detections received on ``P/detections`` the server fuses,
+tracks and predicts (:class:`cavplan.sim.mec.MecServer`), applies a configured fault (for
+fault-injection runs), encodes the environment model (:func:`cavplan.v2x.codec.make_codec`:
+MessagePack by default, the ETSI CPM when an ASN.1 directory is given), signs it
+(:class:`cavplan.v2x.security.Signer`, key from a file) and publishes it on ``P/lext``, then a
+:class:`cavplan.v2x.zenoh_link.SyncMessage` on ``P/sync``. It publishes at the rate the
+detections come in (10 Hz from the simulated infrastructure). Key expressions: see
+:mod:`cavplan.v2x.zenoh_link`.
+
+The loop is bounded: it ends on ``shutdown`` on ``P/control``, after ``idle_timeout`` [s]
+without detections, or after ``max_runtime`` [s]. A :class:`cavplan.v2x.zenoh_link.ResetMessage`
+on ``P/ping`` starts a new episode (fresh tracks and the episode's fault) and is answered.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from pathlib import Path
+
+import msgspec
+from pydantic import BaseModel, ConfigDict, Field
+
+from cavplan.road.junction import Junction
+from cavplan.sim.mec import MecParams, MecServer
+from cavplan.v2x.codec import make_codec
+from cavplan.v2x.link import MecFaultSpec, decode_detections, run_mec
+from cavplan.v2x.security import Signer, load_private_key
+from cavplan.v2x.zenoh_link import (
+    ResetMessage,
+    SyncMessage,
+    ZenohParams,
+    _queue_subscriber,
+    open_session,
+)
+
+
+class MecServiceParams(BaseModel):
+    """Configuration of ``cavplan mec``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    zenoh: ZenohParams = ZenohParams(connect=("tcp/127.0.0.1:7447",))
+    key_file: Path | None = Field(None, description="PEM private key; None: unsigned messages")
+    signer_id: str = Field("mec", description="signer id in the envelopes")
+    asn1_dir: Path | None = Field(None, description="ASN.1 directory: encode L_ext as CPM")
+    mec: MecParams = MecParams()
+    fault: str = Field("none", description="MEC fault (sim.faults) for fault injection")
+    fault_start: float = Field(0.0, ge=0, description="time the fault starts [s]")
+    fault_offset: float = Field(4.0, description="offset of the 'offset' fault [m]")
+    idle_timeout: float = Field(30.0, gt=0, description="exit after this long without input [s]")
+    max_runtime: float = Field(3600.0, gt=0, description="exit after this long in any case [s]")
+
+
+def serve(p: MecServiceParams, junction: Junction, log=None) -> dict:
+    """Run the MEC loop (module docstring) until it ends; returns counters."""
+    session = open_session(p.zenoh)
+    pre = p.zenoh.prefix
+    sub_det, detections = _queue_subscriber(session, f"{pre}/detections")
+    sub_ping, pings = _queue_subscriber(session, f"{pre}/ping")
+    sub_ctl, control = _queue_subscriber(session, f"{pre}/control")
+    pub_lext = session.declare_publisher(f"{pre}/lext")
+    pub_sync = session.declare_publisher(f"{pre}/sync")
+    codec = make_codec(p.asn1_dir)
+    key = load_private_key(p.key_file) if p.key_file is not None else None
+    signer = Signer(p.signer_id, key)
+    lanes = {"target": junction.target_lane, "opposite": junction.opposite_lane}
+    mec = MecServer(lanes, p.mec)
+    fault = MecFaultSpec(p.fault, p.fault_start, p.fault_offset)  # type: ignore[arg-type]
+    stats = {"batches": 0, "published": 0, "bad_input": 0, "reason": "max_runtime"}
+    t_start = last_input = time.monotonic()
+    try:
+        while time.monotonic() - t_start < p.max_runtime:
+            if not control.empty() and control.get_nowait() == b"shutdown":
+                stats["reason"] = "shutdown"
+                break
+            while not pings.empty():  # a new episode: fresh tracks, its fault
+                try:
+                    reset = msgspec.msgpack.decode(pings.get_nowait(), type=ResetMessage)
+                    fault = MecFaultSpec(reset.fault, reset.start, reset.offset)  # type: ignore[arg-type]
+                except (msgspec.DecodeError, msgspec.ValidationError):
+                    stats["bad_input"] += 1
+                    continue
+                mec = MecServer(lanes, p.mec)
+                pub_sync.put(msgspec.msgpack.encode(SyncMessage(0.0, False, -1, True)))
+            try:
+                data = detections.get(timeout=0.05)
+            except queue.Empty:
+                if time.monotonic() - last_input > p.idle_timeout:
+                    stats["reason"] = "idle"
+                    break
+                continue
+            last_input = time.monotonic()
+            try:
+                d = decode_detections(data)
+            except ValueError:
+                stats["bad_input"] += 1
+                continue
+            stats["batches"] += 1
+            msg = run_mec(mec, d, junction, fault)
+            seq = -1
+            if msg is not None:
+                seq = signer.next_seq
+                pub_lext.put(signer.sign(codec.encode(msg), msg.stamp))
+                stats["published"] += 1
+            pub_sync.put(msgspec.msgpack.encode(SyncMessage(d.t, msg is not None, seq)))
+            if log is not None and stats["batches"] % 100 == 0:
+                log(f"t = {d.t:.1f} s: {stats['published']} messages published")
+    finally:
+        for sub in (sub_det, sub_ping, sub_ctl):
+            sub.undeclare()
+        session.close()
+    return stats
