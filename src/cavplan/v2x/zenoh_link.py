@@ -190,10 +190,11 @@ class ZenohLink:
             self._drain_lext()
             while sync.seq not in self._pending and time.monotonic() < deadline:
                 self._drain_lext(block_for=0.05)
-            # every envelope claiming this number goes on: a forged one (say, an attacker
-            # publishing on P/lext) is rejected by the verifier on delivery
-            for data in self._pending.pop(sync.seq, []):
-                self.link.send(_Raw(sync.seq, data), detections.t)
+        # every envelope received goes on to the vehicle's verifier: this batch's, and any
+        # that came late or claim an older number (a replay, a forgery on P/lext)
+        for seq in sorted(k for k in self._pending if k <= sync.seq):
+            for data in self._pending.pop(seq):
+                self.link.send(_Raw(seq, data), detections.t)
 
     def deliver(self, t_now: float) -> list[ExternalMessage]:
         out = []

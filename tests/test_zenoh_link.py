@@ -1,0 +1,168 @@
+"""The MEC as a separate process over Eclipse Zenoh on loopback: the same decisions as the
+in-process link, the fallback when the process is killed mid-manoeuvre, and forged or replayed
+messages on the L_ext topic rejected and counted."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from cavplan.config import PlannerConfig
+from cavplan.metrics.episode import episode_metrics
+from cavplan.planning.planner import Planner
+from cavplan.road.junction import load_builtin
+from cavplan.sim.episode import run_episode
+from cavplan.sim.scenario import parse_scenario
+from cavplan.v2x.remote import zenoh_run
+from cavplan.v2x.security import Signer, generate_keys, load_private_key
+from cavplan.v2x.zenoh_link import ZenohParams, open_session
+
+PLANNER = Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
+P_MIN = PlannerConfig().risk.p_rel_min
+
+
+def _free_endpoint() -> str:
+    """A loopback TCP endpoint on a port the OS reports free (not the default 7447)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+ENDPOINT = _free_endpoint()
+
+
+@pytest.fixture(scope="module")
+def remote(tmp_path_factory):
+    with zenoh_run(ENDPOINT, log_dir=tmp_path_factory.mktemp("mec"), prefix="cavplan-test") as r:
+        yield r
+
+
+def _capture(factory):
+    """Wrap a transport factory so the test can see the episode's link."""
+    made = []
+
+    def make(link):
+        made.append(factory(link))
+        return made[-1]
+
+    return make, made
+
+
+def test_two_processes_give_the_same_decisions_as_the_in_process_link(remote):
+    scn = parse_scenario("gap:duration=30")
+    local = run_episode(scn, 1, PLANNER, record_frames=False)
+    make, made = _capture(remote.transport(scn))
+    net = run_episode(scn, 1, PLANNER, record_frames=False, transport=make)
+    assert [p.behavior for p in net.plans] == [p.behavior for p in local.plans]
+    assert [p.p_rel for p in net.plans] == [p.p_rel for p in local.plans]
+    np.testing.assert_array_equal(net.state, local.state)
+    counts = made[0].verifier.counts
+    assert counts.accepted == net.link_stats["sent"] - net.link_stats["lost"] > 200
+    assert counts.rejected == 0 and not made[0].dead
+
+
+def test_mec_process_killed_mid_manoeuvre(tmp_path):
+    """SIGKILL to the MEC process 14 s into a gap episode (the CAV ~9 m before the stop line):
+    the link notices, p_rel falls below p_rel_min, the CAV never commits on external
+    information and merges on its own perception without a collision."""
+    scn = parse_scenario("gap:duration=35")
+    with zenoh_run(_free_endpoint(), log_dir=tmp_path, prefix="cavplan-kill") as r:
+        make, made = _capture(r.transport(scn))
+        stop = threading.Event()
+
+        def killer():
+            while not stop.is_set():
+                if made and made[0].link.sent >= 140:  # MEC messages of 14 s
+                    os.kill(r.process.pid, signal.SIGKILL)
+                    return
+                time.sleep(0.005)
+
+        th = threading.Thread(target=killer, daemon=True)
+        th.start()
+        try:
+            ep = run_episode(scn, 0, PLANNER, record_frames=False, transport=make)
+        finally:
+            stop.set()
+            th.join(timeout=5)
+        assert r.process.wait(timeout=10) == -signal.SIGKILL
+    m = episode_metrics(ep, PLANNER)
+    link = made[0]
+    assert link.dead and link.timeouts == 1
+    assert 135 <= ep.link_stats["sent"] <= 150
+    assert not m["collision"] and m["outcome"] == "merged"
+    assert m["p_rel_min"] < P_MIN
+    assert m["decision_external"] is False
+    t_dead = max(p.t for p in ep.plans if p.use_external)
+    assert 14.0 <= t_dead <= 15.0
+
+
+def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp_path):
+    """An attacker on the Zenoh network publishes on the L_ext topic, every 50 ms, replays of
+    envelopes it saw 0.3 s and 1 s earlier and a forgery (a ghost car, signed with its own key
+    under the MEC's name): every one is rejected and counted, and the CAV merges as without
+    the attack (p_rel stays above p_rel_min: nothing of the attacker reaches the planner)."""
+    import msgspec
+
+    from cavplan.environment.objects import ObjectState
+    from cavplan.sim.mec import ExternalMessage
+
+    generate_keys(tmp_path, "mec")
+    forger = Signer("mec", load_private_key(tmp_path / "mec.key.pem"))
+    session = open_session(ZenohParams(connect=(ENDPOINT,)))
+    pub = session.declare_publisher("cavplan-test/lext")
+    seen: list[bytes] = []
+    stop = threading.Event()
+    rounds = [0]
+
+    def attacker():
+        while not stop.is_set():
+            time.sleep(0.05)
+            if len(seen) < 12:
+                continue
+            t_gen = float(msgspec.msgpack.decode(seen[-1])[2])
+            pub.put(seen[-4])  # replay of a recent message (0.3 s old: fresh, but seen)
+            pub.put(seen[-11])  # replay of an old one (1 s: stale)
+            ghost = ObjectState("mec999", -15.0, -1.75, 0.0, 0.0, "external", t_gen)
+            pub.put(forger.sign(remote.codec.encode(ExternalMessage(t_gen, 1, (ghost,))), t_gen))
+            rounds[0] += 1
+
+    scn = parse_scenario("gap:duration=30")
+    factory = remote.transport(scn)
+    made = []
+
+    def make(link):
+        send = link.send
+
+        def recording_send(raw, t):
+            seen.append(raw.data)
+            send(raw, t)
+
+        link.send = recording_send
+        made.append(factory(link))
+        return made[-1]
+
+    th = threading.Thread(target=attacker, daemon=True)
+    th.start()
+    try:
+        ep = run_episode(scn, 2, PLANNER, record_frames=False, transport=make)
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        session.close()
+    c = made[0].verifier.counts
+    # replays reach the verifier fresh or stale depending on how far the simulation ran ahead
+    # of the wall clock; each kind is there, and every attacker message was rejected except
+    # those still in flight at the end
+    assert c.replayed > 5 and c.stale > 5 and c.bad_signature > 20, c
+    assert 3 * rounds[0] - 30 <= c.rejected <= 3 * rounds[0], (c, rounds)
+    assert c.accepted >= 200
+    m = episode_metrics(ep, PLANNER)
+    assert not m["collision"] and m["outcome"] == "merged"
+    assert m["p_rel_min"] >= P_MIN
