@@ -166,3 +166,34 @@ def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp
     m = episode_metrics(ep, PLANNER)
     assert not m["collision"] and m["outcome"] == "merged"
     assert m["p_rel_min"] >= P_MIN
+
+
+def test_simulate_with_the_zenoh_link_from_the_command_line(tmp_path, capsys):
+    """`cavplan simulate --link zenoh` starts the MEC process, runs, and reports the link."""
+    import json
+
+    from cavplan.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "no_traffic:duration=6", "--seeds", "1", "--link", "zenoh",
+              "--endpoint", _free_endpoint(), "--out", str(tmp_path), "--animate", "none",
+              "--json"])  # fmt: skip
+    assert e.value.code == 0
+    rows = json.loads(capsys.readouterr().out)["episodes"]
+    link = rows[0]["link"]
+    assert link["transport"] == "zenoh" and link["verifier"]["accepted"] >= 50
+    assert (tmp_path / "mec.log").read_text().strip().endswith("stopped (shutdown)")
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [(["--link", "radio"], "--link"), (["--keys", "k"], "need --link zenoh")],
+)
+def test_bad_link_arguments_exit_with_code_2(args, needle, capsys):
+    from cavplan.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "no_traffic", "--seeds", "1", *args])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and needle in err and len(err.strip().splitlines()) == 1

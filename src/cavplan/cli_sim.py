@@ -66,8 +66,26 @@ def simulate(
         typer.Option(help="worker processes (default: 2 if there are 2 or more CPUs, else 1)"),
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print summary.json to stdout")] = False,
+    link: Annotated[
+        str,
+        typer.Option(help="MEC link: 'inprocess' (fast) or 'zenoh' (the MEC as its own process)"),
+    ] = "inprocess",
+    endpoint: Annotated[
+        str, typer.Option(help="Zenoh endpoint the simulator listens on (--link zenoh)")
+    ] = "tcp/127.0.0.1:7447",
+    keys: Annotated[
+        Path | None,
+        typer.Option(help="key directory with mec.key.pem / *.pub.pem (default: fresh keys)"),
+    ] = None,
+    asn1: Annotated[
+        Path | None, typer.Option(help="ASN.1 directory of the ETSI CPM: L_ext as CPM (zenoh)")
+    ] = None,
 ) -> None:
     """Closed-loop simulation of the occluded junction: episodes, metrics, figures, report.
+
+    With --link zenoh the MEC server runs as a separate process (`cavplan mec`) connected over
+    Eclipse Zenoh; messages are encoded, signed and verified; the episodes run one at a time
+    and give the same decisions as in-process for the same seed.
 
     Writes to OUT: summary.json (one row per episode and one per scenario), the figures
     st_by_category.png, t_pga.png, d_lane.png and v_a_jerk.png, episode.gif (bird's-eye view)
@@ -91,6 +109,10 @@ def simulate(
     names = [s.name for s in scns]
     if len(set(names)) != len(names):
         raise SimulationArgumentError("a scenario is given twice")
+    if link not in ("inprocess", "zenoh"):
+        raise SimulationArgumentError(f"--link must be 'inprocess' or 'zenoh', not {link!r}")
+    if link == "inprocess" and (keys is not None or asn1 is not None):
+        raise SimulationArgumentError("--keys and --asn1 need --link zenoh")
     seed_list = list(range(seed, seed + seeds))
     anim = _parse_animate(animate, names, seed_list)
     out_dir = out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -115,9 +137,13 @@ def simulate(
         def step(msg: str) -> None:
             bar.update(task, advance=1, description=msg)
 
-        episodes, rows = run_episodes(
-            scns, seed_list, planner, anim, progress=step, workers=workers
-        )
+        if link == "zenoh":
+            episodes, rows = _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys,
+                                        asn1, out_dir)  # fmt: skip
+        else:
+            episodes, rows = run_episodes(
+                scns, seed_list, planner, anim, progress=step, workers=workers
+            )
         files = write_results(out_dir, episodes, rows, planner, anim, progress=step)
     if as_json:
         sys.stdout.write(files["summary"].read_text())
@@ -136,6 +162,23 @@ def simulate(
     console = Console()
     console.print(table)
     console.print(f"report: {files['report']}")
+
+
+def _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys, asn1, out_dir):
+    """The episodes with the MEC as its own process (its log: OUT/mec.log)."""
+    from cavplan.sim.runner import run_episodes
+    from cavplan.v2x.codec import CodecError
+    from cavplan.v2x.link import LinkError
+    from cavplan.v2x.remote import zenoh_run
+    from cavplan.v2x.security import KeyFileError
+
+    try:
+        with zenoh_run(endpoint, keys, asn1, log_dir=out_dir) as remote:
+            step("MEC process connected")
+            return run_episodes(scns, seed_list, planner, anim, progress=step,
+                                transport_for=remote.transport)  # fmt: skip
+    except (LinkError, CodecError, KeyFileError) as exc:
+        raise SimulationArgumentError(f"--link zenoh: {exc}") from None
 
 
 def scenarios(

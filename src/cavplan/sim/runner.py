@@ -46,9 +46,10 @@ def _worker_run(job: tuple[Scenario, int, bool]) -> tuple[Episode, dict]:
     return _run_one(scn, seed, _WORKER_PLANNER, frames)
 
 
-def _run_one(scn: Scenario, seed: int, planner: Planner, frames: bool) -> tuple[Episode, dict]:
+def _run_one(scn: Scenario, seed: int, planner: Planner, frames: bool, transport=None
+             ) -> tuple[Episode, dict]:  # fmt: skip
     t0 = time.perf_counter()
-    ep = run_episode(scn, seed, planner, record_frames=frames)
+    ep = run_episode(scn, seed, planner, record_frames=frames, transport=transport)
     return ep, episode_metrics(ep, planner, wall_s=time.perf_counter() - t0)
 
 
@@ -59,8 +60,13 @@ def run_episodes(
     animate: tuple[str, int] | None = None,
     progress: Callable[[str], None] | None = None,
     workers: int = 1,
+    transport_for: Callable[[Scenario], Callable] | None = None,
 ) -> tuple[list[Episode], list[dict]]:
     """Every scenario with every seed; frames only for the ``animate`` (name, seed) episode.
+
+    ``transport_for(scn)``: the MEC link factory of an episode of ``scn`` (e.g.
+    :meth:`cavplan.v2x.remote.RemoteMec.transport`); with it the episodes run one after the
+    other in this process.
 
     ``workers`` > 1 runs the episodes in that many processes (each with its own planner, of
     the given planner's junction and configuration);
@@ -70,7 +76,7 @@ def run_episodes(
     jobs = [(scn, seed, animate == (scn.name, seed)) for scn in scenarios for seed in seeds]
     planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
     results: list[tuple[Episode, dict]] = []
-    if workers > 1 and len(jobs) > 1:
+    if workers > 1 and len(jobs) > 1 and transport_for is None:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
@@ -85,7 +91,8 @@ def run_episodes(
                     progress(f"{job[0].name} seed {job[1]}: {res[0].outcome}")
     else:
         for scn, seed, frames in jobs:
-            results.append(_run_one(scn, seed, planner, frames))
+            transport = transport_for(scn) if transport_for is not None else None
+            results.append(_run_one(scn, seed, planner, frames, transport))
             if progress:
                 progress(f"{scn.name} seed {seed}: {results[-1][0].outcome}")
     return [r[0] for r in results], [r[1] for r in results]
