@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 from typing import Annotated
 
 import numpy as np
@@ -48,9 +49,21 @@ def bench(
     all_solvers: Annotated[
         bool, typer.Option("--all-solvers", help="lateral: also CasADi sqpmethod and fatrop")
     ] = False,
+    asn1: Annotated[
+        Path | None, typer.Option(help="link: ASN.1 directory of the ETSI CPM (CPM timings)")
+    ] = None,
+    endpoint: Annotated[
+        str, typer.Option(help="link: loopback Zenoh endpoint for the latency run")
+    ] = "tcp/127.0.0.1:7448",
+    messages: Annotated[int, typer.Option(help="link: messages of the latency run")] = 2000,
+    fault_seeds: Annotated[
+        int, typer.Option(help="link: episodes per MEC fault class for the reaction (0: off)")
+    ] = 3,
 ) -> None:
-    """Planning-cycle time on the merge snapshot with five objects, and the floor ratio; or,
-    with ``lateral``, the NMPC's solve time against IPOPT on recorded closed-loop OCPs.
+    """Planning-cycle time on the merge snapshot with five objects, and the floor ratio; with
+    ``lateral``, the NMPC's solve time against IPOPT on recorded closed-loop OCPs; with
+    ``link``, the V2X path: Zenoh one-way latency between two processes on loopback, L_ext
+    encode + decode (native, CPM with --asn1), sign/verify, fall-back reaction to MEC faults.
 
     The floor, measured in the same run, evaluates s, v, a of the same candidates on the same
     grid and nothing else; floor_ratio = median over cycles of cycle time / floor time.
@@ -60,8 +73,11 @@ def bench(
     if target == "lateral":
         _bench_lateral(as_json, every, all_solvers)
         return
+    if target == "link":
+        _bench_link(as_json, asn1, endpoint, messages, fault_seeds)
+        return
     if target != "planner":
-        raise BenchArgumentError(f"unknown bench target {target!r} (planner, lateral)")
+        raise BenchArgumentError(f"unknown bench target {target!r} (planner, lateral, link)")
 
     counts = _parse_options(options)
     if not 1 <= cycles <= 1_000_000:
@@ -114,6 +130,79 @@ def bench(
             f"{sim['real_time_factor_median']:.1f}×, min {sim['real_time_factor_min']:.1f}× "
             f"over {len(sim['episodes'])} episodes; planning {100 * share:.0f} % of the wall time"
         )
+    console.print(f"machine: {out['machine']}")
+
+
+def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, seeds: int
+                ) -> None:  # fmt: skip
+    from cavplan import bench_link as bl
+    from cavplan.bench import machine
+    from cavplan.v2x.codec import CodecError
+    from cavplan.v2x.link import LinkError
+
+    if not 100 <= messages <= 100_000:
+        raise BenchArgumentError("--messages must be between 100 and 100000")
+    if not 0 <= seeds <= 100:
+        raise BenchArgumentError("--fault-seeds must be between 0 and 100")
+    host = endpoint.split("/")[-1].rsplit(":", 1)[0].strip("[]")
+    if host not in ("127.0.0.1", "::1", "localhost"):
+        raise BenchArgumentError("--endpoint must be a loopback address (127.0.0.1 or ::1)")
+    console = Console(stderr=True)
+    with Progress(
+        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+        TimeElapsedColumn(), console=console, transient=True, disable=not sys.stderr.isatty(),
+    ) as bar:  # fmt: skip
+        task = bar.add_task("link benchmark", total=3 + seeds * len(bl.FAULTS))
+        try:
+            out = {"encoding": bl.encoding_times(asn1)}
+        except CodecError as exc:
+            raise BenchArgumentError(f"--asn1: {exc}") from None
+        bar.advance(task)
+        out["signature"] = bl.signature_times()
+        bar.advance(task)
+        try:
+            out["zenoh_latency"] = bl.zenoh_latency(endpoint, n=messages)
+        except LinkError as exc:
+            raise BenchArgumentError(f"--endpoint: {exc}") from None
+        bar.advance(task)
+        out["fallback"] = (
+            bl.fallback_reaction(range(seeds), progress=lambda: bar.advance(task)) if seeds else {}
+        )
+    z, enc, sig = out["zenoh_latency"], out["encoding"], out["signature"]
+    out.update(
+        zenoh_p50_us=z.get("p50_us"), zenoh_p99_us=z.get("p99_us"),
+        native_encode_decode_ms_60=enc["native"]["encode_decode_ms"],
+        cpm_encode_decode_ms_60=enc.get("cpm", {}).get("encode_decode_ms"),
+        sign_us=sig["sign_us"], verify_us=sig["verify_us"],
+        fallback_reaction_s_max=max(
+            (f["reaction_s_max"] for f in out["fallback"].values() if f["reaction_s_max"]),
+            default=None,
+        ),
+        machine=machine(),
+    )  # fmt: skip
+    if as_json:
+        sys.stdout.write(json.dumps(out) + "\n")
+        return
+    table = Table(title="cavplan bench link", show_header=False, title_justify="left")
+    table.add_row(
+        "Zenoh one-way latency (2 processes, loopback)",
+        f"p50 {z.get('p50_us', float('nan')):.0f} µs, p99 "
+        f"{z.get('p99_us', float('nan')):.0f} µs ({z.get('message_bytes', 0)} B)",
+    )
+    for name, e in enc.items():
+        table.add_row(
+            f"encode + decode, 60 objects ({name})",
+            f"{e['encode_decode_ms']:.2f} ms ({e['bytes']} B)",
+        )
+    table.add_row("ECDSA P-256 sign / verify", f"{sig['sign_us']:.0f} / {sig['verify_us']:.0f} µs")
+    for fault, f in out["fallback"].items():
+        r = f["reaction_s_max"]
+        table.add_row(
+            f"fall-back after MEC fault: {fault}",
+            "not engaged" if r is None else f"≤ {r:.1f} s ({f['collisions']} coll.)",
+        )
+    console = Console()
+    console.print(table)
     console.print(f"machine: {out['machine']}")
 
 
