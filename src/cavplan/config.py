@@ -7,6 +7,8 @@ the default is a documented choice of ours. All quantities are SI.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
@@ -93,6 +95,11 @@ class EnvironmentParams(_Frozen):
     )
     heading_gate_deg: float = Field(
         60.0, gt=0, le=180, description="max heading difference to a lane's direction [deg]"
+    )
+    fusion: Literal["parallel", "t2t_ci"] = Field(
+        "parallel",
+        description="redundant pairs: keep the more trusted (paper) or fuse them by covariance "
+        "intersection (baseline)",
     )
 
 

@@ -6,10 +6,14 @@ Rules, in order (each dropped object is reported with its reason):
    p_rel_min, makes the planner fall back to L_ego alone (reason "external_unused").
 2. duplicate — an external object within the nearest-neighbour gate of an ego object: the pair
    is one object, and the estimate with the smaller position σ predicted to t_now is kept (the
-   ego's on a tie).
+   ego's on a tie); with ``EnvironmentParams.fusion = "t2t_ci"`` the pair is instead fused by
+   covariance intersection (:mod:`cavplan.environment.fusion`, the baseline; reason "fused").
 3. lane — on a priority lane (the target lane, heading within the gate) the object enters the
    risk model; on the ego path ahead of the ego it is a lead vehicle (eq. 4); on the opposite lane
-   it is ignored under the rational-driver assumption; elsewhere it is off the route.
+   it is ignored under the rational-driver assumption — unless it clearly violates the rules,
+   moving in the target lane's direction (wrong way, overtaking): then it enters the risk model
+   projected onto the target lane, with no speed-limit assumption (``violators``); elsewhere it
+   is off the route.
 Predictions are compensated for the object's age, and bounded by the reachable interval of a
 rational driver. A virtual vehicle at the end of sight of the source in use is always added.
 """
@@ -22,6 +26,7 @@ import numpy as np
 import shapely
 
 from cavplan.config import PlannerConfig
+from cavplan.environment.fusion import fuse_pair
 from cavplan.environment.objects import ObjectState, PlanningInput
 from cavplan.risk.model import ObjectPredictions
 from cavplan.road.junction import Junction
@@ -42,6 +47,7 @@ class RelevantObjects:
     use_external: bool
     eos_upstream: float
     dropped: dict[str, list[str]] = field(default_factory=dict)
+    violators: tuple[str, ...] = ()  # kept against the rational-driver assumption
 
 
 def _stack(rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float]], g: int):
@@ -67,6 +73,7 @@ def _predict_along(
     cfg: PlannerConfig,
     v_sl: float,
     lane_name: str,
+    assume_rational: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """μ, σ, v on the grid t, compensated by the object's age and clipped to the reachable set."""
     tt = t + age
@@ -88,7 +95,7 @@ def _predict_along(
         sig = np.sqrt(obj.sigma_pos**2 + (obj.sigma_v * tt) ** 2 + (0.5 * sa * tt * tt) ** 2)
         v = np.full_like(t, v_lane)
         v0 = v_lane
-    rational = v0 <= v_sl * sf.speeding_tolerance
+    rational = assume_rational and v0 <= v_sl * sf.speeding_tolerance
     v_cap = v_sl * sf.speeding_tolerance if rational else max(v0, 0.0) * 1.2 + 1.0
     lo, hi = reachable_interval(s_lane, v0, tt, v_cap, sf.other_accel_max, sf.other_brake_lead)
     mu = np.clip(mu, lo, hi)
@@ -158,6 +165,10 @@ def extract_relevant_objects(
         i = int(np.argmin(dist)) if dist.size else -1
         if i < 0 or dist[i] > env.duplicate_gate:
             final.append(o)
+        elif env.fusion == "t2t_ci" and final[i].source == "ego":
+            drop("fused", final[i])
+            drop("fused", o)
+            final[i] = fuse_pair(final[i], o, inp.t_now)
         elif _sigma_now(o, inp.t_now) < _sigma_now(final[i], inp.t_now):
             drop("duplicate", final[i])  # the external estimate is the more accurate one
             final[i] = o
@@ -166,7 +177,7 @@ def extract_relevant_objects(
 
     gate = np.deg2rad(env.heading_gate_deg)
     tl, route = junction.target_lane, junction.ego_route
-    risk_rows, lead_rows, on_ego = [], [], []
+    risk_rows, lead_rows, on_ego, violators = [], [], [], []
     if final:
         # one vectorised projection of all objects onto both paths
         xy = np.array([[o.x, o.y] for o in final])
@@ -200,6 +211,15 @@ def extract_relevant_objects(
             mu, sig, v = _predict_along(o, float(s_r[n]), v_lane, t, age, cfg, junction.v_sl, "ego")
             lead_rows.append((o.id, mu, sig, v, o.length))
             on_ego.append(True)
+        elif on_opposite[n] and abs(dpsi_t[n]) <= gate:
+            # clearly violating the rules (wrong way or overtaking on the opposite lane, in the
+            # target lane's direction): no rational-driver assumption, it may cut in anywhere
+            v_lane = o.v * float(np.cos(dpsi_t[n]))
+            mu, sig, v = _predict_along(
+                o, float(s_t[n]), v_lane, t, age, cfg, junction.v_sl, "", assume_rational=False
+            )
+            risk_rows.append((o.id, mu - junction.target_offset, sig, v, o.length))
+            violators.append(o.id)
         elif on_opposite[n]:
             drop("rational_driver", o)
         else:
@@ -229,4 +249,5 @@ def extract_relevant_objects(
         use_external=use_external,
         eos_upstream=float(eos),
         dropped=dropped,
+        violators=tuple(violators),
     )
