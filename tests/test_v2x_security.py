@@ -18,18 +18,20 @@ from pydantic import ValidationError
 from typer.testing import CliRunner
 
 from cavplan.cli_keys import keys_app
+from cavplan.v2x.keys import (
+    KeyFileError,
+    generate_keys,
+    load_private_key,
+    load_public_key,
+    load_trust_store,
+)
 from cavplan.v2x.security import (
     Envelope,
-    KeyFileError,
     Rejection,
     Signer,
     Verified,
     Verifier,
     VerifierParams,
-    generate_keys,
-    load_private_key,
-    load_public_key,
-    load_trust_store,
     to_be_signed,
     wrap_unsigned,
 )

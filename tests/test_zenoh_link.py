@@ -18,8 +18,9 @@ from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.episode import run_episode
 from cavplan.sim.scenario import parse_scenario
+from cavplan.v2x.keys import generate_keys, load_private_key
 from cavplan.v2x.remote import zenoh_run
-from cavplan.v2x.security import Signer, generate_keys, load_private_key
+from cavplan.v2x.security import Signer
 from cavplan.v2x.zenoh_link import ZenohParams, open_session
 
 PLANNER = Planner(load_builtin("occluded_yield_junction"), PlannerConfig())

@@ -37,12 +37,8 @@ def generate(
     force: Annotated[bool, typer.Option("--force", help="overwrite existing key files")] = False,
 ) -> None:
     """Generate a key pair: OUT/ID.key.pem (private, mode 0600) and OUT/ID.pub.pem (public)."""
-    from cavplan.v2x.security import (
-        KeyFileError,
-        KeyFileExistsError,
-        check_signer_id,
-        generate_keys,
-    )
+    from cavplan.v2x.keys import KeyFileError, KeyFileExistsError, generate_keys
+    from cavplan.v2x.security import check_signer_id
 
     try:
         check_signer_id(signer_id)

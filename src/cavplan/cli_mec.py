@@ -44,9 +44,9 @@ def mec(
 
     from cavplan.road.junction import load_builtin
     from cavplan.v2x.codec import CodecError
+    from cavplan.v2x.keys import KeyFileError, load_private_key
     from cavplan.v2x.link import LinkError
     from cavplan.v2x.mec_service import MecServiceParams, serve
-    from cavplan.v2x.security import KeyFileError, load_private_key
     from cavplan.v2x.zenoh_link import DEFAULT_ENDPOINT, ZenohParams
 
     if fault not in ("none", "outage", "offset", "ghost", "missing"):

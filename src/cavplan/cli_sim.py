@@ -168,9 +168,9 @@ def _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys, asn1, out_d
     """The episodes with the MEC as its own process (its log: OUT/mec.log)."""
     from cavplan.sim.runner import run_episodes
     from cavplan.v2x.codec import CodecError
+    from cavplan.v2x.keys import KeyFileError
     from cavplan.v2x.link import LinkError
     from cavplan.v2x.remote import zenoh_run
-    from cavplan.v2x.security import KeyFileError
 
     try:
         with zenoh_run(endpoint, keys, asn1, log_dir=out_dir) as remote:

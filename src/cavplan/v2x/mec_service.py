@@ -26,8 +26,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from cavplan.road.junction import Junction
 from cavplan.sim.mec import MecParams, MecServer
 from cavplan.v2x.codec import make_codec
+from cavplan.v2x.keys import load_private_key
 from cavplan.v2x.link import MecFaultSpec, decode_detections, run_mec
-from cavplan.v2x.security import Signer, load_private_key
+from cavplan.v2x.security import Signer
 from cavplan.v2x.zenoh_link import (
     ResetMessage,
     SyncMessage,

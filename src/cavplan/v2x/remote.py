@@ -20,14 +20,9 @@ from pathlib import Path
 from cavplan.sim.mec import SimulatedLink
 from cavplan.sim.scenario import Scenario
 from cavplan.v2x.codec import Codec, make_codec
+from cavplan.v2x.keys import generate_keys, key_paths, load_trust_store
 from cavplan.v2x.link import LinkError, MecLink
-from cavplan.v2x.security import (
-    Verifier,
-    VerifierParams,
-    generate_keys,
-    key_paths,
-    load_trust_store,
-)
+from cavplan.v2x.security import Verifier, VerifierParams
 from cavplan.v2x.zenoh_link import (
     DEFAULT_ENDPOINT,
     ResetMessage,

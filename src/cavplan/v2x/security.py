@@ -43,29 +43,27 @@ signed envelopes are still verified in full. The sequence state then grows by on
 claimed signer id.
 
 Limits: no certificates, no PKI chain, no revocation, no encryption — the trust store is a set of
-public keys read from PEM files (:func:`load_trust_store`), the signer id is the file name. The
-sequence state lives in memory: a sender that restarts at seq 0 is rejected as ``replayed`` until
-the receiver restarts too (give :class:`Signer` a larger ``first_seq``). Freshness needs the
-sender's and receiver's clocks within ``future_tolerance`` of each other.
+public keys read from PEM files (:func:`cavplan.v2x.keys.load_trust_store`), the signer id is
+the file name. The sequence state lives in memory: a sender that restarts at seq 0 is rejected
+as ``replayed`` until the receiver restarts too (give :class:`Signer` a larger ``first_seq``).
+Freshness needs the sender's and receiver's clocks within ``future_tolerance`` of each other.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-import os
 import re
 import struct
 import threading
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from enum import Enum
-from pathlib import Path
 from typing import Annotated
 
 import msgspec
-from cryptography.exceptions import InvalidSignature, UnsupportedAlgorithm
-from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import hashes
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.hazmat.primitives.asymmetric.utils import (
     decode_dss_signature,
@@ -76,21 +74,11 @@ from pydantic import BaseModel, ConfigDict, Field
 ENVELOPE_VERSION = 1
 DOMAIN_TAG = b"cavplan-v2x-sec\x00"  # domain separation of the signed bytes
 SIGNER_ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}"
-PRIVATE_KEY_SUFFIX = ".key.pem"
-PUBLIC_KEY_SUFFIX = ".pub.pem"
 SEQ_MAX = 2**63 - 1
 _COORD = 32  # bytes of one P-256 signature coordinate (r or s)
 _ECDSA = ec.ECDSA(hashes.SHA256())
 _TIME_SEQ = struct.Struct(">dQ")
 _SIGNER_RE = re.compile(SIGNER_ID_PATTERN)
-
-
-class KeyFileError(ValueError):
-    """A key file or trust store that is missing, unreadable or not an ECDSA P-256 PEM key."""
-
-
-class KeyFileExistsError(KeyFileError):
-    """:func:`generate_keys` would overwrite an existing key file."""
 
 
 class Envelope(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
@@ -219,8 +207,8 @@ def wrap_unsigned(payload: bytes, t_gen: float, signer_id: str = "unsigned", seq
 class Signer:
     """Signs payloads as ``signer_id``, numbering them ``first_seq``, ``first_seq + 1``, …
 
-    ``private_key`` is an ECDSA P-256 private key (:func:`load_private_key`); ``None`` makes
-    unsigned, numbered envelopes (no-security mode). Thread-safe.
+    ``private_key`` is an ECDSA P-256 private key (:func:`cavplan.v2x.keys.load_private_key`);
+    ``None`` makes unsigned, numbered envelopes (no-security mode). Thread-safe.
     """
 
     def __init__(
@@ -362,125 +350,5 @@ class Verifier:
         return rejection
 
 
-# ---------------------------------------------------------------------------- key files
-
-
 def _is_p256(key: object, kind: type) -> bool:
     return isinstance(key, kind) and isinstance(key.curve, ec.SECP256R1)
-
-
-def key_paths(out_dir: Path, signer_id: str) -> tuple[Path, Path]:
-    """The (private, public) key file paths of ``signer_id`` in ``out_dir``."""
-    check_signer_id(signer_id)
-    out_dir = Path(out_dir)
-    return out_dir / f"{signer_id}{PRIVATE_KEY_SUFFIX}", out_dir / f"{signer_id}{PUBLIC_KEY_SUFFIX}"
-
-
-def _write_file(path: Path, data: bytes, mode: int) -> None:
-    """Write ``data`` to a temporary file with ``mode`` and rename it onto ``path``."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            os.fchmod(f.fileno(), mode)  # the umask may have cleared bits of ``mode``
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def generate_keys(out_dir: Path, signer_id: str, *, overwrite: bool = False) -> tuple[Path, Path]:
-    """Create an ECDSA P-256 key pair for ``signer_id`` in ``out_dir`` (made if missing).
-
-    Writes ``<id>.key.pem`` (PKCS#8, unencrypted, mode 0o600) and ``<id>.pub.pem``
-    (SubjectPublicKeyInfo, mode 0o644) and returns their paths. Raises
-    :class:`KeyFileExistsError` if either exists and not ``overwrite``, :class:`KeyFileError` if
-    they cannot be written, ValueError for a bad signer id.
-    """
-    private_path, public_path = key_paths(out_dir, signer_id)
-    if not overwrite:
-        existing = [str(p) for p in (private_path, public_path) if p.exists()]
-        if existing:
-            files = "key file " if len(existing) == 1 else "key files "
-            verb = " already exists" if len(existing) == 1 else " already exist"
-            raise KeyFileExistsError(files + " and ".join(existing) + verb)
-    key = ec.generate_private_key(ec.SECP256R1())
-    private_pem = key.private_bytes(
-        serialization.Encoding.PEM,
-        serialization.PrivateFormat.PKCS8,
-        serialization.NoEncryption(),
-    )
-    public_pem = key.public_key().public_bytes(
-        serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
-    )
-    try:
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        _write_file(private_path, private_pem, 0o600)
-        _write_file(public_path, public_pem, 0o644)
-    except OSError as exc:
-        raise KeyFileError(f"cannot write keys to {out_dir}: {exc.strerror or exc}") from None
-    return private_path, public_path
-
-
-def _read(path: Path, what: str) -> bytes:
-    try:
-        return Path(path).read_bytes()
-    except OSError as exc:
-        raise KeyFileError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
-
-
-def load_private_key(path: Path) -> ec.EllipticCurvePrivateKey:
-    """The ECDSA P-256 private key in the unencrypted PEM file ``path``."""
-    data = _read(path, "private key")
-    try:
-        key = serialization.load_pem_private_key(data, password=None)
-    except (ValueError, TypeError, UnsupportedAlgorithm) as exc:
-        reason = " ".join(str(exc).split()[:12]) or type(exc).__name__
-        raise KeyFileError(f"{path}: not an unencrypted PEM private key ({reason})") from None
-    if not _is_p256(key, ec.EllipticCurvePrivateKey):
-        raise KeyFileError(f"{path}: not an ECDSA P-256 (secp256r1) private key")
-    return key
-
-
-def load_public_key(path: Path) -> ec.EllipticCurvePublicKey:
-    """The ECDSA P-256 public key in the PEM (SubjectPublicKeyInfo) file ``path``."""
-    data = _read(path, "public key")
-    try:
-        key = serialization.load_pem_public_key(data)
-    except (ValueError, TypeError, UnsupportedAlgorithm) as exc:
-        reason = " ".join(str(exc).split()[:12]) or type(exc).__name__
-        raise KeyFileError(f"{path}: not a PEM public key ({reason})") from None
-    if not _is_p256(key, ec.EllipticCurvePublicKey):
-        raise KeyFileError(f"{path}: not an ECDSA P-256 (secp256r1) public key")
-    return key
-
-
-def load_trust_store(source: Path | Iterable[Path]) -> dict[str, ec.EllipticCurvePublicKey]:
-    """``{signer id: public key}`` from a directory (every ``*.pub.pem`` in it), one file, or
-    several files/directories; the signer id is the file name without ``.pub.pem``."""
-    sources = [Path(source)] if isinstance(source, str | os.PathLike) else list(source)
-    files: list[Path] = []
-    for src in map(Path, sources):
-        if src.is_dir():
-            found = sorted(src.glob(f"*{PUBLIC_KEY_SUFFIX}"))
-            if not found:
-                raise KeyFileError(f"no *{PUBLIC_KEY_SUFFIX} files in {src}")
-            files.extend(found)
-        elif not src.exists():
-            raise KeyFileError(f"trust store {src} does not exist")
-        else:
-            files.append(src)
-    trust: dict[str, ec.EllipticCurvePublicKey] = {}
-    for path in files:
-        if not path.name.endswith(PUBLIC_KEY_SUFFIX):
-            raise KeyFileError(f"{path}: a trusted key's file name must end in {PUBLIC_KEY_SUFFIX}")
-        signer_id = path.name.removesuffix(PUBLIC_KEY_SUFFIX)
-        try:
-            check_signer_id(signer_id)
-        except ValueError as exc:
-            raise KeyFileError(f"{path}: {exc}") from None
-        if signer_id in trust:
-            raise KeyFileError(f"{path}: signer id {signer_id!r} appears twice in the trust store")
-        trust[signer_id] = load_public_key(path)
-    return trust
