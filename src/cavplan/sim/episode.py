@@ -29,14 +29,13 @@ from cavplan.config import PlannerConfig
 from cavplan.control.baseline import BaselineParams
 from cavplan.control.nmpc import NmpcParams
 from cavplan.control.tracking import BaselineTracker, NmpcTracker, SolveRecord
-from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
-from cavplan.environment.reliability import ReliabilityEstimator
 from cavplan.metrics.lane_keeping import box_corners
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import Junction, Lane, load_builtin
 from cavplan.road.path import wrap_angle
 from cavplan.sim import traffic as tr
-from cavplan.sim.mec import ExternalReceiver, MecServer, SimulatedLink
+from cavplan.sim.cav import CavStack, EgoDetections
+from cavplan.sim.mec import MecServer, SimulatedLink
 from cavplan.sim.minor_road import LeadVehicle, desired_speed, gap_acceptable, with_desired_speed
 from cavplan.sim.perception import vehicle_boxes
 from cavplan.sim.scenario import Scenario
@@ -44,7 +43,6 @@ from cavplan.sim.sensing import EgoPerception, default_infra_sensors, sense
 from cavplan.sim.vehicle import VehicleModel, param_vector, step_fast
 from cavplan.v2x.link import InfraDetections, InProcessLink, MecFaultSpec, MecLink
 
-SELF_GATE = 2.5  # [m]
 LEAD_ID = 100  # id of the minor-road vehicle ahead of the CAV
 OTHER_WIDTH = 1.8  # [m] width of the main-road vehicles
 _NEAR = 9.0  # [m] centre distance below which boxes are tested for overlap
@@ -283,12 +281,15 @@ def run_episode(
     record_frames: bool = True,
     tracker: BaselineTracker | NmpcTracker | None = None,
     transport: Callable[[SimulatedLink], MecLink] | None = None,
+    cav: CavStack | None = None,
 ) -> Episode:
     """Simulate one episode of ``scn`` with ``seed`` (module docstring). ``controller``
     overrides the settings of the tracker ``scn.controller`` selects (its type must match);
     ``tracker`` replaces the tracker altogether (it must be fresh); ``transport`` makes the
     MEC link from the episode's simulated radio link (default: the MEC in this process,
-    :class:`cavplan.v2x.link.InProcessLink`; the caller closes what it made)."""
+    :class:`cavplan.v2x.link.InProcessLink`; the caller closes what it made); ``cav`` the
+    vehicle's software (default :class:`cavplan.sim.cav.CavStack` in this process, with
+    ``tracker``)."""
     planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
     j, cfg = planner.junction, planner.config
     model = model or VehicleModel(wheelbase=cfg.vehicle.wheelbase, tau_delta=scn.steer_lag)
@@ -317,7 +318,7 @@ def run_episode(
     yaw0 = float(route.heading_at(np.array([scn.ego_s0]))[0]) + scn.ego_dpsi0
     x = np.array([xy0[0], xy0[1], yaw0, v0, 0.0, 0.0])
 
-    perception = EgoPerception(j)
+    sensors = EgoPerception(j)  # the world's part: the sensor model
     infra = default_infra_sensors()
     link = SimulatedLink(scn.link, r_link)
     fault = MecFaultSpec(scn.mec_fault, scn.fault_start, scn.fault_offset)
@@ -325,8 +326,8 @@ def run_episode(
         mec_link: MecLink = InProcessLink(MecServer(_lanes(j)), link, j, fault)
     else:
         mec_link = transport(link)
-    receiver = ExternalReceiver()
-    reliability = ReliabilityEstimator(j, scn.reliability)
+    if cav is None:
+        cav = CavStack(scn, planner, tracker)
     evidence: list = []
 
     dt = scn.physics_dt
@@ -340,8 +341,6 @@ def run_episode(
     s_log, d_log = np.empty(n_steps + 1), np.empty(n_steps + 1)
     plans: list[PlanRecord] = []
     frames: list[Frame] = []
-    plan = None
-    t_plan = 0.0
     min_gap, min_ttc = np.inf, np.inf
     collision_with: str | None = None
     outcome = "timeout"
@@ -399,54 +398,37 @@ def run_episode(
                     np.concatenate([np.full(p[1].size, p[4]) for p in parts]),
                 )
             )
-        receiver.accept(mec_link.deliver(t))
+        deliveries = mec_link.deliver(t)
 
-        # planning cycle
+        # the CAV: deliveries, a planning cycle at the planning ticks, the command
+        det = None
         if plan_tick:
-            ego_objs = perception.step(
-                r_ego, t, x[:2], float(x[2]), others[:, :4], others[:, 4], others[:, 5]
-            )
-            ext_objs: tuple[ObjectState, ...] = ()
-            ext_stamp = None
-            if receiver.latest is not None:
-                ext_stamp = receiver.latest.stamp
-                ext_objs = tuple(
-                    o for o in receiver.latest.objects
-                    if np.hypot(o.x - x[0], o.y - x[1]) > SELF_GATE
-                )  # fmt: skip
-            if scn.p_rel is not None:
-                p_rel = scn.p_rel
-            elif scn.external:
-                p_rel = reliability.update(t, x[:2], ego_objs, ext_objs, ext_stamp)
-                evidence.append((t, p_rel, reliability.last))
-            else:
-                p_rel = 0.0
-            inp = PlanningInput(
-                EgoState(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[5]), t),
-                ego_objs + ext_objs, p_rel, t, ext_stamp,
-            )  # fmt: skip
-            plan = planner.plan(inp)
-            t_plan = t
+            det = EgoDetections(*sensors.sense(r_ego, x[:2], float(x[2]), others[:, :4],
+                                               others[:, 4], others[:, 5]))  # fmt: skip
+        delta_cmd, a_cmd, info = cav.step(t, x, s_e, d_e, dpsi_e, det, deliveries)
+        if info is not None:
             plans.append(
                 PlanRecord(
                     t,
                     s_e,
-                    plan.behavior,
-                    plan.feasible,
-                    plan.p_risk,
-                    plan.t_pga,
-                    plan.timings_ms["total_ms"],
-                    plan.use_external,
-                    plan.s.copy(),
-                    plan.v.copy(),
-                    plan.context,
-                    len(ego_objs),
-                    len(ext_objs),
-                    plan.past_pnr,
-                    plan.risk_relaxed,
-                    p_rel,
+                    info.behavior,
+                    info.feasible,
+                    info.p_risk,
+                    info.t_pga,
+                    info.total_ms,
+                    info.use_external,
+                    info.plan_s,
+                    info.plan_v,
+                    info.context,
+                    info.n_ego,
+                    info.n_ext,
+                    info.past_pnr,
+                    info.risk_relaxed,
+                    info.p_rel,
                 )  # fmt: skip
             )
+            if info.evidence is not None:
+                evidence.append((t, info.p_rel, info.evidence))
             if others.shape[0]:
                 ego_box = vehicle_boxes(x[None, :3], ego_len, ego_w)[0]
                 boxes = vehicle_boxes(others[:, :3], others[:, 4], others[:, 5])
@@ -461,16 +443,13 @@ def run_episode(
                         x[:4].copy(),
                         others.copy(),
                         tuple(other_ids),
-                        np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
-                        np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2),
-                        route.point_at(plan.s[::5]),
+                        info.ego_xy,
+                        info.ext_xy,
+                        route.point_at(info.plan_s[::5]),
                     )  # fmt: skip
                 )
 
-        # control and physics
-        delta_cmd, a_cmd = tracker.command(
-            t, x, s_e, d_e, dpsi_e, planner.t, plan.s, plan.v, plan.a, t_plan
-        )
+        # physics
         x = step_fast(x, np.array([delta_cmd, a_cmd]), dt, vp)
         if lead is not None and traffic["minor"].n:
             traffic, released = _step_lead(traffic, j, lead, released, v_curve, s_merge_target, dt)
@@ -506,9 +485,8 @@ def run_episode(
         outcome=outcome,
         link_stats={
             **mec_link.stats(),
-            "received": receiver.received,
-            "out_of_order": receiver.out_of_order,
+            **cav.stats(),
         },
-        control=list(tracker.log),
+        control=cav.control_log,
         evidence=evidence,
     )

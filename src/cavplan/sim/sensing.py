@@ -106,11 +106,25 @@ class EgoPerception:
         self, rng: np.random.Generator, t: float, ego_xy: np.ndarray, ego_yaw: float,
         truth: np.ndarray, lengths: np.ndarray, widths: np.ndarray,
     ) -> tuple[ObjectState, ...]:  # fmt: skip
+        """Sense (:meth:`sense`) and track (:meth:`track`) in one call."""
+        names, s, v = self.sense(rng, ego_xy, ego_yaw, truth, lengths, widths)
+        return self.track(t, names, s, v)
+
+    def sense(
+        self, rng: np.random.Generator, ego_xy: np.ndarray, ego_yaw: float, truth: np.ndarray,
+        lengths: np.ndarray, widths: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """The ego sensors' detections (lane names, lane arc lengths s [m], speeds v [m/s]):
+        the world's part (truth, occlusion, noise)."""
+        lanes = ego_lanes(self.junction)
+        return sense(rng, ego_xy, ego_yaw, truth, lengths, widths, self.junction, lanes,
+                     self.params.sensor)  # fmt: skip
+
+    def track(self, t: float, names: np.ndarray, s: np.ndarray, v: np.ndarray
+              ) -> tuple[ObjectState, ...]:  # fmt: skip
+        """L_ego from the detections at t [s]: the vehicle's part (tracking, prediction)."""
         p = self.params
         lanes = ego_lanes(self.junction)
-        names, s, v = sense(
-            rng, ego_xy, ego_yaw, truth, lengths, widths, self.junction, lanes, p.sensor
-        )
         self.tracker = self.tracker.step(Detections(names, s, t, v), t, p.tracker)
         by_name = {ln.name: ln for ln in lanes}
         return track_objects(

@@ -1,0 +1,133 @@
+"""The CAV's software in the closed loop: what runs on the vehicle, apart from the world.
+
+:class:`CavStack` receives the L_ext messages the radio link delivers, tracks its own sensors'
+detections into L_ego, estimates p_rel, plans at the planning ticks and tracks the plan
+(:mod:`cavplan.control.tracking`) at every physics step. The simulator
+(:func:`cavplan.sim.episode.run_episode`) calls :meth:`CavStack.step` once per physics step;
+:class:`cavplan.v2x.vehicle_service.RemoteCav` makes the same call across a process boundary
+(``cavplan simulate --link zenoh --vehicle-process``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
+from cavplan.environment.reliability import ReliabilityEstimator
+from cavplan.planning.planner import Planner
+from cavplan.sim.mec import ExternalMessage, ExternalReceiver
+from cavplan.sim.scenario import Scenario
+from cavplan.sim.sensing import EgoPerception
+
+SELF_GATE = 2.5  # [m]: L_ext objects this close to the CAV are the CAV itself
+
+
+@dataclass(frozen=True)
+class EgoDetections:
+    """The ego sensors' detections at a planning tick: lane names, arc lengths s [m], speeds
+    v [m/s] (:meth:`cavplan.sim.sensing.EgoPerception.sense`)."""
+
+    lane: np.ndarray
+    s: np.ndarray
+    v: np.ndarray
+
+
+@dataclass
+class PlanInfo:
+    """What a planning cycle decided, for the records: the fields of
+    :class:`cavplan.sim.episode.PlanRecord` and the object positions for the frames."""
+
+    behavior: str
+    feasible: bool
+    p_risk: float
+    t_pga: float | None
+    total_ms: float
+    use_external: bool
+    plan_s: np.ndarray
+    plan_v: np.ndarray
+    context: str
+    n_ego: int
+    n_ext: int
+    past_pnr: bool
+    risk_relaxed: bool
+    p_rel: float
+    ego_xy: np.ndarray  # (N, 2) [m]
+    ext_xy: np.ndarray  # (M, 2) [m]
+    evidence: object = None  # the reliability Evidence of the cycle, if estimated
+
+
+@dataclass
+class CavStack:
+    """The vehicle side of an episode (module docstring)."""
+
+    scn: Scenario
+    planner: Planner
+    tracker: object  # BaselineTracker | NmpcTracker
+    perception: EgoPerception = field(init=False)
+    receiver: ExternalReceiver = field(default_factory=ExternalReceiver)
+    plan: object = None
+    t_plan: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.perception = EgoPerception(self.planner.junction)
+        self.reliability = ReliabilityEstimator(self.planner.junction, self.scn.reliability)
+
+    def receive(self, messages: list[ExternalMessage]) -> None:
+        self.receiver.accept(messages)
+
+    def plan_cycle(self, t: float, x: np.ndarray, det: EgoDetections) -> PlanInfo:
+        """One planning cycle at t [s] with the ego state x (x, y, ψ, v, δ, a)."""
+        scn = self.scn
+        ego_objs = self.perception.track(t, det.lane, det.s, det.v)
+        ext_objs: tuple[ObjectState, ...] = ()
+        ext_stamp = None
+        latest = self.receiver.latest
+        if latest is not None:
+            ext_stamp = latest.stamp
+            ext_objs = tuple(
+                o for o in latest.objects if np.hypot(o.x - x[0], o.y - x[1]) > SELF_GATE
+            )
+        evidence = None
+        if scn.p_rel is not None:
+            p_rel = scn.p_rel
+        elif scn.external:
+            p_rel = self.reliability.update(t, x[:2], ego_objs, ext_objs, ext_stamp)
+            evidence = self.reliability.last
+        else:
+            p_rel = 0.0
+        inp = PlanningInput(
+            EgoState(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[5]), t),
+            ego_objs + ext_objs, p_rel, t, ext_stamp,
+        )  # fmt: skip
+        plan = self.planner.plan(inp)
+        self.plan, self.t_plan = plan, t
+        return PlanInfo(
+            plan.behavior, plan.feasible, plan.p_risk, plan.t_pga, plan.timings_ms["total_ms"],
+            plan.use_external, plan.s.copy(), plan.v.copy(), plan.context, len(ego_objs),
+            len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
+            np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
+            np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence,
+        )  # fmt: skip
+
+    def command(self, t: float, x: np.ndarray, s_e: float, d_e: float, dpsi_e: float):
+        """(δ command [rad], a command [m/s²]) at t [s] (after a first plan)."""
+        p = self.plan
+        return self.tracker.command(t, x, s_e, d_e, dpsi_e, self.planner.t, p.s, p.v, p.a,
+                                    self.t_plan)  # fmt: skip
+
+    def step(self, t, x, s_e, d_e, dpsi_e, det: EgoDetections | None, messages):
+        """One physics step: deliveries, a planning cycle if ``det`` is given, the command.
+        Returns (δ, a, PlanInfo | None)."""
+        self.receive(messages)
+        info = self.plan_cycle(t, x, det) if det is not None else None
+        delta, a = self.command(t, x, s_e, d_e, dpsi_e)
+        return float(delta), float(a), info
+
+    @property
+    def control_log(self) -> list:
+        return list(getattr(self.tracker, "log", []))
+
+    def stats(self) -> dict:
+        return {"received": self.receiver.received, "out_of_order": self.receiver.out_of_order}
