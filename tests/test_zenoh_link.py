@@ -69,6 +69,26 @@ def test_two_processes_give_the_same_decisions_as_the_in_process_link(remote):
     assert counts.rejected == 0 and not made[0].dead
 
 
+def test_three_processes_give_the_same_decisions_as_one(tmp_path):
+    """World, MEC and vehicle (tracking, verification, p_rel, planner, NMPC) as three
+    processes: bit-identical trajectory, decisions and NMPC iterations to the single
+    process; the envelopes are verified on the vehicle."""
+    scn = parse_scenario("follow:duration=28")
+    local = run_episode(scn, 3, PLANNER, record_frames=False)
+    with zenoh_run(_free_endpoint(), log_dir=tmp_path, prefix="cavplan-3p",
+                   vehicle_process=True) as r:  # fmt: skip
+        net = run_episode(scn, 3, PLANNER, record_frames=False, transport=r.transport(scn),
+                          cav=r.cav(scn))  # fmt: skip
+    np.testing.assert_array_equal(net.state, local.state)
+    assert [p.behavior for p in net.plans] == [p.behavior for p in local.plans]
+    assert [p.p_rel for p in net.plans] == [p.p_rel for p in local.plans]
+    assert [c.iterations for c in net.control] == [c.iterations for c in local.control]
+    assert net.link_stats["verifier"]["accepted"] == local.link_stats["sent"] > 200
+    assert net.link_stats["received"] == local.link_stats["received"]
+    log = (tmp_path / "vehicle.log").read_text()
+    assert "1 episodes" in log and "stopped (shutdown)" in log
+
+
 def test_mec_process_killed_mid_manoeuvre(tmp_path):
     """SIGKILL to the MEC process 14 s into a gap episode (the CAV ~9 m before the stop line):
     the link notices, p_rel falls below p_rel_min, the CAV never commits on external
@@ -169,8 +189,10 @@ def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp
     assert m["p_rel_min"] >= P_MIN
 
 
-def test_simulate_with_the_zenoh_link_from_the_command_line(tmp_path, capsys):
-    """`cavplan simulate --link zenoh` starts the MEC process, runs, and reports the link."""
+@pytest.mark.parametrize("extra", [[], ["--vehicle-process"]])
+def test_simulate_with_the_zenoh_link_from_the_command_line(extra, tmp_path, capsys):
+    """`cavplan simulate --link zenoh [--vehicle-process]` starts the MEC (and the vehicle)
+    process, runs, and reports the link."""
     import json
 
     from cavplan.cli import main
@@ -178,7 +200,7 @@ def test_simulate_with_the_zenoh_link_from_the_command_line(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["simulate", "no_traffic:duration=6", "--seeds", "1", "--link", "zenoh",
               "--endpoint", _free_endpoint(), "--out", str(tmp_path), "--animate", "none",
-              "--json"])  # fmt: skip
+              "--json", *extra])  # fmt: skip
     assert e.value.code == 0
     rows = json.loads(capsys.readouterr().out)["episodes"]
     link = rows[0]["link"]

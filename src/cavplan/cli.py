@@ -28,7 +28,7 @@ from typer.exceptions import TyperException
 from cavplan import __version__
 from cavplan.cli_bench import BenchArgumentError, bench, snapshots
 from cavplan.cli_keys import keys_app
-from cavplan.cli_mec import mec
+from cavplan.cli_mec import mec, vehicle
 from cavplan.cli_sim import SimulationArgumentError, scenarios, simulate
 from cavplan.io.jsonable import jsonable
 from cavplan.io.snapshot import SnapshotError, load_snapshot, resolve
@@ -181,6 +181,7 @@ app.command()(simulate)
 app.command()(scenarios)
 app.add_typer(keys_app, name="keys")
 app.command()(mec)
+app.command()(vehicle)
 
 
 # ---------------------------------------------------------------------------- entry point

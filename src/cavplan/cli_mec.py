@@ -1,4 +1,6 @@
-"""`cavplan mec`: the MEC server as its own process (:mod:`cavplan.v2x.mec_service`).
+"""`cavplan mec` and `cavplan vehicle`: the MEC server and the CAV's software as processes.
+
+`cavplan mec` (:mod:`cavplan.v2x.mec_service`):
 
 It connects to (or listens on) Zenoh endpoints, takes infrastructure detections, tracks and
 predicts them, and publishes the signed environment model L_ext. ``cavplan simulate --link
@@ -77,3 +79,31 @@ def mec(
         f"mec: {stats['batches']} batches, {stats['published']} messages published, "
         f"{stats['bad_input']} bad inputs; stopped ({stats['reason']})"
     )
+
+
+def vehicle(
+    connect: Annotated[
+        list[str] | None, typer.Option(help="Zenoh endpoint to connect to (repeatable)")
+    ] = None,
+    prefix: Annotated[str, typer.Option(help="key-expression prefix")] = "cavplan",
+    idle_timeout: Annotated[
+        float, typer.Option(help="exit after this long without input [s]")
+    ] = 60.0,
+    max_runtime: Annotated[float, typer.Option(help="exit after this long in any case [s]")] = 3600,
+) -> None:
+    """The CAV's software as its own process (L_ego tracking, L_ext verification and decoding,
+    p_rel, planner, NMPC), lock-stepped with `cavplan simulate --link zenoh --vehicle-process`
+    (which starts it by itself)."""
+    from cavplan.road.junction import load_builtin
+    from cavplan.v2x.link import LinkError
+    from cavplan.v2x.vehicle_service import serve_vehicle
+    from cavplan.v2x.zenoh_link import DEFAULT_ENDPOINT, ZenohParams
+
+    params = ZenohParams(connect=tuple(connect or [DEFAULT_ENDPOINT]), prefix=prefix)
+    try:
+        stats = serve_vehicle(params, load_builtin("occluded_yield_junction"), idle_timeout,
+                              max_runtime)  # fmt: skip
+    except LinkError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    typer.echo(f"vehicle: {stats['episodes']} episodes, {stats['steps']} steps; "
+               f"stopped ({stats['reason']})")  # fmt: skip

@@ -80,12 +80,20 @@ def simulate(
     asn1: Annotated[
         Path | None, typer.Option(help="ASN.1 directory of the ETSI CPM: L_ext as CPM (zenoh)")
     ] = None,
+    vehicle_process: Annotated[
+        bool,
+        typer.Option(
+            "--vehicle-process",
+            help="--link zenoh: the CAV's software as a third process (`cavplan vehicle`)",
+        ),
+    ] = False,
 ) -> None:
     """Closed-loop simulation of the occluded junction: episodes, metrics, figures, report.
 
     With --link zenoh the MEC server runs as a separate process (`cavplan mec`) connected over
     Eclipse Zenoh; messages are encoded, signed and verified; the episodes run one at a time
-    and give the same decisions as in-process for the same seed.
+    and give the same decisions as in-process for the same seed. With --vehicle-process the
+    CAV's software (tracking, verification, p_rel, planner, NMPC) runs as a third process.
 
     Writes to OUT: summary.json (one row per episode and one per scenario), the figures
     st_by_category.png, t_pga.png, d_lane.png and v_a_jerk.png, episode.gif (bird's-eye view)
@@ -111,8 +119,8 @@ def simulate(
         raise SimulationArgumentError("a scenario is given twice")
     if link not in ("inprocess", "zenoh"):
         raise SimulationArgumentError(f"--link must be 'inprocess' or 'zenoh', not {link!r}")
-    if link == "inprocess" and (keys is not None or asn1 is not None):
-        raise SimulationArgumentError("--keys and --asn1 need --link zenoh")
+    if link == "inprocess" and (keys is not None or asn1 is not None or vehicle_process):
+        raise SimulationArgumentError("--keys, --asn1 and --vehicle-process need --link zenoh")
     seed_list = list(range(seed, seed + seeds))
     anim = _parse_animate(animate, names, seed_list)
     out_dir = out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -139,7 +147,7 @@ def simulate(
 
         if link == "zenoh":
             episodes, rows = _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys,
-                                        asn1, out_dir)  # fmt: skip
+                                        asn1, out_dir, vehicle_process)  # fmt: skip
         else:
             episodes, rows = run_episodes(
                 scns, seed_list, planner, anim, progress=step, workers=workers
@@ -164,8 +172,8 @@ def simulate(
     console.print(f"report: {files['report']}")
 
 
-def _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys, asn1, out_dir):
-    """The episodes with the MEC as its own process (its log: OUT/mec.log)."""
+def _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys, asn1, out_dir, vehicle):
+    """The episodes with the MEC (and the vehicle) as own processes (OUT/mec.log, vehicle.log)."""
     from cavplan.sim.runner import run_episodes
     from cavplan.v2x.codec import CodecError
     from cavplan.v2x.keys import KeyFileError
@@ -173,10 +181,11 @@ def _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys, asn1, out_d
     from cavplan.v2x.remote import zenoh_run
 
     try:
-        with zenoh_run(endpoint, keys, asn1, log_dir=out_dir) as remote:
+        with zenoh_run(endpoint, keys, asn1, log_dir=out_dir, vehicle_process=vehicle) as remote:
             step("MEC process connected")
             return run_episodes(scns, seed_list, planner, anim, progress=step,
-                                transport_for=remote.transport)  # fmt: skip
+                                transport_for=remote.transport,
+                                cav_for=remote.cav if vehicle else None)  # fmt: skip
     except (LinkError, CodecError, KeyFileError) as exc:
         raise SimulationArgumentError(f"--link zenoh: {exc}") from None
 

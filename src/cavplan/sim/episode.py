@@ -398,7 +398,9 @@ def run_episode(
                     np.concatenate([np.full(p[1].size, p[4]) for p in parts]),
                 )
             )
-        deliveries = mec_link.deliver(t)
+        # a vehicle process checks the envelopes itself (cavplan.v2x.vehicle_service)
+        raw = getattr(cav, "wants_raw", False)
+        deliveries = mec_link.deliver_raw(t) if raw else mec_link.deliver(t)
 
         # the CAV: deliveries, a planning cycle at the planning ticks, the command
         det = None

@@ -46,10 +46,10 @@ def _worker_run(job: tuple[Scenario, int, bool]) -> tuple[Episode, dict]:
     return _run_one(scn, seed, _WORKER_PLANNER, frames)
 
 
-def _run_one(scn: Scenario, seed: int, planner: Planner, frames: bool, transport=None
-             ) -> tuple[Episode, dict]:  # fmt: skip
+def _run_one(scn: Scenario, seed: int, planner: Planner, frames: bool, transport=None,
+             cav=None) -> tuple[Episode, dict]:  # fmt: skip
     t0 = time.perf_counter()
-    ep = run_episode(scn, seed, planner, record_frames=frames, transport=transport)
+    ep = run_episode(scn, seed, planner, record_frames=frames, transport=transport, cav=cav)
     return ep, episode_metrics(ep, planner, wall_s=time.perf_counter() - t0)
 
 
@@ -61,12 +61,14 @@ def run_episodes(
     progress: Callable[[str], None] | None = None,
     workers: int = 1,
     transport_for: Callable[[Scenario], Callable] | None = None,
+    cav_for: Callable[[Scenario], object] | None = None,
 ) -> tuple[list[Episode], list[dict]]:
     """Every scenario with every seed; frames only for the ``animate`` (name, seed) episode.
 
     ``transport_for(scn)``: the MEC link factory of an episode of ``scn`` (e.g.
     :meth:`cavplan.v2x.remote.RemoteMec.transport`); with it the episodes run one after the
-    other in this process.
+    other in this process; ``cav_for(scn)``: the vehicle's software of an episode (e.g.
+    :meth:`cavplan.v2x.remote.RemoteMec.cav`, the vehicle process), default in this process.
 
     ``workers`` > 1 runs the episodes in that many processes (each with its own planner, of
     the given planner's junction and configuration);
@@ -92,7 +94,8 @@ def run_episodes(
     else:
         for scn, seed, frames in jobs:
             transport = transport_for(scn) if transport_for is not None else None
-            results.append(_run_one(scn, seed, planner, frames, transport))
+            cav = cav_for(scn) if cav_for is not None else None
+            results.append(_run_one(scn, seed, planner, frames, transport, cav))
             if progress:
                 progress(f"{scn.name} seed {seed}: {results[-1][0].outcome}")
     return [r[0] for r in results], [r[1] for r in results]

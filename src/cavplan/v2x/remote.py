@@ -44,6 +44,17 @@ class RemoteMec:
     codec: Codec
     verifier_params: VerifierParams
     log_path: Path
+    trust_pem: dict[str, str]
+    asn1_dir: Path | None = None
+    vehicle: subprocess.Popen | None = None
+
+    def cav(self, scn: Scenario):
+        """The vehicle process's proxy for an episode of ``scn`` (needs ``vehicle_process``)."""
+        from cavplan.v2x.vehicle_service import RemoteCav
+
+        if self.vehicle is None or self.vehicle.poll() is not None:
+            raise LinkError(f"no vehicle process is running (see {self.log_path.parent})")
+        return RemoteCav(self.world, scn, self.trust_pem, self.asn1_dir)
 
     def transport(self, scn: Scenario) -> Callable[[SimulatedLink], MecLink]:
         """Reset the MEC for an episode of ``scn`` (fresh tracks, its fault) and return the
@@ -72,8 +83,10 @@ def mec_command(endpoint: str, key_file: Path, prefix: str, asn1_dir: Path | Non
 def zenoh_run(
     endpoint: str = DEFAULT_ENDPOINT, keys_dir: Path | None = None, asn1_dir: Path | None = None,
     prefix: str = "cavplan", startup_timeout: float = 60.0, log_dir: Path | None = None,
+    vehicle_process: bool = False,
 ) -> Iterator[RemoteMec]:  # fmt: skip
-    """Start the MEC process and the simulator's session; stop both afterwards."""
+    """Start the MEC process (and with ``vehicle_process`` the vehicle process, ``cavplan
+    vehicle``) and the simulator's session; stop them afterwards."""
     with contextlib.ExitStack() as stack:
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="cavplan-mec-")))
         if keys_dir is None:
@@ -103,4 +116,23 @@ def zenoh_run(
                     proc.wait(timeout=10)
 
         stack.callback(stop)
-        yield RemoteMec(world, proc, trust, codec, VerifierParams(), log_path)
+        vproc = None
+        if vehicle_process:
+            vlog = stack.enter_context(open(log_path.with_name("vehicle.log"), "w"))  # noqa: SIM115
+            vcmd = [sys.executable, "-m", "cavplan.cli", "vehicle", "--connect", endpoint,
+                    "--prefix", prefix]  # fmt: skip
+            vproc = subprocess.Popen(vcmd, stdout=vlog, stderr=subprocess.STDOUT)
+
+            def stop_vehicle() -> None:
+                if vproc.poll() is None:
+                    world.shutdown_mec()  # the vehicle listens on the same control key
+                    try:
+                        vproc.wait(timeout=10)
+                    except subprocess.TimeoutExpired:
+                        vproc.kill()
+                        vproc.wait(timeout=10)
+
+            stack.callback(stop_vehicle)
+        pems = {p.name[: -len(".pub.pem")]: p.read_text() for p in keys_dir.glob("*.pub.pem")}
+        yield RemoteMec(world, proc, trust, codec, VerifierParams(), log_path, pems, asn1_dir,
+                        vproc)  # fmt: skip

@@ -105,6 +105,9 @@ class ZenohWorld:
         self._sub_sync, self.sync = _queue_subscriber(self._session, f"{p.prefix}/sync")
         self.pub_det = self._session.declare_publisher(f"{p.prefix}/detections")
         self._pub_ping = self._session.declare_publisher(f"{p.prefix}/ping")
+        # the vehicle process, if one runs (cavplan.v2x.vehicle_service)
+        self._sub_cav, self.cav_out = _queue_subscriber(self._session, f"{p.prefix}/cav/out")
+        self.pub_cav = self._session.declare_publisher(f"{p.prefix}/cav/in")
 
     def reset(self, fault: ResetMessage, timeout: float | None = None) -> None:
         """Start a new episode at the MEC and wait for its answer (LinkError on time-out)."""
@@ -132,7 +135,7 @@ class ZenohWorld:
         self._session.put(f"{self.params.prefix}/control", b"shutdown")
 
     def close(self) -> None:
-        for sub in (self._sub_lext, self._sub_sync):
+        for sub in (self._sub_lext, self._sub_sync, self._sub_cav):
             sub.undeclare()
         self._session.close()
 
@@ -196,10 +199,15 @@ class ZenohLink:
             for data in self._pending.pop(seq):
                 self.link.send(_Raw(seq, data), detections.t)
 
+    def deliver_raw(self, t_now: float) -> list[bytes]:
+        """The envelopes the radio link has delivered by t_now [s], unchecked (for a vehicle
+        process that verifies them itself)."""
+        return [raw.data for raw in self.link.deliver(t_now)]
+
     def deliver(self, t_now: float) -> list[ExternalMessage]:
         out = []
-        for raw in self.link.deliver(t_now):
-            ok = self.verifier.open(raw.data, t_now)
+        for data in self.deliver_raw(t_now):
+            ok = self.verifier.open(data, t_now)
             if ok is None:
                 continue
             try:

@@ -1,0 +1,230 @@
+"""The CAV's software as its own process (``cavplan vehicle``), and its proxy in the world.
+
+With ``cavplan simulate --link zenoh --vehicle-process`` three processes run: the world (physics,
+traffic, sensor models, the radio link's latency), the MEC (``cavplan mec``) and the vehicle
+(this module: :class:`cavplan.sim.cav.CavStack` — L_ego tracking, the L_ext receiver with its
+own verifier and decoder, p_rel, the planner and the lateral NMPC). Lock-stepped over Zenoh:
+
+- ``P/cav/in`` (world → vehicle): ``reset`` (the scenario as JSON, the trusted public keys as
+  PEM, the ASN.1 directory or none), ``step`` (time t [s], ego state x, its Frenet pose, the ego
+  sensors' detections at a planning tick, and the L_ext envelopes the radio link delivered —
+  verified here, on the vehicle, at t), ``finish``;
+- ``P/cav/out`` (vehicle → world): the answer to each (for ``step``: the commands δ [rad],
+  a [m/s²] and, at a planning tick, the plan record).
+
+MessagePack throughout (float64 exact), so the three processes give the same decisions as one.
+The vehicle loop ends on ``shutdown`` on ``P/control``, after ``idle_timeout`` [s] without
+input, or after ``max_runtime`` [s].
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import msgspec
+import numpy as np
+from cryptography.hazmat.primitives import serialization
+
+from cavplan.config import PlannerConfig
+from cavplan.control.tracking import SolveRecord
+from cavplan.environment.reliability import Evidence
+from cavplan.planning.planner import Planner
+from cavplan.road.junction import Junction
+from cavplan.sim.cav import CavStack, EgoDetections, PlanInfo
+from cavplan.sim.scenario import Scenario
+from cavplan.sim.vehicle import VehicleModel
+from cavplan.v2x.codec import CodecError, make_codec
+from cavplan.v2x.link import LinkError
+from cavplan.v2x.security import Verifier
+from cavplan.v2x.zenoh_link import ZenohParams, _queue_subscriber, open_session
+
+_enc = msgspec.msgpack.Encoder()
+
+
+def _arr(a) -> list[float]:
+    return np.asarray(a, dtype=float).ravel().tolist()
+
+
+def _info_to_wire(info: PlanInfo) -> dict:
+    d = {k: v for k, v in info.__dict__.items() if k != "evidence"}
+    for k in ("plan_s", "plan_v"):
+        d[k] = _arr(d[k])
+    for k in ("ego_xy", "ext_xy"):
+        d[k] = _arr(d[k])
+    d["evidence"] = asdict(info.evidence) if info.evidence is not None else None
+    return d
+
+
+def _info_from_wire(d: dict) -> PlanInfo:
+    d = dict(d)
+    for k in ("plan_s", "plan_v"):
+        d[k] = np.array(d[k], dtype=float)
+    for k in ("ego_xy", "ext_xy"):
+        d[k] = np.array(d[k], dtype=float).reshape(-1, 2)
+    d["evidence"] = Evidence(**d["evidence"]) if d["evidence"] is not None else None
+    return PlanInfo(**d)
+
+
+class _Episode:
+    """The vehicle process's state for one episode."""
+
+    def __init__(self, junction: Junction, msg: dict) -> None:
+        from cavplan.sim.episode import make_tracker
+
+        scn = Scenario.model_validate_json(msg["scenario"])
+        planner = Planner(junction, PlannerConfig())
+        cfg = planner.config
+        model = VehicleModel(wheelbase=cfg.vehicle.wheelbase, tau_delta=scn.steer_lag)
+        tracker = make_tracker(scn, junction.ego_route, model, cfg.limits.a_perp_max)
+        self.cav = CavStack(scn, planner, tracker)
+        trust = {k: serialization.load_pem_public_key(v.encode()) for k, v in msg["trust"].items()}
+        self.verifier = Verifier(trust)
+        self.codec = make_codec(Path(msg["asn1"]) if msg.get("asn1") else None)
+        self.decode_errors = 0
+
+    def step(self, m: dict) -> dict:
+        msgs = []
+        t = float(m["t"])
+        for env in m["env"]:
+            ok = self.verifier.open(env, t)
+            if ok is None:
+                continue
+            try:
+                msgs.append(self.codec.decode(ok.payload))
+            except CodecError:
+                self.decode_errors += 1
+        det = None
+        if m["det"] is not None:
+            lane, s, v = m["det"]
+            det = EgoDetections(np.array(lane, dtype=str), np.array(s, float), np.array(v, float))
+        x = np.array(m["x"], dtype=float)
+        delta, a, info = self.cav.step(t, x, m["s"], m["d"], m["dpsi"], det, msgs)
+        return {"kind": "step", "delta": delta, "a": a,
+                "info": None if info is None else _info_to_wire(info)}  # fmt: skip
+
+    def finish(self) -> dict:
+        log = [asdict(r) for r in self.cav.control_log]
+        stats = {**self.cav.stats(), "verifier": self.verifier.counts.as_dict(),
+                 "vehicle_decode_errors": self.decode_errors}  # fmt: skip
+        return {"kind": "finish", "log": log, "stats": stats}
+
+
+def serve_vehicle(p: ZenohParams, junction: Junction, idle_timeout: float = 60.0,
+                  max_runtime: float = 3600.0) -> dict:  # fmt: skip
+    """Run the vehicle loop (module docstring) until it ends; returns counters."""
+    session = open_session(p)
+    sub_in, inbox = _queue_subscriber(session, f"{p.prefix}/cav/in")
+    sub_ctl, control = _queue_subscriber(session, f"{p.prefix}/control")
+    pub = session.declare_publisher(f"{p.prefix}/cav/out")
+    episode: _Episode | None = None
+    stats = {"episodes": 0, "steps": 0, "reason": "max_runtime"}
+    t0 = last = time.monotonic()
+    try:
+        while time.monotonic() - t0 < max_runtime:
+            if not control.empty() and control.get_nowait() == b"shutdown":
+                stats["reason"] = "shutdown"
+                break
+            try:
+                data = inbox.get(timeout=0.05)
+            except queue.Empty:
+                if time.monotonic() - last > idle_timeout:
+                    stats["reason"] = "idle"
+                    break
+                continue
+            last = time.monotonic()
+            m = None
+            try:
+                m = msgspec.msgpack.decode(data)
+                kind = m["kind"]
+                if kind == "reset":
+                    episode = _Episode(junction, m)
+                    stats["episodes"] += 1
+                    reply = {"kind": "ack"}
+                elif episode is None:
+                    reply = {"kind": "error", "msg": "no episode (send reset first)"}
+                elif kind == "step":
+                    reply = episode.step(m)
+                    stats["steps"] += 1
+                elif kind == "finish":
+                    reply, episode = episode.finish(), None
+                else:
+                    reply = {"kind": "error", "msg": f"unknown message kind {kind!r}"}
+            except Exception as exc:  # report to the world, keep serving
+                reply = {"kind": "error", "msg": f"{type(exc).__name__}: {exc}"[:300]}
+            if isinstance(m, dict) and "id" in m:
+                reply["id"] = m["id"]
+            pub.put(_enc.encode(reply))
+    finally:
+        for sub in (sub_in, sub_ctl):
+            sub.undeclare()
+        session.close()
+    return stats
+
+
+class RemoteCav:
+    """The world's proxy of the vehicle process: the interface of
+    :class:`cavplan.sim.cav.CavStack` that :func:`cavplan.sim.episode.run_episode` uses."""
+
+    wants_raw = True  # give it the envelopes as delivered: it verifies them itself
+
+    def __init__(self, world, scn: Scenario, trust_pem: dict[str, str], asn1: Path | None):
+        self._world = world
+        self._timeout = world.params.step_timeout
+        self._log: list[SolveRecord] = []
+        self._stats: dict = {}
+        self._id = 0
+        reset = {"kind": "reset", "scenario": scn.model_dump_json(), "trust": trust_pem,
+                 "asn1": None if asn1 is None else str(asn1)}  # fmt: skip
+        deadline = time.monotonic() + world.params.startup_timeout
+        while True:  # the vehicle process may still be starting: ask until it answers
+            try:
+                self._call(reset, timeout=1.0)
+                return
+            except LinkError:
+                if time.monotonic() > deadline:
+                    raise
+
+    def _call(self, msg: dict, timeout: float | None = None) -> dict:
+        """Send ``msg`` and wait for the answer with its id (older answers are skipped)."""
+        self._id += 1
+        self._world.pub_cav.put(_enc.encode({**msg, "id": self._id}))
+        deadline = time.monotonic() + (timeout or self._timeout)
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                reply = msgspec.msgpack.decode(self._world.cav_out.get(timeout=max(left, 1e-3)))
+            except queue.Empty:
+                raise LinkError("the vehicle process did not answer") from None
+            if reply.get("id") != self._id:
+                continue
+            if reply.get("kind") == "error":
+                raise LinkError(f"vehicle process: {reply['msg']}")
+            return reply
+
+    def step(self, t, x, s_e, d_e, dpsi_e, det: EgoDetections | None, messages):
+        m = {"kind": "step", "t": float(t), "x": _arr(x), "s": float(s_e), "d": float(d_e),
+             "dpsi": float(dpsi_e), "env": [bytes(e) for e in messages],
+             "det": None if det is None else [[str(v) for v in det.lane], _arr(det.s),
+                                               _arr(det.v)]}  # fmt: skip
+        r = self._call(m)
+        info = None if r["info"] is None else _info_from_wire(r["info"])
+        return float(r["delta"]), float(r["a"]), info
+
+    def finish(self) -> None:
+        r = self._call({"kind": "finish"})
+        self._log = [SolveRecord(**d) for d in r["log"]]
+        self._stats = r["stats"]
+
+    @property
+    def control_log(self) -> list:
+        if not self._stats:
+            self.finish()
+        return self._log
+
+    def stats(self) -> dict:
+        if not self._stats:
+            self.finish()
+        return self._stats
