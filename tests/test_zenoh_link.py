@@ -189,10 +189,10 @@ def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp
     assert m["p_rel_min"] >= P_MIN
 
 
-@pytest.mark.parametrize("extra", [[], ["--vehicle-process"]])
+@pytest.mark.parametrize("extra", [[], ["--no-vehicle-process"]])
 def test_simulate_with_the_zenoh_link_from_the_command_line(extra, tmp_path, capsys):
-    """`cavplan simulate --link zenoh [--vehicle-process]` starts the MEC (and the vehicle)
-    process, runs, and reports the link."""
+    """`cavplan simulate --link zenoh [--no-vehicle-process]` starts the MEC (and by default
+    the vehicle) process, runs, and reports the link."""
     import json
 
     from cavplan.cli import main
@@ -206,6 +206,7 @@ def test_simulate_with_the_zenoh_link_from_the_command_line(extra, tmp_path, cap
     link = rows[0]["link"]
     assert link["transport"] == "zenoh" and link["verifier"]["accepted"] >= 50
     assert (tmp_path / "mec.log").read_text().strip().endswith("stopped (shutdown)")
+    assert (tmp_path / "vehicle.log").exists() == (extra == [])
 
 
 @pytest.mark.parametrize(

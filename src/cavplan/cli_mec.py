@@ -92,7 +92,7 @@ def vehicle(
     max_runtime: Annotated[float, typer.Option(help="exit after this long in any case [s]")] = 3600,
 ) -> None:
     """The CAV's software as its own process (L_ego tracking, L_ext verification and decoding,
-    p_rel, planner, NMPC), lock-stepped with `cavplan simulate --link zenoh --vehicle-process`
+    p_rel, planner, NMPC), lock-stepped with `cavplan simulate --link zenoh`
     (which starts it by itself)."""
     from cavplan.road.junction import load_builtin
     from cavplan.v2x.link import LinkError

@@ -81,19 +81,22 @@ def simulate(
         Path | None, typer.Option(help="ASN.1 directory of the ETSI CPM: L_ext as CPM (zenoh)")
     ] = None,
     vehicle_process: Annotated[
-        bool,
+        bool | None,
         typer.Option(
-            "--vehicle-process",
-            help="--link zenoh: the CAV's software as a third process (`cavplan vehicle`)",
+            "--vehicle-process/--no-vehicle-process",
+            help="--link zenoh: the CAV's software as a third process (`cavplan vehicle`; the "
+            "default with zenoh) or in the world's process",
+            show_default=False,
         ),
-    ] = False,
+    ] = None,
 ) -> None:
     """Closed-loop simulation of the occluded junction: episodes, metrics, figures, report.
 
     With --link zenoh the MEC server runs as a separate process (`cavplan mec`) connected over
     Eclipse Zenoh; messages are encoded, signed and verified; the episodes run one at a time
-    and give the same decisions as in-process for the same seed. With --vehicle-process the
-    CAV's software (tracking, verification, p_rel, planner, NMPC) runs as a third process.
+    and give the same decisions as in-process for the same seed; the CAV's software (tracking,
+    verification, p_rel, planner, NMPC) runs as a third process (--no-vehicle-process: in the
+    world's).
 
     Writes to OUT: summary.json (one row per episode and one per scenario), the figures
     st_by_category.png, t_pga.png, d_lane.png and v_a_jerk.png, episode.gif (bird's-eye view)
@@ -121,6 +124,8 @@ def simulate(
         raise SimulationArgumentError(f"--link must be 'inprocess' or 'zenoh', not {link!r}")
     if link == "inprocess" and (keys is not None or asn1 is not None or vehicle_process):
         raise SimulationArgumentError("--keys, --asn1 and --vehicle-process need --link zenoh")
+    if vehicle_process is None:
+        vehicle_process = link == "zenoh"
     seed_list = list(range(seed, seed + seeds))
     anim = _parse_animate(animate, names, seed_list)
     out_dir = out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")

@@ -5,7 +5,7 @@ detections into L_ego, estimates p_rel, plans at the planning ticks and tracks t
 (:mod:`cavplan.control.tracking`) at every physics step. The simulator
 (:func:`cavplan.sim.episode.run_episode`) calls :meth:`CavStack.step` once per physics step;
 :class:`cavplan.v2x.vehicle_service.RemoteCav` makes the same call across a process boundary
-(``cavplan simulate --link zenoh --vehicle-process``).
+(``cavplan simulate --link zenoh``).
 """
 
 from __future__ import annotations

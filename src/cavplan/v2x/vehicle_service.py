@@ -1,6 +1,6 @@
 """The CAV's software as its own process (``cavplan vehicle``), and its proxy in the world.
 
-With ``cavplan simulate --link zenoh --vehicle-process`` three processes run: the world (physics,
+With ``cavplan simulate --link zenoh`` three processes run: the world (physics,
 traffic, sensor models, the radio link's latency), the MEC (``cavplan mec``) and the vehicle
 (this module: :class:`cavplan.sim.cav.CavStack` — L_ego tracking, the L_ext receiver with its
 own verifier and decoder, p_rel, the planner and the lateral NMPC). Lock-stepped over Zenoh:
