@@ -27,6 +27,7 @@ from typer.exceptions import TyperException
 
 from cavplan import __version__
 from cavplan.cli_bench import BenchArgumentError, bench, snapshots
+from cavplan.cli_experiment import ExperimentArgumentError, experiment
 from cavplan.cli_keys import keys_app
 from cavplan.cli_mec import mec, vehicle
 from cavplan.cli_sim import SimulationArgumentError, scenarios, simulate
@@ -182,6 +183,7 @@ app.command()(scenarios)
 app.add_typer(keys_app, name="keys")
 app.command()(mec)
 app.command()(vehicle)
+app.command()(experiment)
 
 
 # ---------------------------------------------------------------------------- entry point
@@ -206,6 +208,7 @@ def main(argv: list[str] | None = None) -> None:
         _fail(exc.format_message(), getattr(exc, "exit_code", EXIT_USAGE) or EXIT_USAGE)
     except (
         SnapshotError, InvalidPlanningInput, CliError, BenchArgumentError, SimulationArgumentError,
+        ExperimentArgumentError,
     ) as exc:  # fmt: skip
         _fail(str(exc))
     except Exception as exc:

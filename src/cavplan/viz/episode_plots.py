@@ -40,7 +40,9 @@ def _colour(ep: Episode) -> str:
     return CATEGORY_COLOURS.get(ep.scenario.category, "#7f7f7f")
 
 
-def st_by_category(episodes: list[Episode], planner: Planner, out: Path) -> Path | None:
+def st_by_category(
+    episodes: list[Episode], planner: Planner, out: Path, filename: str = "st_by_category.png"
+) -> Path | None:
     """s(t) [m] of every episode, one panel per scenario."""
     names = list(dict.fromkeys(e.scenario.name for e in episodes))
     if not names:
@@ -63,10 +65,12 @@ def st_by_category(episodes: list[Episode], planner: Planner, out: Path) -> Path
         ax.set_xlabel("t [s]")
         ax.set_ylabel("s [m]")
         ax.grid(alpha=0.3)
-    return _save(fig, out / "st_by_category.png")
+    return _save(fig, out / filename)
 
 
-def d_lane_over_s(episodes: list[Episode], planner: Planner, out: Path) -> Path | None:
+def d_lane_over_s(
+    episodes: list[Episode], planner: Planner, out: Path, filename: str = "d_lane.png"
+) -> Path | None:
     """d_Lane [m] over the route position s [m] for all episodes."""
     if not episodes:
         return None
@@ -87,10 +91,12 @@ def d_lane_over_s(episodes: list[Episode], planner: Planner, out: Path) -> Path 
     ax.set_title("lane keeping: distance of the CAV's box to the nearer lane boundary", fontsize=9)
     ax.legend(fontsize=7, ncol=3)
     ax.grid(alpha=0.3)
-    return _save(fig, out / "d_lane.png")
+    return _save(fig, out / filename)
 
 
-def velocity_acceleration_jerk(episodes: list[Episode], planner: Planner, out: Path) -> Path | None:
+def velocity_acceleration_jerk(
+    episodes: list[Episode], planner: Planner, out: Path, filename: str = "v_a_jerk.png"
+) -> Path | None:
     """v, a, jerk over t for the first episode of the stop, gap and behind categories (or the
     first three episodes if those categories did not run)."""
     pick = []
@@ -114,7 +120,7 @@ def velocity_acceleration_jerk(episodes: list[Episode], planner: Planner, out: P
         ax.grid(alpha=0.3)
     axes[2].set_xlabel("t [s]")
     axes[0].legend(fontsize=7)
-    return _save(fig, out / "v_a_jerk.png")
+    return _save(fig, out / filename)
 
 
 def arrival_times(episodes: list[Episode], planner: Planner, out: Path) -> Path | None:
@@ -134,3 +140,32 @@ def arrival_times(episodes: list[Episode], planner: Planner, out: Path) -> Path 
     ax.set_title("arrival time at the point of guaranteed arrival", fontsize=9)
     ax.grid(alpha=0.3)
     return _save(fig, out / "t_pga.png")
+
+
+def gap_classes(
+    episodes: list[Episode], classes: list[int], reference: Episode | None, planner: Planner,
+    out: Path, filename: str = "fig5_gap_classes.png",
+) -> Path | None:  # fmt: skip
+    """Fig. 5: s(t) [m] of gap merges, class 1 red, class 2 green, and a merge before another
+    road user dotted blue (``reference``)."""
+    if not episodes:
+        return None
+    fig = Figure(figsize=(6, 4), layout="constrained")
+    ax = fig.add_subplot()
+    seen = set()
+    for ep, c in zip(episodes, classes, strict=True):
+        lab = f"class {c}" if c not in seen else None
+        seen.add(c)
+        ax.plot(ep.t, ep.s, color="#d62728" if c == 1 else "#2ca02c", lw=1.0, label=lab)
+    if reference is not None:
+        ax.plot(reference.t, reference.s, ":", color="#1f77b4", lw=1.5, label="before (ref.)")
+    j = planner.junction
+    ax.axhline(j.s_stop, color="k", ls=":", lw=0.8)
+    ax.axhline(j.s_pga, color="k", ls="--", lw=0.8)
+    ax.set_ylim(j.s_stop - 40.0, j.s_pga + 20.0)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("s [m]")
+    ax.set_title("merging into a gap: two classes (paper Fig. 5)", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return _save(fig, out / filename)
