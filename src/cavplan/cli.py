@@ -27,6 +27,7 @@ from typer.exceptions import TyperException
 
 from cavplan import __version__
 from cavplan.cli_bench import BenchArgumentError, bench, snapshots
+from cavplan.cli_campaign import CampaignArgumentError, campaign
 from cavplan.cli_experiment import ExperimentArgumentError, experiment
 from cavplan.cli_keys import keys_app
 from cavplan.cli_mec import mec, vehicle
@@ -184,6 +185,7 @@ app.add_typer(keys_app, name="keys")
 app.command()(mec)
 app.command()(vehicle)
 app.command()(experiment)
+app.command()(campaign)
 
 
 # ---------------------------------------------------------------------------- entry point
@@ -208,7 +210,7 @@ def main(argv: list[str] | None = None) -> None:
         _fail(exc.format_message(), getattr(exc, "exit_code", EXIT_USAGE) or EXIT_USAGE)
     except (
         SnapshotError, InvalidPlanningInput, CliError, BenchArgumentError, SimulationArgumentError,
-        ExperimentArgumentError,
+        ExperimentArgumentError, CampaignArgumentError,
     ) as exc:  # fmt: skip
         _fail(str(exc))
     except Exception as exc:

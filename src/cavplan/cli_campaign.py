@@ -1,0 +1,108 @@
+"""`cavplan campaign`: randomized closed-loop episodes on Dask (:mod:`cavplan.campaign`).
+
+A LocalCluster of ``--workers`` processes on loopback (dashboard off) by default, or an
+existing scheduler (``--scheduler tcp://HOST:PORT``). Results are appended to
+OUT/results.jsonl; a rerun with the same OUT and seed runs only what is missing. Writes
+OUT/summary.json (per planner and per fault class). User errors raise
+:class:`CampaignArgumentError` (exit code 2).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.table import Table
+
+
+class CampaignArgumentError(ValueError):
+    """Bad arguments of `cavplan campaign` (exit code 2)."""
+
+
+def campaign(
+    episodes: Annotated[int, typer.Option(help="episodes (each runs once per planner)")] = 100,
+    workers: Annotated[int, typer.Option(help="local Dask worker processes")] = 2,
+    scheduler: Annotated[
+        str | None, typer.Option(help="address of an existing Dask scheduler (instead)")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="output directory (resumable)")] = Path("runs/campaign"),
+    seed: Annotated[int, typer.Option(help="campaign seed")] = 0,
+    planners: Annotated[
+        str, typer.Option(help="comma-separated planners: full, t2t_ci, ego_only")
+    ] = "full,t2t_ci,ego_only",
+    as_json: Annotated[bool, typer.Option("--json", help="print summary.json")] = False,
+) -> None:
+    """Monte Carlo campaign: randomized traffic, speeds, turning share, link latency and loss,
+    MEC faults; per planner the collision rate with its Clopper–Pearson bound, time to PGA,
+    jerk, d_Lane, planning time; per fault class the same."""
+    from cavplan import campaign as cm
+    from cavplan.io.jsonable import jsonable
+
+    if not 1 <= episodes <= 1_000_000:
+        raise CampaignArgumentError("--episodes must be between 1 and 1000000")
+    if not 1 <= workers <= 256:
+        raise CampaignArgumentError("--workers must be between 1 and 256")
+    names = tuple(p.strip() for p in planners.split(",") if p.strip())
+    bad = [p for p in names if p not in cm.PLANNERS]
+    if not names or bad:
+        raise CampaignArgumentError(f"--planners: unknown {bad or planners!r} (full, t2t_ci, "
+                                    "ego_only)")  # fmt: skip
+    if out.exists() and not out.is_dir():
+        raise CampaignArgumentError(f"--out: {out} is not a directory")
+    from distributed import Client, LocalCluster
+
+    t0 = time.perf_counter()
+    try:
+        if scheduler is not None:
+            client = Client(scheduler, timeout="10s")
+            cluster = None
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=None)  # fmt: skip
+            client = Client(cluster)
+    except (OSError, TimeoutError) as exc:
+        raise CampaignArgumentError(f"--scheduler: cannot connect ({exc})") from None
+    try:
+        with Progress(
+            "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+            TimeElapsedColumn(), console=Console(stderr=True), transient=True,
+            disable=not sys.stderr.isatty(),
+        ) as bar:  # fmt: skip
+            done_before = len(cm.load_results(out / "results.jsonl"))
+            task = bar.add_task("episodes", total=episodes * len(names))
+            bar.advance(task, min(done_before, episodes * len(names)))
+            rows, ran = cm.run_campaign(out, episodes, seed, names, client,
+                                        progress=lambda r: bar.advance(task))  # fmt: skip
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    summary = {"episodes": episodes, "seed": seed, "planners": list(names), "ran_now": ran,
+               "wall_s": time.perf_counter() - t0, "workers": workers if scheduler is None
+               else None, **cm.aggregate(rows)}  # fmt: skip
+    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=1))
+    if as_json:
+        sys.stdout.write(json.dumps(jsonable(summary)) + "\n")
+        return
+    t = Table(title=f"cavplan campaign — {episodes} episodes × {len(names)} planners, "
+              f"{ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
+    for c in ("planner", "n", "merged", "coll.", "rate 95 % CI", "t_PGA mean", "|jerk| max",
+              "d_Lane min", "plan p99 max"):  # fmt: skip
+        t.add_column(c, justify="right")
+
+    def f(v, d=2):
+        return "—" if v is None else f"{v:.{d}f}"
+
+    for key, st in (*summary["planners"].items(), *summary["faults"].items()):
+        lo, hi = st["collision_rate_ci95"]
+        t.add_row(key, str(st["episodes"]), str(st["merged"]), str(st["collisions"]),
+                  f"[{lo:.3f}, {hi:.3f}]", f(st["t_pga_mean"]), f(st["max_abs_jerk"]),
+                  f(st["min_d_lane"], 3), f(st["plan_p99_ms_max"]))  # fmt: skip
+    Console().print(t)
+    Console().print(f"results: {out / 'results.jsonl'}, summary: {out / 'summary.json'}")

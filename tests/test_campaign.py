@@ -1,0 +1,93 @@
+"""`cavplan campaign`: reproducible sampling, the Clopper–Pearson bound, aggregation against
+hand-computed rows, and a small campaign on a local Dask cluster that resumes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from scipy.stats import binom
+
+from cavplan import campaign as cm
+from cavplan.cli import main
+
+
+def test_sampling_is_reproducible_and_varied():
+    a = [cm.sample_scenario(7, i) for i in range(40)]
+    b = [cm.sample_scenario(7, i) for i in range(40)]
+    assert a == b
+    assert cm.sample_scenario(8, 0) != a[0]
+    assert len({len(s.vehicles) for s in a}) >= 3
+    assert {s.mec_fault for s in a} >= {"none", "outage"}
+    assert all(s.link.latency_min <= s.link.latency_max for s in a)
+
+
+@pytest.mark.parametrize("k,n", [(0, 10), (3, 50), (10, 10), (1, 10000)])
+def test_clopper_pearson_bounds_are_exact_binomial_tails(k, n):
+    """At the bounds the binomial tail probabilities are 2.5 % (the defining property)."""
+    lo, hi = cm.clopper_pearson(k, n)
+    if k > 0:
+        assert binom.sf(k - 1, n, lo) == pytest.approx(0.025, rel=1e-6)
+    else:
+        assert lo == 0.0
+    if k < n:
+        assert binom.cdf(k, n, hi) == pytest.approx(0.025, rel=1e-6)
+    else:
+        assert hi == 1.0
+    if (k, n) == (0, 10):
+        assert hi == pytest.approx(1 - 0.025 ** (1 / 10))
+
+
+def test_aggregate_against_hand_computed_rows():
+    def row(p, f, coll, t, jerk):
+        return {"planner": p, "fault": f, "collision": coll, "t_pga": t, "outcome": "merged",
+                "max_abs_jerk": jerk, "p95_abs_jerk": jerk / 2, "min_d_lane": 0.5,
+                "plan_p99_ms": 3.0}  # fmt: skip
+
+    rows = [row("full", "none", False, 20.0, 1.0), row("full", "ghost", True, 22.0, 2.0),
+            row("ego_only", "none", False, 25.0, 0.5)]  # fmt: skip
+    agg = cm.aggregate(rows)
+    full = agg["planners"]["full"]
+    assert full["episodes"] == 2 and full["collisions"] == 1 and full["t_pga_mean"] == 21.0
+    assert full["max_abs_jerk"] == 2.0 and full["collision_rate"] == 0.5
+    assert agg["faults"]["full/ghost"]["collisions"] == 1
+    assert agg["faults"]["ego_only/none"]["t_pga_mean"] == 25.0
+
+
+def test_small_campaign_on_dask_resumes(tmp_path, capsys):
+    """4 episodes × 2 planners on a 2-worker LocalCluster (loopback); the rerun with 5
+    episodes runs only the 2 new jobs; every row is complete."""
+    argv = ["campaign", "--episodes", "4", "--workers", "2", "--out", str(tmp_path),
+            "--planners", "full,ego_only", "--json"]  # fmt: skip
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 0
+    s1 = json.loads(capsys.readouterr().out)
+    assert s1["ran_now"] == 8
+    rows = cm.load_results(tmp_path / "results.jsonl")
+    assert sorted((r["index"], r["planner"]) for r in rows) == sorted(
+        (i, p) for i in range(4) for p in ("full", "ego_only")
+    )
+    assert all(r["outcome"] in ("merged", "stopped", "timeout", "collision") for r in rows)
+    with pytest.raises(SystemExit) as e:
+        main([*argv[:2], "5", *argv[3:]])
+    assert e.value.code == 0
+    s2 = json.loads(capsys.readouterr().out)
+    assert s2["ran_now"] == 2
+    assert s2["planners"]["full"]["episodes"] == 5
+    assert len(cm.load_results(tmp_path / "results.jsonl")) == 10
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["campaign", "--episodes", "0"], "--episodes"),
+        (["campaign", "--planners", "oracle"], "--planners"),
+    ],
+)
+def test_bad_campaign_arguments(argv, needle, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and needle in err
