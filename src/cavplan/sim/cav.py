@@ -36,9 +36,12 @@ class EgoDetections:
 
 @dataclass
 class PlanInfo:
-    """What a planning cycle decided, for the records: the fields of
-    :class:`cavplan.sim.episode.PlanRecord` and the object positions for the frames."""
+    """What one planning cycle at time t [s] and route position s [m] saw and decided (the
+    episode's record, :data:`cavplan.sim.episode.PlanRecord`), with the positions of the
+    objects it used, for the frames."""
 
+    t: float
+    s: float
     behavior: str
     feasible: bool
     p_risk: float
@@ -50,11 +53,11 @@ class PlanInfo:
     context: str
     n_ego: int
     n_ext: int
-    past_pnr: bool
-    risk_relaxed: bool
-    p_rel: float
-    ego_xy: np.ndarray  # (N, 2) [m]
-    ext_xy: np.ndarray  # (M, 2) [m]
+    past_pnr: bool = False
+    risk_relaxed: bool = False
+    p_rel: float = 1.0
+    ego_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2) [m]
+    ext_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) [m]
     evidence: object = None  # the reliability Evidence of the cycle, if estimated
 
 
@@ -77,8 +80,9 @@ class CavStack:
     def receive(self, messages: list[ExternalMessage]) -> None:
         self.receiver.accept(messages)
 
-    def plan_cycle(self, t: float, x: np.ndarray, det: EgoDetections) -> PlanInfo:
-        """One planning cycle at t [s] with the ego state x (x, y, ψ, v, δ, a)."""
+    def plan_cycle(self, t: float, x: np.ndarray, s_e: float, det: EgoDetections) -> PlanInfo:
+        """One planning cycle at t [s] with the ego state x (x, y, ψ, v, δ, a) at route
+        position s_e [m]."""
         scn = self.scn
         ego_objs = self.perception.track(t, det.lane, det.s, det.v)
         ext_objs: tuple[ObjectState, ...] = ()
@@ -104,9 +108,9 @@ class CavStack:
         plan = self.planner.plan(inp)
         self.plan, self.t_plan = plan, t
         return PlanInfo(
-            plan.behavior, plan.feasible, plan.p_risk, plan.t_pga, plan.timings_ms["total_ms"],
-            plan.use_external, plan.s.copy(), plan.v.copy(), plan.context, len(ego_objs),
-            len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
+            t, float(s_e), plan.behavior, plan.feasible, plan.p_risk, plan.t_pga,
+            plan.timings_ms["total_ms"], plan.use_external, plan.s.copy(), plan.v.copy(),
+            plan.context, len(ego_objs), len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
             np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
             np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence,
         )  # fmt: skip
@@ -121,7 +125,7 @@ class CavStack:
         """One physics step: deliveries, a planning cycle if ``det`` is given, the command.
         Returns (δ, a, PlanInfo | None)."""
         self.receive(messages)
-        info = self.plan_cycle(t, x, det) if det is not None else None
+        info = self.plan_cycle(t, x, s_e, det) if det is not None else None
         delta, a = self.command(t, x, s_e, d_e, dpsi_e)
         return float(delta), float(a), info
 

@@ -34,7 +34,7 @@ from cavplan.planning.planner import Planner
 from cavplan.road.junction import Junction, Lane, load_builtin
 from cavplan.road.path import wrap_angle
 from cavplan.sim import traffic as tr
-from cavplan.sim.cav import CavStack, EgoDetections
+from cavplan.sim.cav import CavStack, EgoDetections, PlanInfo
 from cavplan.sim.mec import MecServer, SimulatedLink
 from cavplan.sim.minor_road import LeadVehicle, desired_speed, gap_acceptable, with_desired_speed
 from cavplan.sim.perception import vehicle_boxes
@@ -48,26 +48,7 @@ OTHER_WIDTH = 1.8  # [m] width of the main-road vehicles
 _NEAR = 9.0  # [m] centre distance below which boxes are tested for overlap
 
 
-@dataclass
-class PlanRecord:
-    """What one planning cycle saw and decided (for metrics and plots)."""
-
-    t: float
-    s: float
-    behavior: str
-    feasible: bool
-    p_risk: float
-    t_pga: float | None
-    total_ms: float
-    use_external: bool
-    plan_s: np.ndarray
-    plan_v: np.ndarray
-    context: str
-    n_ego: int
-    n_ext: int
-    past_pnr: bool = False
-    risk_relaxed: bool = False
-    p_rel: float = 1.0
+PlanRecord = PlanInfo  # what one planning cycle saw and decided (for metrics and plots)
 
 
 @dataclass
@@ -409,26 +390,7 @@ def run_episode(
                                                others[:, 4], others[:, 5]))  # fmt: skip
         delta_cmd, a_cmd, info = cav.step(t, x, s_e, d_e, dpsi_e, det, deliveries)
         if info is not None:
-            plans.append(
-                PlanRecord(
-                    t,
-                    s_e,
-                    info.behavior,
-                    info.feasible,
-                    info.p_risk,
-                    info.t_pga,
-                    info.total_ms,
-                    info.use_external,
-                    info.plan_s,
-                    info.plan_v,
-                    info.context,
-                    info.n_ego,
-                    info.n_ext,
-                    info.past_pnr,
-                    info.risk_relaxed,
-                    info.p_rel,
-                )  # fmt: skip
-            )
+            plans.append(info)
             if info.evidence is not None:
                 evidence.append((t, info.p_rel, info.evidence))
             if others.shape[0]:
