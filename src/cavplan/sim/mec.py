@@ -17,15 +17,15 @@ order they arrive, so with jitter a newer message can overtake an older one. The
 arrive late (counted in ``out_of_order``); the planner compensates the remaining age by
 prediction (:func:`cavplan.environment.relevance.extract_relevant_objects`).
 
-:class:`ExternalSource` is the interface the simulator uses; a transport over a real network
-replaces :class:`SimulatedLink` + :class:`MecServer` behind it.
+:class:`cavplan.v2x.link.MecLink` is the interface the simulator uses: the MEC in this process
+(:class:`cavplan.v2x.link.InProcessLink`) or as its own process over Zenoh; both send through a
+:class:`SimulatedLink`.
 """
 
 from __future__ import annotations
 
 import heapq
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -43,16 +43,6 @@ class ExternalMessage:
     stamp: float
     seq: int
     objects: tuple[ObjectState, ...]
-
-
-class ExternalSource(Protocol):
-    """What the vehicle sees of the external environment model."""
-
-    def send(self, message: ExternalMessage, t_send: float) -> None:
-        """Hand a message to the transport at time t_send [s]."""
-
-    def deliver(self, t_now: float) -> list[ExternalMessage]:
-        """Messages that have arrived by t_now [s], in order of arrival."""
 
 
 class LinkParams(BaseModel):
@@ -73,7 +63,7 @@ class LinkParams(BaseModel):
 
 @dataclass
 class SimulatedLink:
-    """Delay line with uniform latency, jitter and loss (an :class:`ExternalSource`)."""
+    """Delay line with uniform latency, jitter and loss of the MEC → vehicle radio link."""
 
     params: LinkParams
     rng: np.random.Generator

@@ -33,8 +33,8 @@ from cavplan.v2x.zenoh_link import (
     ResetMessage,
     SyncMessage,
     ZenohParams,
-    _queue_subscriber,
     open_session,
+    queue_subscriber,
 )
 
 
@@ -59,9 +59,9 @@ def serve(p: MecServiceParams, junction: Junction, log=None) -> dict:
     """Run the MEC loop (module docstring) until it ends; returns counters."""
     session = open_session(p.zenoh)
     pre = p.zenoh.prefix
-    sub_det, detections = _queue_subscriber(session, f"{pre}/detections")
-    sub_ping, pings = _queue_subscriber(session, f"{pre}/ping")
-    sub_ctl, control = _queue_subscriber(session, f"{pre}/control")
+    sub_det, detections = queue_subscriber(session, f"{pre}/detections")
+    sub_ping, pings = queue_subscriber(session, f"{pre}/ping")
+    sub_ctl, control = queue_subscriber(session, f"{pre}/control")
     pub_lext = session.declare_publisher(f"{pre}/lext")
     pub_sync = session.declare_publisher(f"{pre}/sync")
     codec = make_codec(p.asn1_dir)

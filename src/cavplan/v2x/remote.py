@@ -108,7 +108,7 @@ def zenoh_run(
 
         def stop() -> None:
             if proc.poll() is None:
-                world.shutdown_mec()
+                world.shutdown_services()
                 try:
                     proc.wait(timeout=10)
                 except subprocess.TimeoutExpired:
@@ -125,7 +125,7 @@ def zenoh_run(
 
             def stop_vehicle() -> None:
                 if vproc.poll() is None:
-                    world.shutdown_mec()  # the vehicle listens on the same control key
+                    world.shutdown_services()
                     try:
                         vproc.wait(timeout=10)
                     except subprocess.TimeoutExpired:

@@ -39,7 +39,7 @@ from cavplan.sim.vehicle import VehicleModel
 from cavplan.v2x.codec import CodecError, make_codec
 from cavplan.v2x.link import LinkError
 from cavplan.v2x.security import Verifier
-from cavplan.v2x.zenoh_link import ZenohParams, _queue_subscriber, open_session
+from cavplan.v2x.zenoh_link import ZenohParams, open_session, queue_subscriber
 
 _enc = msgspec.msgpack.Encoder()
 
@@ -116,8 +116,8 @@ def serve_vehicle(p: ZenohParams, junction: Junction, idle_timeout: float = 60.0
                   max_runtime: float = 3600.0) -> dict:  # fmt: skip
     """Run the vehicle loop (module docstring) until it ends; returns counters."""
     session = open_session(p)
-    sub_in, inbox = _queue_subscriber(session, f"{p.prefix}/cav/in")
-    sub_ctl, control = _queue_subscriber(session, f"{p.prefix}/control")
+    sub_in, inbox = queue_subscriber(session, f"{p.prefix}/cav/in")
+    sub_ctl, control = queue_subscriber(session, f"{p.prefix}/control")
     pub = session.declare_publisher(f"{p.prefix}/cav/out")
     episode: _Episode | None = None
     stats = {"episodes": 0, "steps": 0, "reason": "max_runtime"}

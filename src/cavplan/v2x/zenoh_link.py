@@ -73,7 +73,8 @@ class SyncMessage(msgspec.Struct, array_like=True):
     pong: bool = False
 
 
-def _queue_subscriber(session, key: str):
+def queue_subscriber(session, key: str):
+    """A subscriber on ``key`` whose payloads (bytes) go into a queue: (subscriber, queue)."""
     q: queue.Queue = queue.Queue()
     sub = session.declare_subscriber(key, lambda sample: q.put(bytes(sample.payload.to_bytes())))
     return sub, q
@@ -101,12 +102,12 @@ class ZenohWorld:
     def __init__(self, params: ZenohParams) -> None:
         self.params = p = params
         self._session = open_session(p)
-        self._sub_lext, self.lext = _queue_subscriber(self._session, f"{p.prefix}/lext")
-        self._sub_sync, self.sync = _queue_subscriber(self._session, f"{p.prefix}/sync")
+        self._sub_lext, self.lext = queue_subscriber(self._session, f"{p.prefix}/lext")
+        self._sub_sync, self.sync = queue_subscriber(self._session, f"{p.prefix}/sync")
         self.pub_det = self._session.declare_publisher(f"{p.prefix}/detections")
         self._pub_ping = self._session.declare_publisher(f"{p.prefix}/ping")
         # the vehicle process, if one runs (cavplan.v2x.vehicle_service)
-        self._sub_cav, self.cav_out = _queue_subscriber(self._session, f"{p.prefix}/cav/out")
+        self._sub_cav, self.cav_out = queue_subscriber(self._session, f"{p.prefix}/cav/out")
         self.pub_cav = self._session.declare_publisher(f"{p.prefix}/cav/in")
 
     def reset(self, fault: ResetMessage, timeout: float | None = None) -> None:
@@ -130,8 +131,8 @@ class ZenohWorld:
             f"no MEC answered on {self.params.prefix}/ping within {limit:g} s (endpoints {where})"
         )
 
-    def shutdown_mec(self) -> None:
-        """Ask the MEC process to exit."""
+    def shutdown_services(self) -> None:
+        """Ask the MEC and vehicle processes to exit (both listen on ``P/control``)."""
         self._session.put(f"{self.params.prefix}/control", b"shutdown")
 
     def close(self) -> None:
