@@ -82,7 +82,7 @@ def test_small_campaign_on_dask_resumes(tmp_path, capsys):
     "argv,needle",
     [
         (["campaign", "--episodes", "0"], "--episodes"),
-        (["campaign", "--planners", "oracle"], "--planners"),
+        (["campaign", "--planners", "telepathy"], "--planners"),
     ],
 )
 def test_bad_campaign_arguments(argv, needle, capsys):

@@ -4,17 +4,29 @@ Episode i of a campaign with seed S is drawn from ``SeedSequence([S, i])`` (the 
 the same episode on any machine and in any order): the main-road traffic (0–4 vehicles on the
 target lane, merge times spread over ±12 s of the CAV's free merge, a share turning off before
 the junction, 0–2 on the opposite lane), the CAV's initial speed, the link's latency and loss,
-and a MEC fault (none in 60 %, else outage, offset, ghost or missing, starting 8–16 s in). Each
-episode runs once per planner:
+and one fault class (none in 40 %, else one of :data:`FAULTS` alike, starting 8–16 s in; sensor
+noise ×5 from the start). The L_ext link is secured (encoded, signed, verified) in every
+episode. Each episode runs once per planner (:data:`PLANNERS`), all behind the planner
+interface:
 
 - ``full``: the paper's planner with L_ext and the online p_rel;
 - ``t2t_ci``: the same with track-to-track fusion by covariance intersection;
-- ``ego_only``: the same planner without external information (no MEC).
+- ``ego_only``: the same planner without external information (no MEC);
+- ``creeper``: the Autoware-like creeping baseline without external information
+  (:mod:`cavplan.planning.creep`);
+- ``set_based``: the paper's planner with L_ext, merging only with the set-based guarantee
+  (``RiskParams.mode = "set_based"``);
+- ``oracle``: the paper's planner knowing every vehicle exactly (no occlusion, no virtual
+  vehicle, p_rel = 1): the efficiency limit.
+
+The fault class of an episode is recorded for every planner (so rows pair up across
+planners); faults of the MEC and the link do not touch the planners without L_ext.
 
 Results go to ``results.jsonl``, one line per (episode, planner), appended as they finish; a
 rerun with the same output directory skips what is there. :func:`aggregate` gives per planner
 and per fault class the collision rate with its Clopper–Pearson 95 % bound, the time to the PGA,
-jerk, d_Lane and planning time.
+jerk (executed and planned), d_Lane and planning time, and per planner the mean ratio of its
+time to the PGA to the oracle's and the creeper's on the same episodes.
 """
 
 from __future__ import annotations
@@ -26,10 +38,25 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import beta
 
+from cavplan.sim.faults import LINK_FAULTS, MEC_FAULTS
 from cavplan.sim.scenario import BUILTIN, EGO_FREE_MERGE_TIME, MainRoadVehicle, Scenario
 
-PLANNERS = ("full", "t2t_ci", "ego_only")
-FAULTS = ("none", "outage", "offset", "ghost", "missing")
+PLANNERS = ("full", "t2t_ci", "ego_only", "creeper", "set_based", "oracle")
+DEFAULT_PLANNERS = PLANNERS
+FAULTS = ("none", *MEC_FAULTS[1:], *LINK_FAULTS[1:], "noise5")
+NO_FAULT_SHARE = 0.4
+_WITHOUT_MEC = ("ego_only", "creeper", "oracle")
+
+
+def fault_update(fault: str, start: float) -> dict:
+    """Scenario fields of a fault class (:data:`FAULTS`) starting at ``start`` [s]."""
+    if fault in MEC_FAULTS:
+        return {"mec_fault": fault, "fault_start": start}
+    if fault in LINK_FAULTS:
+        return {"link_fault": fault, "fault_start": start}
+    if fault == "noise5":
+        return {"noise_factor": 5.0}
+    raise ValueError(f"unknown fault class {fault!r}; known: {', '.join(FAULTS)}")
 
 
 def sample_scenario(seed: int, index: int) -> Scenario:
@@ -48,34 +75,73 @@ def sample_scenario(seed: int, index: int) -> Scenario:
                 lane="opposite", t_merge=float(EGO_FREE_MERGE_TIME + rng.uniform(-8, 8))
             )
         )
-    fault = "none" if rng.random() < 0.6 else str(rng.choice(FAULTS[1:]))
+    fault = "none" if rng.random() < NO_FAULT_SHARE else str(rng.choice(FAULTS[1:]))
+    start = float(rng.uniform(8.0, 16.0))
     lat_min = float(rng.uniform(0.005, 0.03))
     base = BUILTIN["no_traffic"]
     return base.model_copy(update={
         "name": f"mc{index}", "category": "custom", "vehicles": tuple(vehicles),
-        "ego_v0": float(rng.uniform(6.0, 9.5)), "duration": 45.0,
+        "ego_v0": float(rng.uniform(6.0, 9.5)), "duration": 45.0, "link_security": True,
         "link": base.link.model_copy(update={"latency_min": lat_min,
                                              "latency_max": lat_min + float(rng.uniform(0, 0.03)),
                                              "loss": float(rng.choice([0.0, 0.0, 0.1, 0.5]))}),
-        "mec_fault": fault, "fault_start": float(rng.uniform(8.0, 16.0)),
+        **fault_update(fault, start),
     })  # fmt: skip
+
+
+def fault_class(scn: Scenario) -> str:
+    """The fault class (:data:`FAULTS`) of a campaign scenario."""
+    if scn.mec_fault != "none":
+        return scn.mec_fault
+    if scn.link_fault != "none":
+        return scn.link_fault
+    return "noise5" if scn.noise_factor == 5.0 else "none"
 
 
 _PLANNERS: dict = {}
 
 
+def make_planner(name: str):
+    """The planner of a campaign variant (:data:`PLANNERS`) on the built-in junction."""
+    from cavplan.config import EnvironmentParams, PlannerConfig, RiskParams
+    from cavplan.planning.creep import CreepPlanner
+    from cavplan.planning.planner import Planner
+    from cavplan.road.junction import load_builtin
+
+    j = load_builtin("occluded_yield_junction")
+    if name == "creeper":
+        return CreepPlanner(j)
+    cfg = {
+        "t2t_ci": PlannerConfig(environment=EnvironmentParams(fusion="t2t_ci")),
+        "set_based": PlannerConfig(risk=RiskParams(mode="set_based")),
+        "oracle": PlannerConfig(risk=RiskParams(virtual_vehicle=False, sigma_accel=0.05)),
+    }.get(name, PlannerConfig())
+    return Planner(j, cfg)
+
+
+def planner_scenario(scn: Scenario, name: str) -> Scenario:
+    """The episode as the planner variant ``name`` drives it (no MEC for the ego-only ones,
+    the oracle's perception)."""
+    if name not in _WITHOUT_MEC:
+        return scn
+    update = {"external": False, "mec_fault": "none", "link_fault": "none"}
+    if name == "oracle":
+        update["perception"] = "oracle"
+    return scn.model_copy(update=update)
+
+
 def _planner(name: str):
     """One planner per worker process and variant (built on first use)."""
     if name not in _PLANNERS:
-        from cavplan.config import EnvironmentParams, PlannerConfig
-        from cavplan.planning.planner import Planner
-        from cavplan.road.junction import load_builtin
-
-        cfg = PlannerConfig()
-        if name == "t2t_ci":
-            cfg = PlannerConfig(environment=EnvironmentParams(fusion="t2t_ci"))
-        _PLANNERS[name] = Planner(load_builtin("occluded_yield_junction"), cfg)
+        _PLANNERS[name] = make_planner(name)
     return _PLANNERS[name]
+
+
+KEEP = (
+    "outcome", "collision", "collision_with", "t_pga", "min_d_lane", "max_abs_jerk",
+    "p95_abs_jerk", "planned_jerk_max", "planned_jerk_max_all", "emergency_cycles", "plan_p99_ms",
+    "p_rel_min", "fallback_reaction_s", "decision_external", "wall_s",
+)  # fmt: skip
 
 
 def run_job(job: tuple[int, int, str]) -> dict:
@@ -87,27 +153,13 @@ def run_job(job: tuple[int, int, str]) -> dict:
 
     seed, index, planner_name = job
     scn = sample_scenario(seed, index)
-    fault = scn.mec_fault  # the episode's fault class (no effect without the MEC)
-    if planner_name == "ego_only":
-        scn = scn.model_copy(update={"external": False, "mec_fault": "none"})
+    fault = fault_class(scn)
+    scn = planner_scenario(scn, planner_name)
     planner = _planner(planner_name)
     t0 = time.perf_counter()
     ep = run_episode(scn, index, planner, record_frames=False)
     m = episode_metrics(ep, planner, wall_s=time.perf_counter() - t0)
-    keep = (
-        "outcome",
-        "collision",
-        "t_pga",
-        "min_d_lane",
-        "max_abs_jerk",
-        "p95_abs_jerk",
-        "plan_p99_ms",
-        "p_rel_min",
-        "fallback_reaction_s",
-        "decision_external",
-        "wall_s",
-    )
-    row = {k: m[k] for k in keep}
+    row = {k: m[k] for k in KEEP}
     row.update(index=index, seed=seed, planner=planner_name, fault=fault,
                vehicles=len(scn.vehicles), loss=scn.link.loss)  # fmt: skip
     return row
@@ -188,16 +240,74 @@ def _stats(rows: list[dict]) -> dict:
         "t_pga_p95": float(np.percentile(t, 95)) if t.size else None,
         "max_abs_jerk": col("max_abs_jerk", np.max),
         "p95_abs_jerk_mean": col("p95_abs_jerk", np.mean),
+        "planned_jerk_max": col("planned_jerk_max", np.max),
+        "planned_jerk_max_all": col("planned_jerk_max_all", np.max),
+        "emergency_episodes": sum(bool(r.get("emergency_cycles")) for r in rows),
         "min_d_lane": col("min_d_lane", np.min), "plan_p99_ms_max": col("plan_p99_ms", np.max),
+        "collisions_with": sorted({str(r.get("collision_with")) for r in rows if r["collision"]}),
     }  # fmt: skip
 
 
+def t_pga_ratio(rows: list[dict], planner: str, reference: str) -> dict | None:
+    """Mean t_PGA of ``planner`` over that of ``reference`` on the episodes both reached the
+    PGA in (ratio of the means, and the mean of the per-episode ratios)."""
+    ref = {r["index"]: r["t_pga"] for r in rows if r["planner"] == reference}
+    pairs = [(r["t_pga"], ref[r["index"]]) for r in rows if r["planner"] == planner
+             and r["t_pga"] is not None and ref.get(r["index"]) is not None]  # fmt: skip
+    if not pairs:
+        return None
+    a, b = np.array(pairs, dtype=float).T
+    return {"episodes": len(pairs), "ratio_of_means": float(a.mean() / b.mean()),
+            "mean_ratio": float(np.mean(a / b))}  # fmt: skip
+
+
 def aggregate(rows: list[dict]) -> dict:
-    """Per planner, and per planner and fault class: :func:`_stats` of the rows."""
-    out: dict = {"planners": {}, "faults": {}}
-    for p in dict.fromkeys(r["planner"] for r in rows):
+    """Per planner, and per planner and fault class: :func:`_stats` of the rows; per planner
+    its t_PGA ratio to the oracle's and the creeper's (:func:`t_pga_ratio`), where present."""
+    out: dict = {"planners": {}, "faults": {}, "ratios": {}}
+    names = list(dict.fromkeys(r["planner"] for r in rows))
+    for p in names:
         mine = [r for r in rows if r["planner"] == p]
         out["planners"][p] = _stats(mine)
         for f in dict.fromkeys(r["fault"] for r in mine):
             out["faults"][f"{p}/{f}"] = _stats([r for r in mine if r["fault"] == f])
+        for ref in ("oracle", "creeper"):
+            if ref in names and ref != p:
+                out["ratios"][f"{p}/{ref}"] = t_pga_ratio(rows, p, ref)
     return out
+
+
+def _fmt(v, d: int = 2) -> str:
+    return "—" if v is None else f"{v:.{d}f}"
+
+
+def table_markdown(summary: dict) -> str:
+    """The comparison tables of a campaign summary (per planner, t_PGA ratios, per fault
+    class) as Markdown."""
+    head = ("| planner | episodes | merged | collisions | rate 95 % CI | t_PGA mean | p50 | p95 "
+            "| planned \\|j\\| max | executed \\|j\\| max | emergency eps. | d_Lane min "
+            "| plan p99 max [ms] |")  # fmt: skip
+    out = [f"# cavplan campaign: {summary.get('episodes')} episodes, seed {summary.get('seed')}",
+           "", "## Per planner", "", head, "|" + "---|" * 13]  # fmt: skip
+
+    def line(key: str, st: dict) -> str:
+        lo, hi = st["collision_rate_ci95"]
+        return (f"| {key} | {st['episodes']} | {st['merged']} | {st['collisions']} "
+                f"| [{lo:.4f}, {hi:.4f}] | {_fmt(st['t_pga_mean'])} | {_fmt(st['t_pga_p50'])} "
+                f"| {_fmt(st['t_pga_p95'])} | {_fmt(st.get('planned_jerk_max'))} "
+                f"| {_fmt(st['max_abs_jerk'])} | {st.get('emergency_episodes', 0)} "
+                f"| {_fmt(st['min_d_lane'], 3)} | {_fmt(st['plan_p99_ms_max'])} |")  # fmt: skip
+
+    out += [line(k, st) for k, st in summary["planners"].items()]
+    ratios = summary.get("ratios", {})
+    if ratios:
+        out += ["", "## Time to the PGA against the oracle and the creeper", "",
+                "| planner / reference | paired episodes | ratio of means | mean ratio |",
+                "|---|---|---|---|"]  # fmt: skip
+        for k, r in ratios.items():
+            if r is not None:
+                out.append(f"| {k} | {r['episodes']} | {r['ratio_of_means']:.3f} "
+                           f"| {r['mean_ratio']:.3f} |")  # fmt: skip
+    out += ["", "## Per planner and fault class", "", head, "|" + "---|" * 13]
+    out += [line(k, st) for k, st in sorted(summary["faults"].items())]
+    return "\n".join(out) + "\n"

@@ -32,7 +32,11 @@ def _parse_options(text: str) -> tuple[int, ...]:
 
 def bench(
     target: Annotated[
-        str, typer.Argument(help="planner (default): planning cycles; lateral: the NMPC")
+        str,
+        typer.Argument(
+            help="planner (default): planning cycles; lateral: the NMPC; link: V2X; peers: "
+            "candidate throughput against frenetix and the CommonRoad reactive planner"
+        ),
     ] = "planner",
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
     options: Annotated[
@@ -59,11 +63,17 @@ def bench(
     fault_seeds: Annotated[
         int, typer.Option(help="link: episodes per MEC fault class for the reaction (0: off)")
     ] = 3,
+    candidates: Annotated[
+        str, typer.Option(help="peers: comma-separated candidate counts")
+    ] = "1000,10000",
+    repeats: Annotated[int, typer.Option(help="peers: timed runs per side (median)")] = 7,
 ) -> None:
     """Planning-cycle time on the merge snapshot with five objects, and the floor ratio; with
     ``lateral``, the NMPC's solve time against IPOPT on recorded closed-loop OCPs; with
     ``link``, the V2X path: Zenoh one-way latency between two processes on loopback, L_ext
-    encode + decode (native, CPM with --asn1), sign/verify, fall-back reaction to MEC faults.
+    encode + decode (native, CPM with --asn1), sign/verify, fall-back reaction to MEC faults;
+    with ``peers``, candidates/s of cavplan's kernels and of frenetix (C++) and the CommonRoad
+    reactive planner on the same sampling problem (``pip install cavplan[peers]``).
 
     The floor, measured in the same run, evaluates s, v, a of the same candidates on the same
     grid and nothing else; floor_ratio = median over cycles of cycle time / floor time.
@@ -76,8 +86,11 @@ def bench(
     if target == "link":
         _bench_link(as_json, asn1, endpoint, messages, fault_seeds)
         return
+    if target == "peers":
+        _bench_peers(as_json, candidates, repeats)
+        return
     if target != "planner":
-        raise BenchArgumentError(f"unknown bench target {target!r} (planner, lateral, link)")
+        raise BenchArgumentError(f"unknown bench target {target!r} (planner, lateral, link, peers)")
 
     counts = _parse_options(options)
     if not 1 <= cycles <= 1_000_000:
@@ -203,6 +216,60 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
         )
     console = Console()
     console.print(table)
+    console.print(f"machine: {out['machine']}")
+
+
+def _bench_peers(as_json: bool, candidates: str, repeats: int) -> None:
+    from cavplan import bench_peers as bp
+
+    try:
+        counts = tuple(int(x) for x in candidates.split(",") if x.strip())
+    except ValueError:
+        raise BenchArgumentError(
+            f"--candidates: expected integers like 1000,10000, got {candidates!r}"
+        ) from None
+    if not counts or any(n < 10 or n > 100_000 for n in counts):
+        raise BenchArgumentError("--candidates: each value must be between 10 and 100000")
+    if not 1 <= repeats <= 1000:
+        raise BenchArgumentError("--repeats must be between 1 and 1000")
+    with Progress(
+        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+        TimeElapsedColumn(), console=Console(stderr=True), transient=True,
+        disable=not sys.stderr.isatty(),
+    ) as bar:  # fmt: skip
+        task = bar.add_task("peer benchmark", total=3 * len(counts))
+        out = bp.run(counts, repeats, progress=lambda: bar.advance(task))
+    if as_json:
+        sys.stdout.write(json.dumps(out) + "\n")
+        return
+    p = out["problem"]
+    table = Table(title=f"cavplan bench peers — quartic/quintic lon + quintic lat, t_f "
+                        f"{p['end_times_s'][0]:g}–{p['end_times_s'][-1]:g} s, "
+                        f"{p['grid_points']} grid points (Δt = {p['dt_s']} s)")  # fmt: skip
+    for col in ("candidates", "side", "version", "median ms", "cand./s", "feasible", "differ",
+                "cavplan ×"):  # fmt: skip
+        table.add_column(col, justify="right")
+    for c in out["cases"]:
+        for side in ("cavplan", "frenetix", "frenetix_concurrent", "commonroad_rp"):
+            e = c[side]
+            if not e["available"]:
+                table.add_row(str(c["candidates"]), side, e.get("version") or "–",
+                              f"unavailable: {e['reason']}", "", "", "", "")  # fmt: skip
+                continue
+            ratio = c["ratios"].get(side)
+            table.add_row(
+                f"{e['candidates']:,}", side, e.get("version") or "–",
+                f"{1e3 * e['median_s']:.2f}", f"{e['candidates_per_s']:,.0f}",
+                f"{e['feasible']:,}", "" if "disagree" not in e else str(e["disagree"]),
+                "" if ratio is None else f"{ratio:.1f}",
+            )  # fmt: skip
+    console = Console()
+    console.print(table)
+    if out["ratio"] is not None:
+        console.print(
+            f"cavplan / frenetix (1 thread) at {out['cases'][-1]['candidates']:,} candidates: "
+            f"{out['ratio']:.1f}× (target ≥ {out['target_ratio']}×)"
+        )
     console.print(f"machine: {out['machine']}")
 
 

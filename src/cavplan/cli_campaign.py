@@ -3,7 +3,8 @@
 A LocalCluster of ``--workers`` processes on loopback (dashboard off) by default, or an
 existing scheduler (``--scheduler tcp://HOST:PORT``). Results are appended to
 OUT/results.jsonl; a rerun with the same OUT and seed runs only what is missing. Writes
-OUT/summary.json (per planner and per fault class). User errors raise
+OUT/summary.json (per planner and per fault class), OUT/table.md (the comparison tables) and
+the figures OUT/t_pga.png and OUT/faults.png. User errors raise
 :class:`CampaignArgumentError` (exit code 2).
 """
 
@@ -34,12 +35,16 @@ def campaign(
     out: Annotated[Path, typer.Option(help="output directory (resumable)")] = Path("runs/campaign"),
     seed: Annotated[int, typer.Option(help="campaign seed")] = 0,
     planners: Annotated[
-        str, typer.Option(help="comma-separated planners: full, t2t_ci, ego_only")
-    ] = "full,t2t_ci,ego_only",
+        str,
+        typer.Option(
+            help="comma-separated planners: full, t2t_ci, ego_only, creeper, set_based, oracle"
+        ),
+    ] = "full,t2t_ci,ego_only,creeper,set_based,oracle",
     as_json: Annotated[bool, typer.Option("--json", help="print summary.json")] = False,
 ) -> None:
     """Monte Carlo campaign: randomized traffic, speeds, turning share, link latency and loss,
-    MEC faults; per planner the collision rate with its Clopper–Pearson bound, time to PGA,
+    faults of the MEC, the link and the sensors; per planner the collision rate with its
+    Clopper–Pearson bound, time to PGA (and its ratio to the oracle's and the creeper's),
     jerk, d_Lane, planning time; per fault class the same."""
     from cavplan import campaign as cm
     from cavplan.io.jsonable import jsonable
@@ -51,8 +56,8 @@ def campaign(
     names = tuple(p.strip() for p in planners.split(",") if p.strip())
     bad = [p for p in names if p not in cm.PLANNERS]
     if not names or bad:
-        raise CampaignArgumentError(f"--planners: unknown {bad or planners!r} (full, t2t_ci, "
-                                    "ego_only)")  # fmt: skip
+        raise CampaignArgumentError(f"--planners: unknown {bad or planners!r} (known: "
+                                    f"{', '.join(cm.PLANNERS)})")  # fmt: skip
     if out.exists() and not out.is_dir():
         raise CampaignArgumentError(f"--out: {out} is not a directory")
     from distributed import Client, LocalCluster
@@ -87,13 +92,18 @@ def campaign(
                "wall_s": time.perf_counter() - t0, "workers": workers if scheduler is None
                else None, **cm.aggregate(rows)}  # fmt: skip
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=1))
+    (out / "table.md").write_text(cm.table_markdown(jsonable(summary)))
+    from cavplan.viz.campaign_plots import faults_by_planner, t_pga_by_planner
+
+    t_pga_by_planner(rows, out / "t_pga.png")
+    faults_by_planner(jsonable(summary), out / "faults.png")
     if as_json:
         sys.stdout.write(json.dumps(jsonable(summary)) + "\n")
         return
     t = Table(title=f"cavplan campaign — {episodes} episodes × {len(names)} planners, "
               f"{ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
-    for c in ("planner", "n", "merged", "coll.", "rate 95 % CI", "t_PGA mean", "|jerk| max",
-              "d_Lane min", "plan p99 max"):  # fmt: skip
+    for c in ("planner", "n", "merged", "coll.", "rate 95 % CI", "t_PGA mean", "|j| plan max",
+              "|j| exec max", "d_Lane min", "plan p99 max"):  # fmt: skip
         t.add_column(c, justify="right")
 
     def f(v, d=2):
@@ -102,7 +112,13 @@ def campaign(
     for key, st in (*summary["planners"].items(), *summary["faults"].items()):
         lo, hi = st["collision_rate_ci95"]
         t.add_row(key, str(st["episodes"]), str(st["merged"]), str(st["collisions"]),
-                  f"[{lo:.3f}, {hi:.3f}]", f(st["t_pga_mean"]), f(st["max_abs_jerk"]),
+                  f"[{lo:.3f}, {hi:.3f}]", f(st["t_pga_mean"]), f(st["planned_jerk_max"]),
+                  f(st["max_abs_jerk"]),
                   f(st["min_d_lane"], 3), f(st["plan_p99_ms_max"]))  # fmt: skip
     Console().print(t)
-    Console().print(f"results: {out / 'results.jsonl'}, summary: {out / 'summary.json'}")
+    for k, r in summary["ratios"].items():
+        if r is not None:
+            Console().print(f"t_PGA {k}: ratio of means {r['ratio_of_means']:.3f} over "
+                            f"{r['episodes']} paired episodes")  # fmt: skip
+    Console().print(f"results: {out / 'results.jsonl'}, summary: {out / 'summary.json'}, "
+                    f"tables: {out / 'table.md'}")  # fmt: skip

@@ -81,6 +81,18 @@ class RiskParams(_Frozen):
     )
     sigma_min: float = Field(0.1, gt=0, description="floor of any σ(t) [m]")
     ego_sensor_range: float = Field(80.0, gt=0, description="range of the ego sensors [m]")
+    virtual_vehicle: bool = Field(
+        True,
+        description="a virtual vehicle at the end of sight (False only for the oracle baseline, "
+        "which knows every vehicle)",
+    )
+    mode: Literal["probabilistic", "set_based"] = Field(
+        "probabilistic",
+        description="probabilistic: the risk model of eqs. 5-8 (paper); set_based: a merge is "
+        "accepted only if no object's ±set_k·σ interval meets the safety interval anywhere on "
+        "the passageway (p̃ ∈ {0, 1}, p_rel not blended: the formal-guarantee baseline)",
+    )
+    set_k: float = Field(3.0, gt=0, lt=8, description="set-based bound in σ [-]")
 
 
 class EnvironmentParams(_Frozen):

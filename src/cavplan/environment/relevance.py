@@ -15,7 +15,8 @@ Rules, in order (each dropped object is reported with its reason):
    projected onto the target lane, with no speed-limit assumption (``violators``); elsewhere it
    is off the route.
 Predictions are compensated for the object's age, and bounded by the reachable interval of a
-rational driver. A virtual vehicle at the end of sight of the source in use is always added.
+rational driver. A virtual vehicle at the end of sight of the source in use is always added
+(unless ``RiskParams.virtual_vehicle`` is off: the oracle baseline).
 """
 
 from __future__ import annotations
@@ -236,7 +237,7 @@ def extract_relevant_objects(
     s_virt = s_merge_target - eos - 0.5 * cfg.safety.other_length
     if junction.s_pga <= s_ego:
         s_virt = -np.inf
-    if np.isfinite(s_virt):
+    if np.isfinite(s_virt) and rk.virtual_vehicle:
         mu_v = s_virt + junction.v_sl * t - junction.target_offset
         sig_v = rk.sigma_virtual_0 + rk.sigma_virtual_rate * t
         v_v = np.full_like(t, junction.v_sl)

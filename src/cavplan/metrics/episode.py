@@ -9,7 +9,10 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
 * ``max_abs_jerk`` [m/s³]: maximum of |da/dt| of the executed acceleration, by central
   differences at the physics step (the paper recovered jerk by numerical differentiation too),
   while the CAV moves (the instant of coming to rest is left out, see :func:`rolling`);
-  ``p95_abs_jerk`` its 95th percentile; ``max_abs_a`` [m/s²]; ``max_lat_acc`` [m/s²] =
+  ``p95_abs_jerk`` its 95th percentile; ``planned_jerk_max`` [m/s³]: max |j| of the chosen
+  plans over the part executed before the next cycle, emergency brakes left out
+  (``planned_jerk_max_all``: with them; their ramp is ``jerk_emergency`` by design);
+  ``max_abs_a`` [m/s²]; ``max_lat_acc`` [m/s²] =
   max |δ v² / (l (1 + (v/v_char)²))| (eq. 13);
 * ``min_gap`` [m]: smallest box-to-box distance to another vehicle (sampled at the planner
   rate), ``min_ttc`` [s]: smallest time to collision on the target lane (None if never closing);
@@ -23,7 +26,8 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
   behaviour; ``risk_relaxed_cycles``: cycles past that point in which no merge was within
   p_risk,max and the least risky one was driven; ``decision_external``: whether that cycle
   used L_ext; ``p_rel_min``: the lowest p_rel of the episode; ``fallback_reaction_s``: time
-  from the start of a MEC fault to the first cycle planned on L_ego alone (None without one).
+  from the start of a MEC or link fault to the first cycle planned on L_ego alone (None
+  without a fault).
 """
 
 from __future__ import annotations
@@ -77,9 +81,9 @@ def rolling(ep: Episode) -> np.ndarray:
 
 
 def _reaction(ep: Episode) -> float | None:
-    """Time [s] from the start of a MEC fault to the first cycle planned without L_ext."""
+    """Time [s] from the start of a MEC or link fault to the first cycle planned without L_ext."""
     scn = ep.scenario
-    if scn.mec_fault == "none":
+    if scn.mec_fault == "none" and scn.link_fault == "none":
         return None
     t = next((p.t for p in ep.plans if p.t >= scn.fault_start and not p.use_external), None)
     return None if t is None else float(t - scn.fault_start)
@@ -116,6 +120,10 @@ def episode_metrics(
         "t_merge": _first_time(t, ep.s >= j.s_exit),
         "min_d_lane": float(np.min(dl)),
         "max_abs_jerk": float(np.max(jk)),
+        "planned_jerk_max": max(
+            (p.jerk_next for p in ep.plans if p.behavior != "fail_safe_emergency"), default=0.0
+        ),
+        "planned_jerk_max_all": max((p.jerk_next for p in ep.plans), default=0.0),
         "p95_abs_jerk": float(np.percentile(jk, 95)),
         "max_abs_a": float(np.max(np.abs(a))),
         "max_lat_acc": float(np.max(lat)),

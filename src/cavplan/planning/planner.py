@@ -413,8 +413,7 @@ class Planner:
                 _subset(passage, idx),
                 rel.risk_objects,
                 self.gaps,
-                rel.p_rel,
-                2.0 if exhaustive else cfg.risk.p_risk_max,
+                *self._risk_mode(rel.p_rel, 2.0 if exhaustive else cfg.risk.p_risk_max),
             )
             p_risk[idx] = p
             feas = p <= cfg.risk.p_risk_max
@@ -422,6 +421,14 @@ class Planner:
             if feas.any():
                 best = min(best, float(np.min(base[idx][feas] + cfg.cost.w_risk * p[feas])))
         return p_risk, reason
+
+    def _risk_mode(self, p_rel: float, p_stop: float) -> tuple[float, float, float]:
+        """(p_rel, p_stop, set_k) for the risk kernel: the risk model, or the set-based
+        baseline (``RiskParams.mode``; p_rel not blended)."""
+        rk = self.config.risk
+        if rk.mode == "set_based":
+            return 1.0, p_stop, rk.set_k
+        return p_rel, p_stop, 0.0
 
     def _result(self, chosen, x0, ctx, rel, total, evaluated, rejections) -> PlanResult:
         cfg = self.config
@@ -446,7 +453,10 @@ class Planner:
             passage = passageway(
                 s[None], v[None], s_stop, s_pga, cfg.safety.ego_reaction_time, -cfg.limits.a_min
             )
-            p_em, _ = risk_fast(s[None], v[None], passage, rel.risk_objects, self.gaps, rel.p_rel)
+            p_em, _ = risk_fast(
+                s[None], v[None], passage, rel.risk_objects, self.gaps,
+                *self._risk_mode(rel.p_rel, 2.0),
+            )  # fmt: skip
             return PlanResult(
                 behavior="fail_safe_emergency",
                 importance=0,

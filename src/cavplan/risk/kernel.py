@@ -23,6 +23,7 @@ _Z_CUT = 8.3  # Φ(−8.3) ≈ 5e-17
 def _max_mass(s, v, k, i, t0, t1, stride, mu, sigma, v_obj, half, hidden_i, params):
     """max over t = t0, t0 + stride, … ≤ t1 of the normal mass of object i for candidate k."""
     d_e, a_e, d_o, a_of, a_ol = params[0], params[1], params[2], params[3], params[4]
+    k_set = params[6]
     best = 0.0
     for t in range(t0, t1 + 1, stride):
         se = s[k, t]
@@ -33,6 +34,15 @@ def _max_mass(s, v, k, i, t0, t1, stride, mu, sigma, v_obj, half, hidden_i, para
         s_minus = safe_distance_scalar(vo, ve, d_o, a_of, a_e) + half
         z_lo = (se - s_minus - m) / sg
         if z_lo > _Z_CUT:
+            continue
+        if k_set > 0.0:
+            # set-based: the object's interval [μ − kσ, μ + kσ] (hidden: (−∞, μ + kσ]) meets
+            # the safety interval [s − s⁻, s + s⁺]
+            if z_lo <= k_set and (
+                hidden_i
+                or (se + safe_distance_scalar(ve, vo, d_e, a_e, a_ol) + half - m) / sg >= -k_set
+            ):
+                return 1.0
             continue
         if hidden_i:
             # unobserved region (−∞, X]: it meets the safety interval iff X ≥ lo
@@ -102,7 +112,7 @@ def object_risk_kernel(
     return out, p_risk
 
 
-def _params(gaps) -> np.ndarray:
+def _params(gaps, set_k: float = 0.0) -> np.ndarray:
     return np.array(
         [
             gaps.ego_reaction,
@@ -111,11 +121,12 @@ def _params(gaps) -> np.ndarray:
             gaps.other_brake_follow,
             gaps.other_brake_lead,
             gaps.ego_length,
+            set_k,
         ]
     )
 
 
-def _call(s, v, passage, objects, gaps, p_rel, p_stop):
+def _call(s, v, passage, objects, gaps, p_rel, p_stop, set_k=0.0):
     return object_risk_kernel(
         np.ascontiguousarray(s, dtype=np.float64),
         np.ascontiguousarray(v, dtype=np.float64),
@@ -127,7 +138,7 @@ def _call(s, v, passage, objects, gaps, p_rel, p_stop):
         np.ascontiguousarray(objects.v, dtype=np.float64),
         np.ascontiguousarray(objects.length, dtype=np.float64),
         objects.hidden_mask(),
-        _params(gaps),
+        _params(gaps, set_k),
         float(p_rel),
         float(p_stop),
     )
@@ -140,13 +151,15 @@ def object_risk_fast(s, v, passage, objects, gaps) -> np.ndarray:
     return _call(s, v, passage, objects, gaps, 1.0, 2.0)[0]
 
 
-def risk_fast(s, v, passage, objects, gaps, p_rel: float, p_stop: float = 2.0):
+def risk_fast(s, v, passage, objects, gaps, p_rel: float, p_stop: float = 2.0, set_k=0.0):
     """(p_risk (K,), p̃ (K, N_o)): eq. 8 with the early stop described in the kernel.
 
-    Candidates without a passageway get exactly 0 (the set-based guarantee).
+    Candidates without a passageway get exactly 0 (the set-based guarantee). ``set_k`` > 0:
+    the set-based baseline — p̃ = 1 where the ±set_k·σ interval meets the safety interval,
+    else 0 (pass p_rel = 1 for a purely set-based p_risk).
     """
     if objects.count == 0:
         p = np.where(passage.leaves_stop_set, 1.0 - p_rel, 0.0)
         return p, np.zeros((s.shape[0], 0))
-    p_t, p = _call(s, v, passage, objects, gaps, p_rel, p_stop)
+    p_t, p = _call(s, v, passage, objects, gaps, p_rel, p_stop, set_k)
     return np.clip(p, 0.0, 1.0), p_t

@@ -27,11 +27,13 @@ SELF_GATE = 2.5  # [m]: L_ext objects this close to the CAV are the CAV itself
 @dataclass(frozen=True)
 class EgoDetections:
     """The ego sensors' detections at a planning tick: lane names, arc lengths s [m], speeds
-    v [m/s] (:meth:`cavplan.sim.sensing.EgoPerception.sense`)."""
+    v [m/s] (:meth:`cavplan.sim.sensing.EgoPerception.sense`) — or, for the oracle baseline,
+    ``objects``: L_ego itself, the ground truth (the tracker is bypassed; in-process only)."""
 
     lane: np.ndarray
     s: np.ndarray
     v: np.ndarray
+    objects: tuple[ObjectState, ...] | None = None
 
 
 @dataclass
@@ -59,6 +61,7 @@ class PlanInfo:
     ego_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2) [m]
     ext_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) [m]
     evidence: object = None  # the reliability Evidence of the cycle, if estimated
+    jerk_next: float = 0.0  # max |planned jerk| [m/s³] until the next planning tick
 
 
 @dataclass
@@ -84,7 +87,10 @@ class CavStack:
         """One planning cycle at t [s] with the ego state x (x, y, ψ, v, δ, a) at route
         position s_e [m]."""
         scn = self.scn
-        ego_objs = self.perception.track(t, det.lane, det.s, det.v)
+        if det.objects is not None:
+            ego_objs = det.objects
+        else:
+            ego_objs = self.perception.track(t, det.lane, det.s, det.v)
         ext_objs: tuple[ObjectState, ...] = ()
         ext_stamp = None
         latest = self.receiver.latest
@@ -107,12 +113,14 @@ class CavStack:
         )  # fmt: skip
         plan = self.planner.plan(inp)
         self.plan, self.t_plan = plan, t
+        upto = self.planner.t < 1.0 / scn.plan_rate - 1e-9
+        jerk_next = float(np.max(np.abs(plan.j[upto]))) if upto.any() else 0.0
         return PlanInfo(
             t, float(s_e), plan.behavior, plan.feasible, plan.p_risk, plan.t_pga,
             plan.timings_ms["total_ms"], plan.use_external, plan.s.copy(), plan.v.copy(),
             plan.context, len(ego_objs), len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
             np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
-            np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence,
+            np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence, jerk_next,
         )  # fmt: skip
 
     def command(self, t: float, x: np.ndarray, s_e: float, d_e: float, dpsi_e: float):

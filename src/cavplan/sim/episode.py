@@ -29,19 +29,34 @@ from cavplan.config import PlannerConfig
 from cavplan.control.baseline import BaselineParams
 from cavplan.control.nmpc import NmpcParams
 from cavplan.control.tracking import BaselineTracker, NmpcTracker, SolveRecord
+from cavplan.environment.objects import ObjectState
 from cavplan.metrics.lane_keeping import box_corners
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import Junction, Lane, load_builtin
 from cavplan.road.path import wrap_angle
 from cavplan.sim import traffic as tr
 from cavplan.sim.cav import CavStack, EgoDetections, PlanInfo
+from cavplan.sim.faults import LinkFaultSpec
 from cavplan.sim.mec import MecServer, SimulatedLink
 from cavplan.sim.minor_road import LeadVehicle, desired_speed, gap_acceptable, with_desired_speed
-from cavplan.sim.perception import vehicle_boxes
+from cavplan.sim.perception import SensorParams, vehicle_boxes
 from cavplan.sim.scenario import Scenario
-from cavplan.sim.sensing import EgoPerception, default_infra_sensors, sense
+from cavplan.sim.sensing import (
+    EgoPerception,
+    EgoPerceptionParams,
+    InfraSensor,
+    default_infra_sensors,
+    sense,
+)
 from cavplan.sim.vehicle import VehicleModel, param_vector, step_fast
-from cavplan.v2x.link import InfraDetections, InProcessLink, MecFaultSpec, MecLink
+from cavplan.v2x.link import (
+    Attacker,
+    InfraDetections,
+    InProcessLink,
+    MecFaultSpec,
+    MecLink,
+    SecureChannel,
+)
 
 LEAD_ID = 100  # id of the minor-road vehicle ahead of the CAV
 OTHER_WIDTH = 1.8  # [m] width of the main-road vehicles
@@ -230,6 +245,41 @@ def _ttc(
     return float(np.min(gap[ok] / closing[ok])) if ok.any() else np.inf
 
 
+def world_sensors(
+    scn: Scenario, j: Junction
+) -> tuple[EgoPerception, list[tuple[InfraSensor, float]]]:
+    """The sensor models of the world: the ego's, and the infrastructure sensors with the
+    position σ [m] they report (the nominal one, also under ``noise_factor``)."""
+    k = scn.noise_factor
+    ego = EgoPerceptionParams()
+    ego = ego.model_copy(update={"sensor": _noisier(ego.sensor, k)})
+    infra = [
+        (sn.model_copy(update={"sensor": _noisier(sn.sensor, k)}), sn.sensor.sigma_pos)
+        for sn in default_infra_sensors()
+    ]
+    return EgoPerception(j, ego), infra
+
+
+def _noisier(p: SensorParams, k: float) -> SensorParams:
+    return p if k == 1.0 else p.model_copy(update={"sigma_pos": p.sigma_pos * k,
+                                                   "sigma_v": p.sigma_v * k})  # fmt: skip
+
+
+ORACLE_SIGMA_POS, ORACLE_SIGMA_V = 0.1, 0.05  # [m], [m/s] σ the oracle reports
+
+
+def oracle_objects(others: np.ndarray, ids: list[str], t: float) -> tuple[ObjectState, ...]:
+    """Every other vehicle as an L_ego object, from the ground truth at t [s] (x, y, yaw, v,
+    length, width): what the oracle baseline knows (no occlusion, no range limit, no noise;
+    the planner predicts them at constant speed)."""
+    return tuple(
+        ObjectState(ids[k], *map(float, others[k, :4]), "ego", t, length=float(others[k, 4]),
+                    width=float(others[k, 5]), sigma_pos=ORACLE_SIGMA_POS,
+                    sigma_v=ORACLE_SIGMA_V)
+        for k in range(others.shape[0])
+    )  # fmt: skip
+
+
 def make_tracker(
     scn: Scenario, route, model: VehicleModel, a_perp_max: float,
     controller: BaselineParams | NmpcParams | None = None, record: bool = False,
@@ -299,12 +349,16 @@ def run_episode(
     yaw0 = float(route.heading_at(np.array([scn.ego_s0]))[0]) + scn.ego_dpsi0
     x = np.array([xy0[0], xy0[1], yaw0, v0, 0.0, 0.0])
 
-    sensors = EgoPerception(j)  # the world's part: the sensor model
-    infra = default_infra_sensors()
-    link = SimulatedLink(scn.link, r_link)
+    sensors, infra = world_sensors(scn, j)  # the world's part: the sensor models
+    link = SimulatedLink(scn.link, r_link, LinkFaultSpec(scn.link_fault, scn.fault_start))
     fault = MecFaultSpec(scn.mec_fault, scn.fault_start, scn.fault_offset)
     if transport is None:
-        mec_link: MecLink = InProcessLink(MecServer(_lanes(j)), link, j, fault)
+        mec_link: MecLink = InProcessLink(
+            MecServer(_lanes(j)), link, j, fault,
+            SecureChannel.ephemeral() if scn.link_security else None,
+            Attacker(scn.link_fault, scn.fault_start)
+            if scn.link_fault in ("replayed", "forged") else None,
+        )  # fmt: skip
     else:
         mec_link = transport(link)
     if cav is None:
@@ -365,8 +419,8 @@ def run_episode(
             parts = [
                 (i, *sense(r_infra, np.array([sn.x, sn.y]), sn.yaw, truth_all[:, :4],
                            truth_all[:, 4], truth_all[:, 5], j, (j.target_lane, j.opposite_lane),
-                           sn.sensor, j.infra_fov), sn.sensor.sigma_pos)
-                for i, sn in enumerate(infra)
+                           sn.sensor, j.infra_fov), sigma)
+                for i, (sn, sigma) in enumerate(infra)
             ]  # fmt: skip
             sensor = np.concatenate([np.full(p[1].size, p[0]) for p in parts])
             mec_link.publish(
@@ -385,7 +439,10 @@ def run_episode(
 
         # the CAV: deliveries, a planning cycle at the planning ticks, the command
         det = None
-        if plan_tick:
+        if plan_tick and scn.perception == "oracle":
+            none = np.zeros(0)
+            det = EgoDetections(none.astype(str), none, none, oracle_objects(others, other_ids, t))
+        elif plan_tick:
             det = EgoDetections(*sensors.sense(r_ego, x[:2], float(x[2]), others[:, :4],
                                                others[:, 4], others[:, 5]))  # fmt: skip
         delta_cmd, a_cmd, info = cav.step(t, x, s_e, d_e, dpsi_e, det, deliveries)

@@ -34,6 +34,7 @@ from cavplan.environment.lanes import track_objects
 from cavplan.environment.objects import ObjectState
 from cavplan.environment.tracking import Detections, MultiTracker, TrackerParams
 from cavplan.road.junction import Lane
+from cavplan.sim.faults import LinkFaultSpec
 
 
 @dataclass(frozen=True)
@@ -63,27 +64,36 @@ class LinkParams(BaseModel):
 
 @dataclass
 class SimulatedLink:
-    """Delay line with uniform latency, jitter and loss of the MEC → vehicle radio link."""
+    """Delay line with uniform latency, jitter and loss of the MEC → vehicle radio link, and
+    the link fault ``fault`` (:class:`cavplan.sim.faults.LinkFaultSpec`). It carries anything
+    with a ``seq`` (an :class:`ExternalMessage`, or sealed bytes)."""
 
     params: LinkParams
     rng: np.random.Generator
+    fault: LinkFaultSpec = field(default_factory=LinkFaultSpec)
     _queue: list = field(default_factory=list)
     sent: int = 0
     lost: int = 0
 
-    def send(self, message: ExternalMessage, t_send: float) -> None:
+    def send(self, message, t_send: float) -> None:
         self.sent += 1
-        lost = self.rng.random() < self.params.loss
+        lost = self.rng.random() < self.fault.loss(self.params.loss, t_send)
         latency = self.rng.uniform(self.params.latency_min, self.params.latency_max)
+        latency = self.fault.latency(self.rng, latency, t_send)
         if lost:
             self.lost += 1
             return
-        heapq.heappush(self._queue, (t_send + latency, message.seq, message))
+        self.inject(message, t_send + latency)
+
+    def inject(self, message, t_arrival: float) -> None:
+        """Put ``message`` on the air so that it arrives at t_arrival [s] (no loss draw): what
+        an attacker within radio range does."""
+        heapq.heappush(self._queue, (t_arrival, message.seq, self.sent, message))
 
     def deliver(self, t_now: float) -> list[ExternalMessage]:
         out = []
         while self._queue and self._queue[0][0] <= t_now:
-            out.append(heapq.heappop(self._queue)[2])
+            out.append(heapq.heappop(self._queue)[-1])
         return out
 
 

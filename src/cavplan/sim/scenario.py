@@ -20,7 +20,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from cavplan.environment.reliability import ReliabilityParams
-from cavplan.sim.faults import MecFault
+from cavplan.sim.faults import LinkFault, MecFault
 from cavplan.sim.mec import LinkParams
 from cavplan.sim.minor_road import LeadVehicle
 
@@ -69,10 +69,28 @@ class Scenario(BaseModel):
     )  # fmt: skip
     reliability: ReliabilityParams = ReliabilityParams()
     mec_fault: MecFault = Field("none", description="fault of the MEC (sim.faults)")
-    fault_start: float = Field(0.0, ge=0, description="time the MEC fault starts [s]")
+    link_fault: LinkFault = Field(
+        "none", description="fault of the radio link or an attacker on it (sim.faults)"
+    )
+    fault_start: float = Field(0.0, ge=0, description="time the MEC / link fault starts [s]")
     fault_offset: float = Field(4.0, description="position offset of the 'offset' fault [m]")
     external: bool = Field(True, description="infrastructure sensors and MEC connected")
     link: LinkParams = LinkParams()
+    link_security: bool = Field(
+        False,
+        description="in-process link: encode L_ext and seal it in signed envelopes that the "
+        "vehicle verifies (always on over Zenoh)",
+    )
+    noise_factor: float = Field(
+        1.0, ge=0, le=20,
+        description="sensor noise of the ego's and the infrastructure's sensors, × nominal "
+        "(the trackers and the MEC still assume the nominal noise)",
+    )  # fmt: skip
+    perception: Literal["sensors", "oracle"] = Field(
+        "sensors",
+        description="the ego's detections: its sensors (occlusion, noise), or the oracle's "
+        "ground truth of every vehicle (the efficiency-limit baseline)",
+    )
     physics_dt: float = Field(0.01, ge=0.001, le=0.05, description="physics step [s]")
     plan_rate: float = Field(10.0, ge=0.5, le=100, description="planner rate [Hz]")
     infra_rate: float = Field(10.0, ge=0.5, le=100, description="MEC publication rate [Hz]")

@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from cavplan.sim.mec import ExternalMessage, SimulatedLink
 from cavplan.v2x.codec import Codec, CodecError
-from cavplan.v2x.link import InfraDetections, LinkError, encode_detections
+from cavplan.v2x.link import InfraDetections, LinkError, Sealed, encode_detections
 from cavplan.v2x.security import Verifier
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -86,14 +86,6 @@ class ResetMessage(msgspec.Struct):
     fault: str = "none"
     start: float = 0.0
     offset: float = 4.0
-
-
-@dataclass
-class _Raw:
-    """An envelope in flight on the simulated radio link (ordered by sequence number)."""
-
-    seq: int
-    data: bytes
 
 
 class ZenohWorld:
@@ -171,7 +163,7 @@ class ZenohLink:
             self._drain_lext()
             for seq in sorted(self._pending):
                 for data in self._pending.pop(seq):
-                    self.link.send(_Raw(seq, data), detections.t)
+                    self.link.send(Sealed(seq, data), detections.t)
             return
         deadline = time.monotonic() + self.world.params.step_timeout
         sync = None
@@ -198,7 +190,7 @@ class ZenohLink:
         # that came late or claim an older number (a replay, a forgery on P/lext)
         for seq in sorted(k for k in self._pending if k <= sync.seq):
             for data in self._pending.pop(seq):
-                self.link.send(_Raw(seq, data), detections.t)
+                self.link.send(Sealed(seq, data), detections.t)
 
     def deliver_raw(self, t_now: float) -> list[bytes]:
         """The envelopes the radio link has delivered by t_now [s], unchecked (for a vehicle
