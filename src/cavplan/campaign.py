@@ -17,16 +17,18 @@ interface:
 - ``set_based``: the paper's planner with L_ext, merging only with the set-based guarantee
   (``RiskParams.mode = "set_based"``);
 - ``oracle``: the paper's planner knowing every vehicle exactly (no occlusion, no virtual
-  vehicle, p_rel = 1): the efficiency limit.
+  vehicle, p_rel = 1; as it knows their speeds, it predicts them with 0.05 m/s² of process
+  noise instead of 0.2): the efficiency limit.
 
 The fault class of an episode is recorded for every planner (so rows pair up across
 planners); faults of the MEC and the link do not touch the planners without L_ext.
 
 Results go to ``results.jsonl``, one line per (episode, planner), appended as they finish; a
-rerun with the same output directory skips what is there. :func:`aggregate` gives per planner
-and per fault class the collision rate with its Clopper–Pearson 95 % bound, the time to the PGA,
-jerk (executed and planned), d_Lane and planning time, and per planner the mean ratio of its
-time to the PGA to the oracle's and the creeper's on the same episodes.
+rerun with the same output directory skips what is there (rows of the same seed and
+:data:`SAMPLER` version only: another version's episodes differ). :func:`aggregate` gives per
+planner and per fault class the collision rate with its Clopper–Pearson 95 % bound, the time
+to the PGA, jerk (executed and planned), d_Lane and planning time, and per planner the mean
+ratio of its time to the PGA to the oracle's and the creeper's on the same episodes.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from scipy.stats import beta
 from cavplan.sim.faults import LINK_FAULTS, MEC_FAULTS
 from cavplan.sim.scenario import BUILTIN, EGO_FREE_MERGE_TIME, MainRoadVehicle, Scenario
 
+SAMPLER = 2  # version of sample_scenario: rows of another version are not resumed or mixed
 PLANNERS = ("full", "t2t_ci", "ego_only", "creeper", "set_based", "oracle")
 DEFAULT_PLANNERS = PLANNERS
 FAULTS = ("none", *MEC_FAULTS[1:], *LINK_FAULTS[1:], "noise5")
@@ -160,7 +163,7 @@ def run_job(job: tuple[int, int, str]) -> dict:
     ep = run_episode(scn, index, planner, record_frames=False)
     m = episode_metrics(ep, planner, wall_s=time.perf_counter() - t0)
     row = {k: m[k] for k in KEEP}
-    row.update(index=index, seed=seed, planner=planner_name, fault=fault,
+    row.update(index=index, seed=seed, sampler=SAMPLER, planner=planner_name, fault=fault,
                vehicles=len(scn.vehicles), loss=scn.link.loss)  # fmt: skip
     return row
 
@@ -191,7 +194,8 @@ def run_campaign(
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "results.jsonl"
     rows = load_results(path)
-    done = {_key(r) for r in rows if r.get("seed") == seed}
+    rows = [r for r in rows if r.get("seed") == seed and r.get("sampler") == SAMPLER]
+    done = {_key(r) for r in rows}
     todo = [(seed, i, p) for i in range(episodes) for p in planners if (i, p) not in done]
     with path.open("a") as f:
 
@@ -211,7 +215,7 @@ def run_campaign(
             futures = client.map(run_job, todo, pure=False)
             for fut in as_completed(futures):
                 record(fut.result())
-    return [r for r in rows if r.get("seed") == seed and r["index"] < episodes], len(todo)
+    return [r for r in rows if r["index"] < episodes], len(todo)
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:

@@ -3,8 +3,9 @@
 A LocalCluster of ``--workers`` processes on loopback (dashboard off) by default, or an
 existing scheduler (``--scheduler tcp://HOST:PORT``). Results are appended to
 OUT/results.jsonl; a rerun with the same OUT and seed runs only what is missing. Writes
-OUT/summary.json (per planner and per fault class), OUT/table.md (the comparison tables) and
-the figures OUT/t_pga.png and OUT/faults.png. User errors raise
+OUT/summary.json (per planner and per fault class; ``wall_s`` with the cluster's start,
+``jobs_wall_s`` from the first submission to the last result), OUT/table.md (the comparison
+tables) and the figures OUT/t_pga.png and OUT/faults.png. User errors raise
 :class:`CampaignArgumentError` (exit code 2).
 """
 
@@ -82,14 +83,17 @@ def campaign(
             done_before = len(cm.load_results(out / "results.jsonl"))
             task = bar.add_task("episodes", total=episodes * len(names))
             bar.advance(task, min(done_before, episodes * len(names)))
+            t_jobs = time.perf_counter()
             rows, ran = cm.run_campaign(out, episodes, seed, names, client,
                                         progress=lambda r: bar.advance(task))  # fmt: skip
+            t_jobs = time.perf_counter() - t_jobs
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
     summary = {"episodes": episodes, "seed": seed, "planners": list(names), "ran_now": ran,
-               "wall_s": time.perf_counter() - t0, "workers": workers if scheduler is None
+               "wall_s": time.perf_counter() - t0, "jobs_wall_s": t_jobs,
+               "workers": workers if scheduler is None
                else None, **cm.aggregate(rows)}  # fmt: skip
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=1))
     (out / "table.md").write_text(cm.table_markdown(jsonable(summary)))

@@ -80,6 +80,14 @@ def simulate(
     asn1: Annotated[
         Path | None, typer.Option(help="ASN.1 directory of the ETSI CPM: L_ext as CPM (zenoh)")
     ] = None,
+    planner_name: Annotated[
+        str,
+        typer.Option(
+            "--planner",
+            help="planner: full (the paper's), t2t_ci, ego_only, creeper, set_based, oracle "
+            "(the baselines of `cavplan campaign`)",
+        ),
+    ] = "full",
     vehicle_process: Annotated[
         bool | None,
         typer.Option(
@@ -97,6 +105,9 @@ def simulate(
     and give the same decisions as in-process for the same seed; the CAV's software (tracking,
     verification, p_rel, planner, NMPC) runs as a third process (--no-vehicle-process: in the
     world's).
+
+    --planner runs one of the baselines instead of the paper's planner (the ego-only ones
+    without the MEC, the oracle with ground-truth perception).
 
     Writes to OUT: summary.json (one row per episode and one per scenario), the figures
     st_by_category.png, t_pga.png, d_lane.png and v_a_jerk.png, episode.gif (bird's-eye view)
@@ -126,6 +137,21 @@ def simulate(
         raise SimulationArgumentError("--keys, --asn1 and --vehicle-process need --link zenoh")
     if vehicle_process is None:
         vehicle_process = link == "zenoh"
+    from cavplan import campaign as cm
+
+    if planner_name not in cm.PLANNERS:
+        raise SimulationArgumentError(
+            f"--planner must be one of {', '.join(cm.PLANNERS)}, not {planner_name!r}"
+        )
+    if link == "zenoh" and planner_name != "full":
+        raise SimulationArgumentError("--planner other than 'full' needs --link inprocess")
+    if link == "zenoh" and any(s.perception == "oracle" for s in scns):
+        raise SimulationArgumentError("perception=oracle needs --link inprocess")
+    if link == "zenoh" and any(s.link_fault in ("replayed", "forged") for s in scns):
+        raise SimulationArgumentError(
+            "link_fault replayed/forged is simulated on the in-process link only"
+        )
+    scns = [cm.planner_scenario(s, planner_name) for s in scns]
     seed_list = list(range(seed, seed + seeds))
     anim = _parse_animate(animate, names, seed_list)
     out_dir = out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -136,16 +162,13 @@ def simulate(
     except OSError as e:
         raise SimulationArgumentError(f"--out: cannot create {out_dir}: {e.strerror}") from None
 
-    from cavplan.planning.planner import Planner
-    from cavplan.road.junction import load_builtin
-
     err = Console(stderr=True)
     with Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
         TimeElapsedColumn(), console=err, transient=True, disable=not sys.stderr.isatty(),
     ) as bar:  # fmt: skip
         task = bar.add_task("preparing the planner", total=len(scns) * seeds + 5)
-        planner = Planner(load_builtin("occluded_yield_junction"))
+        planner = cm.make_planner(planner_name)
 
         def step(msg: str) -> None:
             bar.update(task, advance=1, description=msg)

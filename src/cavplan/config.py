@@ -90,7 +90,8 @@ class RiskParams(_Frozen):
         "probabilistic",
         description="probabilistic: the risk model of eqs. 5-8 (paper); set_based: a merge is "
         "accepted only if no object's ±set_k·σ interval meets the safety interval anywhere on "
-        "the passageway (p̃ ∈ {0, 1}, p_rel not blended: the formal-guarantee baseline)",
+        "the passageway (p̃ ∈ {0, 1}, p_rel not blended: the formal-guarantee baseline; past the "
+        "point of no return the least risky merge is still driven, as in the paper's mode)",
     )
     set_k: float = Field(3.0, gt=0, lt=8, description="set-based bound in σ [-]")
 

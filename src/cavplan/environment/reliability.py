@@ -9,7 +9,7 @@ and base rate a give Beta(α = r + aW, β = s + (1 − a)W), and
 are the rules used here, evaluated once per planning cycle. The *mutual field of view* is
 where both sources should see a road user: inside the infrastructure FOV, on a lane the MEC
 tracks, and in the ego's line of sight (range and static occluders); an L_ext object behind
-another known vehicle (of either list) is not counted as one the ego should see.
+a vehicle the ego itself sees is not counted as one the ego should see.
 
 Positive evidence (consistency):
 - ``w_match`` per pair of an L_ext and an L_ego object in the mutual FOV whose positions agree
@@ -148,17 +148,17 @@ class ReliabilityEstimator:
         ok &= self._mutual(ego_xy, xy - ends)
         return ok
 
-    def _unblocked(self, ego_xy, lone, ext_ok, exy, ego_ok, gxy) -> np.ndarray:
-        """(len(lone),) True where no other known vehicle (of either list) stands between the
-        ego and the L_ext object ``lone[k]`` (centre and both ends): a car hidden behind another
-        car is no evidence against L_ext."""
-        boxes = [_box(o, xy) for o, xy in zip(ext_ok, exy, strict=True)]
-        boxes += [_box(o, xy) for o, xy in zip(ego_ok, gxy, strict=True)]
+    def _unblocked(self, ego_xy, lone, ext_ok, exy, ego_ok, gxy, paired_e) -> np.ndarray:
+        """(len(lone),) True where no vehicle confirmed by the ego (an L_ego object, or an
+        L_ext object paired with one) stands between the ego and the L_ext object ``lone[k]``
+        (centre and both ends): a car hidden behind another car is no evidence against L_ext.
+        Unconfirmed L_ext objects do not occlude, so L_ext cannot vouch for itself."""
+        others = [_box(o, xy) for o, xy in zip(ego_ok, gxy, strict=True)]
+        others += [_box(ext_ok[i], exy[i]) for i in sorted(paired_e)]
         out = np.ones(len(lone), dtype=bool)
+        if not others:
+            return out
         for k, i in enumerate(lone):
-            others = [b for n, b in enumerate(boxes) if n != i]
-            if not others:
-                continue
             o = ext_ok[i]
             ends = 0.5 * o.length * np.array([np.cos(o.yaw), np.sin(o.yaw)])
             pts = np.stack([exy[i], exy[i] + ends, exy[i] - ends])
@@ -238,7 +238,7 @@ class ReliabilityEstimator:
         ]  # fmt: skip
         if lone:  # an L_ext object the ego should see in full but does not
             seen = self._seen_whole(ego_xy, [ext_ok[i] for i in lone], exy[lone])
-            seen &= self._unblocked(ego_xy, lone, ext_ok, exy, ego_ok, gxy)
+            seen &= self._unblocked(ego_xy, lone, ext_ok, exy, ego_ok, gxy, paired_e)
             unmatched_now |= {"ext:" + ext_ok[i].id for i, v in zip(lone, seen, strict=True) if v}
         if not stale:  # an L_ego object in the region that L_ext lacks
             unmatched_now |= {

@@ -10,11 +10,14 @@ visible and clear); the implementation and the parameters are ours:
    (:meth:`Planner.ego_end_of_sight`, from the map's occluders) is shorter than the sight
    distance needed to cross, d_req (below), the only options are stops:
    - *approach* — more than 0.5 m before the creep line (``creep_distance`` [m] before the
-     yield line): stop at the creep line;
-   - *creep* — from there on: stop at the yield line, at no more than ``v_creep`` [m/s];
-3. once the view suffices (*go*), or at rest at the yield line, Algorithm 1 runs as usual on
-   what the ego itself sees (its risk model with the virtual vehicle at the end of sight):
-   it merges when its own perception allows.
+     yield line): slow to ``v_creep`` [m/s] at the creep line, creep on and stop at the yield
+     line ("creep", preferred), or stop at the creep line (gentle stop);
+   - *creep* — from there on: creep at ``v_creep`` and stop at the yield line, at no more
+     than ``v_creep`` (the speed limit of the creep zone while creeping);
+   behind a vehicle ahead on the minor road the follow-and-stop options are added;
+3. once the view suffices (*go*), or within 0.5 m of the yield line (it has peeked as far as
+   it may), Algorithm 1 runs as usual on what the ego itself sees (its risk model with the
+   virtual vehicle at the end of sight): it merges when its own perception allows.
 
 d_req = v_sl · speeding_tolerance · (t_clear + ``margin``): the distance a rational driver
 covers while the CAV reaches the PGA, accelerating from its speed at ``a_go`` [m/s²] up to
@@ -28,7 +31,7 @@ from dataclasses import replace
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from cavplan.behavior.options import Geometry, OptionGroup, stop_options
+from cavplan.behavior.options import Geometry, OptionGroup, follow_options, stop_options
 from cavplan.config import PlannerConfig
 from cavplan.context.situation import SituationContext
 from cavplan.environment.relevance import RelevantObjects
@@ -77,6 +80,9 @@ class CreepPlanner(Planner):
         curve = merge.assumptions.curve
         return curve.v_curve if curve is not None else self.junction.v_sl
 
+    def spec(self) -> tuple[type, tuple]:
+        return type(self), (self.junction, self.config, self.creep)
+
     def required_sight(self, s0: float, v0: float) -> float:
         """d_req [m] at route position s0 [m] and speed v0 [m/s] (module docstring)."""
         c, j = self.creep, self.junction
@@ -101,8 +107,8 @@ class CreepPlanner(Planner):
             return "go"
         if self.ego_end_of_sight(s0) >= self.required_sight(s0, v0):
             return "go"
-        if s0 >= self.s_stop_ref - NEAR_LINE and v0 < 0.1:
-            return "go"  # peeked as far as it may: decide on what it sees
+        if s0 >= self.s_stop_ref - NEAR_LINE:
+            return "go"  # peeked as far as it may: decide on what it sees (no stop-and-go)
         return "approach" if s0 < self.s_creep - NEAR_LINE else "creep"
 
     def _options(
@@ -113,12 +119,20 @@ class CreepPlanner(Planner):
             return super()._options(ctx, x0, rel, geo)
         cfg = self.config
         groups = self.creep_options(x0, phase)
+        ahead = np.flatnonzero(rel.leader_on_ego_lane)
+        if ahead.size:  # behind a vehicle on the minor road: follow it, and stop at the line
+            i = ahead[np.argmin(rel.leaders.mu[ahead, 0])]
+            lead = (rel.leaders.mu[i], rel.leaders.v[i], float(rel.leaders.length[i]))
+            if lead[0][0] < self.junction.s_exit:
+                groups += follow_options(x0, geo, *lead, self.t, cfg, to_stop=True,
+                                         to_pga=False)  # fmt: skip
         target = replace(geo, s_stop=self.s_creep) if phase == "approach" else geo
         groups += stop_options(x0, target, cfg, "gentle_stop")
         return groups + stop_options(x0, geo, cfg, "fail_safe")
 
     def creep_options(self, x0: np.ndarray, phase: str) -> list[OptionGroup]:
-        """I = 2 "creep": to ``v_creep`` at the creep line (approach only), on at v_creep to
+        """I = 2 "creep" (preferred over the stops): to ``v_creep`` at the creep line (approach
+        only), on at v_creep to
         ``NEAR_LINE`` before the yield line, and stop at it; the first arrival time sampled
         around the constant-acceleration one."""
         c, sp = self.creep, self.config.sampling
@@ -133,7 +147,12 @@ class CreepPlanner(Planner):
             dts = [t_last]
         else:
             return []
-        t1 = 2.0 * (pts[0][0] - s0) / max(v0 + c.v_creep, 0.2) * np.array([0.9, 1.0, 1.2, 1.5])
+        d1 = pts[0][0] - s0
+        # from rest (after a stop) the approach may speed up first: at least √(a_go·d1) on
+        # average, not the crawl of v_creep/2
+        v_mean = max(0.5 * (v0 + c.v_creep), min(np.sqrt(c.a_go * d1), self.v_go) if
+                     phase == "approach" else 0.0, 0.1)  # fmt: skip
+        t1 = d1 / v_mean * np.array([0.9, 1.0, 1.2, 1.5])
         t1 = t1[t1 >= sp.min_segment_time]
         if t1.size == 0:
             return []

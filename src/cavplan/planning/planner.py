@@ -92,6 +92,10 @@ class Planner:
         self._eos_s, self._eos = self._end_of_sight_table()
         self._warm_up()
 
+    def spec(self) -> tuple[type, tuple]:
+        """(class, constructor arguments) that rebuild this planner (e.g. in a worker)."""
+        return type(self), (self.junction, self.config)
+
     def _warm_up(self) -> None:
         """One cycle in the merge context, so that the compiled kernels are loaded (or, on a
         fresh install, compiled) here and not inside the first timed planning cycle."""

@@ -65,11 +65,12 @@ def object_risk_kernel(
     """p̃ (K, N_o) = max over t ∈ [i_lo, i_hi] of the normal mass, and p_risk (K,) (eq. 8).
 
     params = (ego_reaction, ego_brake, other_reaction, other_brake_follow, other_brake_lead,
-    ego_length). With p_stop ≤ 1 a candidate is rejected as soon as p_risk is certain to exceed
-    p_stop: first on every 4th grid point (a max over fewer points is a lower bound of p̃, and
-    p_risk only grows with p̃ and with further objects), then, if that did not decide it, on all
-    points. A rejected candidate's p_risk and p̃ are then lower bounds (p̃ NaN where not
-    evaluated). Pass p_stop > 1 to evaluate everything exactly.
+    ego_length, set_k) — set_k > 0: the set-based indicator instead of the normal mass. With
+    p_stop ≤ 1 a candidate is rejected as soon as p_risk is certain to exceed p_stop: first on
+    every 4th grid point (a max over fewer points is a lower bound of p̃, and p_risk only grows
+    with p̃ and with further objects), then, if that did not decide it, on all points. A
+    rejected candidate's p_risk and p̃ are then lower bounds (p̃ NaN where not evaluated). Pass
+    p_stop > 1 to evaluate everything exactly.
     """
     k_n = s.shape[0]
     n_o = mu.shape[0]

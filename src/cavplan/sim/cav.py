@@ -61,7 +61,7 @@ class PlanInfo:
     ego_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2) [m]
     ext_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) [m]
     evidence: object = None  # the reliability Evidence of the cycle, if estimated
-    jerk_next: float = 0.0  # max |planned jerk| [m/s³] until the next planning tick
+    jerk_next: float = 0.0  # max |planned jerk| [m/s³] on the grid up to the next tick
 
 
 @dataclass
@@ -96,8 +96,9 @@ class CavStack:
         latest = self.receiver.latest
         if latest is not None:
             ext_stamp = latest.stamp
+            # an object is the CAV's echo only if it is finitely close (NaN ones stay)
             ext_objs = tuple(
-                o for o in latest.objects if np.hypot(o.x - x[0], o.y - x[1]) > SELF_GATE
+                o for o in latest.objects if not np.hypot(o.x - x[0], o.y - x[1]) <= SELF_GATE
             )
         evidence = None
         if scn.p_rel is not None:
@@ -113,7 +114,7 @@ class CavStack:
         )  # fmt: skip
         plan = self.planner.plan(inp)
         self.plan, self.t_plan = plan, t
-        upto = self.planner.t < 1.0 / scn.plan_rate - 1e-9
+        upto = self.planner.t <= 1.0 / scn.plan_rate + 1e-9  # both ends of the driven part
         jerk_next = float(np.max(np.abs(plan.j[upto]))) if upto.any() else 0.0
         return PlanInfo(
             t, float(s_e), plan.behavior, plan.feasible, plan.p_risk, plan.t_pga,

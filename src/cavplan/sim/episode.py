@@ -352,6 +352,8 @@ def run_episode(
     sensors, infra = world_sensors(scn, j)  # the world's part: the sensor models
     link = SimulatedLink(scn.link, r_link, LinkFaultSpec(scn.link_fault, scn.fault_start))
     fault = MecFaultSpec(scn.mec_fault, scn.fault_start, scn.fault_offset)
+    if transport is not None and scn.link_fault in ("replayed", "forged"):
+        raise ValueError(f"link fault {scn.link_fault!r} is simulated on the in-process link only")
     if transport is None:
         mec_link: MecLink = InProcessLink(
             MecServer(_lanes(j)), link, j, fault,

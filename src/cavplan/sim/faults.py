@@ -19,17 +19,23 @@ Each fault starts at ``fault_start`` [s] of the episode and lasts to its end. ME
 Link faults (:class:`LinkFaultSpec`, applied by :class:`cavplan.sim.mec.SimulatedLink` to every
 message sent from ``fault_start`` on, and by the attacker of the in-process link):
 
-- ``loss``: each message is lost with probability ``LOSS`` (0.5);
+- ``loss``: each message is also lost with probability ``LOSS`` (0.5), independently of the
+  link's own loss;
 - ``latency_spikes``: each message is delayed by ``SPIKE`` (0.5 s) more with probability
-  ``SPIKE_P`` (0.2);
+  ``SPIKE_P`` (0.2); a spiked message is older than the 0.5 s max age when it arrives (and
+  newer ones have overtaken it), so it is rejected as stale: spikes act as bursts of loss;
 - ``stale``: every message arrives ``STALE_DELAY`` (0.8 s) late, older than the 0.5 s max age;
-- ``out_of_order``: latencies uniform up to ``REORDER_MAX`` (0.4 s), so messages overtake;
+- ``out_of_order``: each latency is the larger of the normal one and a draw uniform in
+  [0, ``REORDER_MAX``] (0.4 s), so messages overtake (the verifier rejects an overtaken one by
+  its sequence number and counts it under ``replayed``);
 - ``replayed``: an attacker re-sends every message it overhears ``REPLAY_DELAY`` (0.25 s)
   later;
 - ``forged``: an attacker sends, right after every genuine message, an "all clear" L_ext
   (no objects) stamped 50 ms later, signed with its own key under the MEC's name.
 
-Replayed and forged messages are rejected by the envelope checks (:mod:`cavplan.v2x.security`)
+The attacker (``replayed``, ``forged``) exists on the in-process link only; over Zenoh a real
+one can publish on the L_ext topic (``tests/test_zenoh_link.py``). Replayed and forged messages
+are rejected by the envelope checks (:mod:`cavplan.v2x.security`)
 on a secured link; the plain in-process link has no such checks (a forged "all clear" then
 reaches the planner: the ablation that shows what the signatures are for).
 """
@@ -83,7 +89,11 @@ class LinkFaultSpec:
         return latency
 
     def loss(self, loss: float, t_send: float) -> float:
-        return max(loss, LOSS) if self.kind == "loss" and self.active(t_send) else loss
+        """Loss probability of a message sent at t_send: the fault's LOSS on top of the link's
+        own (independent losses)."""
+        if self.kind == "loss" and self.active(t_send):
+            return 1.0 - (1.0 - loss) * (1.0 - LOSS)
+        return loss
 
 
 def _shift(o: ObjectState, d: float) -> ObjectState:

@@ -36,9 +36,9 @@ class SuiteResult:
 _WORKER_PLANNER: Planner | None = None
 
 
-def _worker_init(config: PlannerConfig, junction) -> None:
+def _worker_init(kind: type, args: tuple) -> None:
     global _WORKER_PLANNER
-    _WORKER_PLANNER = Planner(junction, config)
+    _WORKER_PLANNER = kind(*args)
 
 
 def _worker_run(job: tuple[Scenario, int, bool]) -> tuple[Episode, dict]:
@@ -70,8 +70,8 @@ def run_episodes(
     other in this process; ``cav_for(scn)``: the vehicle's software of an episode (e.g.
     :meth:`cavplan.v2x.remote.RemoteMec.cav`, the vehicle process), default in this process.
 
-    ``workers`` > 1 runs the episodes in that many processes (each with its own planner, of
-    the given planner's junction and configuration);
+    ``workers`` > 1 runs the episodes in that many processes (each with its own planner of
+    the given planner's class, junction and configuration);
     the results are the same as with one (every episode has its own seeded generators), only
     the measured times differ.
     """
@@ -85,7 +85,7 @@ def run_episodes(
         ctx = mp.get_context("spawn")  # no fork of numba/threads state
         with ProcessPoolExecutor(
             workers, mp_context=ctx, initializer=_worker_init,
-            initargs=(planner.config, planner.junction),
+            initargs=planner.spec(),
         ) as pool:  # fmt: skip
             for job, res in zip(jobs, pool.map(_worker_run, jobs), strict=True):
                 results.append(res)

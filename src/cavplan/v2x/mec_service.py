@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from cavplan.road.junction import Junction
 from cavplan.sim.mec import MecParams, MecServer
-from cavplan.v2x.codec import make_codec
+from cavplan.v2x.codec import CodecError, make_codec
 from cavplan.v2x.keys import load_private_key
 from cavplan.v2x.link import MecFaultSpec, decode_detections, run_mec
 from cavplan.v2x.security import Signer
@@ -70,7 +70,8 @@ def serve(p: MecServiceParams, junction: Junction, log=None) -> dict:
     lanes = {"target": junction.target_lane, "opposite": junction.opposite_lane}
     mec = MecServer(lanes, p.mec)
     fault = MecFaultSpec(p.fault, p.fault_start, p.fault_offset)  # type: ignore[arg-type]
-    stats = {"batches": 0, "published": 0, "bad_input": 0, "reason": "max_runtime"}
+    stats = {"batches": 0, "published": 0, "bad_input": 0, "encode_errors": 0,
+             "reason": "max_runtime"}  # fmt: skip
     t_start = last_input = time.monotonic()
     try:
         while time.monotonic() - t_start < p.max_runtime:
@@ -102,11 +103,17 @@ def serve(p: MecServiceParams, junction: Junction, log=None) -> dict:
             stats["batches"] += 1
             msg = run_mec(mec, d, junction, fault)
             seq = -1
+            payload = None
             if msg is not None:
+                try:
+                    payload = codec.encode(msg)
+                except CodecError:  # e.g. non-finite numbers: this message is not sent
+                    stats["encode_errors"] += 1
+            if payload is not None:
                 seq = signer.next_seq
-                pub_lext.put(signer.sign(codec.encode(msg), msg.stamp))
+                pub_lext.put(signer.sign(payload, msg.stamp))
                 stats["published"] += 1
-            pub_sync.put(msgspec.msgpack.encode(SyncMessage(d.t, msg is not None, seq)))
+            pub_sync.put(msgspec.msgpack.encode(SyncMessage(d.t, payload is not None, seq)))
             if log is not None and stats["batches"] % 100 == 0:
                 log(f"t = {d.t:.1f} s: {stats['published']} messages published")
     finally:

@@ -205,6 +205,8 @@ class RemoteCav:
             return reply
 
     def step(self, t, x, s_e, d_e, dpsi_e, det: EgoDetections | None, messages):
+        if det is not None and det.objects is not None:
+            raise LinkError("the oracle's perception runs in-process only")
         m = {"kind": "step", "t": float(t), "x": _arr(x), "s": float(s_e), "d": float(d_e),
              "dpsi": float(dpsi_e), "env": [bytes(e) for e in messages],
              "det": None if det is None else [[str(v) for v in det.lane], _arr(det.s),
