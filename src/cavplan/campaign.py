@@ -45,7 +45,6 @@ from cavplan.sim.scenario import BUILTIN, EGO_FREE_MERGE_TIME, MainRoadVehicle, 
 
 SAMPLER = 2  # version of sample_scenario: rows of another version are not resumed or mixed
 PLANNERS = ("full", "t2t_ci", "ego_only", "creeper", "set_based", "oracle")
-DEFAULT_PLANNERS = PLANNERS
 FAULTS = ("none", *MEC_FAULTS[1:], *LINK_FAULTS[1:], "noise5")
 NO_FAULT_SHARE = 0.4
 _WITHOUT_MEC = ("ego_only", "creeper", "oracle")
