@@ -18,15 +18,18 @@ class BenchArgumentError(ValueError):
     """Bad --options / --cycles values (exit code 2)."""
 
 
-def _parse_options(text: str) -> tuple[int, ...]:
+def _parse_options(
+    text: str, name: str = "--options", example: str = "100,1000", hi: int = 20_000
+) -> tuple[int, ...]:
+    """Comma-separated integers, each between 10 and ``hi`` (BenchArgumentError otherwise)."""
     try:
         vals = tuple(int(x) for x in text.split(",") if x.strip())
     except ValueError:
         raise BenchArgumentError(
-            f"--options: expected integers like 100,1000, got {text!r}"
+            f"{name}: expected integers like {example}, got {text!r}"
         ) from None
-    if not vals or any(v < 10 or v > 20_000 for v in vals):
-        raise BenchArgumentError("--options: each value must be between 10 and 20000")
+    if not vals or any(v < 10 or v > hi for v in vals):
+        raise BenchArgumentError(f"{name}: each value must be between 10 and {hi}")
     return vals
 
 
@@ -222,14 +225,7 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
 def _bench_peers(as_json: bool, candidates: str, repeats: int) -> None:
     from cavplan import bench_peers as bp
 
-    try:
-        counts = tuple(int(x) for x in candidates.split(",") if x.strip())
-    except ValueError:
-        raise BenchArgumentError(
-            f"--candidates: expected integers like 1000,10000, got {candidates!r}"
-        ) from None
-    if not counts or any(n < 10 or n > 100_000 for n in counts):
-        raise BenchArgumentError("--candidates: each value must be between 10 and 100000")
+    counts = _parse_options(candidates, "--candidates", "1000,10000", 100_000)
     if not 1 <= repeats <= 1000:
         raise BenchArgumentError("--repeats must be between 1 and 1000")
     with Progress(
