@@ -101,6 +101,7 @@ def test_creeper_sight_distance_by_hand(junction):
     s0 = c.s_stop_ref
     dist = junction.s_pga - s0
     v_go, a = c.v_go, c.creep.a_go
+    assert v_go == pytest.approx(2.778)  # Autoware's intersection_velocity, below the curve's
     # from rest: accelerate to v_go over v_go²/(2a), then cruise
     d_acc = v_go**2 / (2 * a)
     t = v_go / a + (dist - d_acc) / v_go if dist > d_acc else math.sqrt(2 * dist / a)
@@ -182,6 +183,9 @@ def test_oracle_is_at_least_as_fast_as_the_full_planner(junction, name):
 def test_t_pga_ratio_and_table_on_hand_rows(tmp_path):
     def row(p, i, t, f="none"):
         return {"planner": p, "index": i, "t_pga": t, "fault": f, "collision": False,
+                "t_pga_context": None if t is None else t - 15.0,
+                "planned_jerk_max_nominal": 1.2 if p != "creeper" else 1.6,
+                "fail_safe_cycles": 1 if i == 1 else 0,
                 "outcome": "merged" if t else "timeout", "max_abs_jerk": 1.0,
                 "p95_abs_jerk": 0.5, "planned_jerk_max": 1.2, "planned_jerk_max_all": 1.2,
                 "emergency_cycles": 0, "min_d_lane": 0.5, "plan_p99_ms": 3.0}  # fmt: skip
@@ -194,8 +198,15 @@ def test_t_pga_ratio_and_table_on_hand_rows(tmp_path):
     agg = cm.aggregate(rows)
     assert agg["ratios"]["full/creeper"]["ratio_of_means"] == pytest.approx(22.0 / 30.0)
     assert "oracle/oracle" not in agg["ratios"]
+    # from the merge context: (5 + 9)/2 over (15 + 15)/2
+    assert agg["ratios_context"]["full/creeper"]["ratio_of_means"] == pytest.approx(7.0 / 15.0)
+    st = agg["planners"]["creeper"]
+    assert st["nominal_jerk_over_episodes"] == 3 and st["fail_safe_episodes"] == 1
+    assert agg["planners"]["full"]["nominal_jerk_over_episodes"] == 0
+    assert st["t_pga_context_mean"] == pytest.approx((15 + 15 + 16) / 3)
     md = cm.table_markdown({"episodes": 3, "seed": 0, **agg})
     assert "| full | 3 | 2 | 0 |" in md and "| full/oracle | 2 | 1.100 | 1.100 |" in md
+    assert "| full/creeper | 2 | 0.733 | 0.733 | 0.467 | 0.467 |" in md
     from cavplan.viz.campaign_plots import faults_by_planner, t_pga_by_planner
 
     assert t_pga_by_planner(rows, tmp_path / "t.png").stat().st_size > 1000

@@ -68,13 +68,46 @@ def test_car_in_the_conflict_window_stop_or_merge_behind():
         assert r.p_risk == 0.0
 
 
+def _plan_stop_yield(ego_s: float | None = None, jerk_max: float | None = 1.5):
+    snap = load_snapshot(resolve("builtin:stop_yield"))
+    if ego_s is not None:
+        snap = snap.model_copy(update={"ego": snap.ego.model_copy(update={"s": ego_s})})
+    junction = snap.build_junction()
+    cfg = snap.planner_config()
+    cfg = cfg.model_copy(update={"limits": cfg.limits.model_copy(update={"jerk_max": jerk_max})})
+    planner = Planner(junction, cfg)
+    return snap, planner, planner.plan(snap.to_planning_input(junction))
+
+
 def test_dense_platoon_stops_at_the_yield_line():
-    """A dense platoon: gentle stop (I = 1) ending at standstill with the front at the line."""
-    _, j, planner, r = _plan("stop_yield")
+    """A dense platoon, the paper's S_C (no comfort bound on jerk): gentle stop (I = 1) ending
+    at standstill with the front at the line."""
+    _, planner, r = _plan_stop_yield(jerk_max=None)
     assert r.behavior == "gentle_stop" and r.importance == 1
     assert r.v[-1] == pytest.approx(0.0, abs=1e-6)
     assert r.s[-1] == pytest.approx(planner.s_stop_ref, abs=0.05)
     assert r.rejections.get("risk", 0) > 0  # merges existed and were rejected by the risk model
+
+
+def test_comfort_bound_turns_a_too_short_stop_into_the_fail_safe():
+    """The same snapshot with |j| ≤ J = 1.5 m/s³: from v0 = 4.2 m/s and a = 0, no stop within
+    the bound fits in the 6.87 m to the line — the shortest one (jerk −J then +J, by hand:
+    v0 = J t₁², d = v0 t₁) needs v0^1.5/√J = 7.03 m. So the stop is the fail-safe (I = 0),
+    still at the line; 2 m further back (8.87 m) the minimum-jerk stop, whose jerk peaks at
+    1.5 v0³/d² = 1.41 m/s³, is a gentle stop within the bound."""
+    snap, planner, r = _plan_stop_yield()
+    d = planner.s_stop_ref - snap.ego.s
+    v0, J = snap.ego.v, 1.5
+    assert d < v0**1.5 / np.sqrt(J)  # the hand bound: no jerk-bounded stop exists
+    assert r.behavior == "fail_safe" and r.importance == 0
+    assert r.rejections.get("jerk", 0) > 0
+    assert r.s[-1] == pytest.approx(planner.s_stop_ref, abs=0.05)
+    snap, planner, r = _plan_stop_yield(ego_s=snap.ego.s - 2.0)
+    d = planner.s_stop_ref - snap.ego.s
+    assert 1.5 * v0**3 / d**2 < J
+    assert r.behavior == "gentle_stop" and r.importance == 1
+    assert np.max(np.abs(r.j)) <= J + 1e-6
+    assert r.s[-1] == pytest.approx(planner.s_stop_ref, abs=0.05)
 
 
 def test_low_reliability_does_not_merge_into_unseen_space():

@@ -55,7 +55,7 @@ def test_fused_evaluation_and_check_equal_the_numpy_references(seed):
             np.testing.assert_allclose(traj.s, ref.s, atol=1e-9)
             np.testing.assert_allclose(traj.v, ref.v, atol=1e-9)
             np.testing.assert_allclose(traj.a, ref.a, atol=1e-9)
-            r_ref, p_ref = PLANNER.reference_check(ref, x0, ctx, rel)
+            r_ref, p_ref = PLANNER.reference_check(ref, x0, ctx, rel, level)
             assert list(reason) == list(r_ref)
             ok = reason != "a_bounds"  # rows rejected for a stop early in the kernel
             np.testing.assert_array_equal(passage.leaves_stop_set[ok], p_ref.leaves_stop_set[ok])

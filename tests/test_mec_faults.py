@@ -35,7 +35,9 @@ def test_a_faulty_mec_makes_the_cav_fall_back_and_merge_on_its_own(fault, health
     1.5 s (an outage after max_age = 0.5 s; a discrepancy once the ego sees it for
     confirm_cycles), the committing cycle used L_ego only, nothing collides, and the merge
     comes no earlier than with the healthy MEC (waiting and looking costs time)."""
-    rows = _rows(f"gap:duration=35,mec_fault={fault},fault_start=14", range(3))
+    # 40 s: with the comfort bound on jerk a stop that ends in a gap's last moment is not
+    # turned into a rolling merge, so a late fallback may wait for the next gap
+    rows = _rows(f"gap:duration=40,mec_fault={fault},fault_start=14", range(3))
     for r, h in zip(rows, healthy, strict=True):
         assert not r["collision"], r
         assert r["outcome"] == "merged", r

@@ -43,6 +43,7 @@ from scipy.stats import beta
 from cavplan.sim.faults import LINK_FAULTS, MEC_FAULTS
 from cavplan.sim.scenario import BUILTIN, EGO_FREE_MERGE_TIME, MainRoadVehicle, Scenario
 
+JERK_BOUND = 1.5  # [m/s³] the comfort bound the campaign's planners use (LimitParams.jerk_max)
 SAMPLER = 2  # version of sample_scenario: rows of another version are not resumed or mixed
 PLANNERS = ("full", "t2t_ci", "ego_only", "creeper", "set_based", "oracle")
 FAULTS = ("none", *MEC_FAULTS[1:], *LINK_FAULTS[1:], "noise5")
@@ -140,9 +141,10 @@ def _planner(name: str):
 
 
 KEEP = (
-    "outcome", "collision", "collision_with", "t_pga", "min_d_lane", "max_abs_jerk",
-    "p95_abs_jerk", "planned_jerk_max", "planned_jerk_max_all", "emergency_cycles", "plan_p99_ms",
-    "p_rel_min", "fallback_reaction_s", "decision_external", "wall_s",
+    "outcome", "collision", "collision_with", "t_pga", "t_pga_context", "min_d_lane",
+    "max_abs_jerk", "p95_abs_jerk", "planned_jerk_max", "planned_jerk_max_all",
+    "planned_jerk_max_nominal", "fail_safe_cycles", "jerk_relaxed_cycles", "emergency_cycles",
+    "plan_p99_ms", "p_rel_min", "fallback_reaction_s", "decision_external", "wall_s",
 )  # fmt: skip
 
 
@@ -243,20 +245,29 @@ def _stats(rows: list[dict]) -> dict:
         "t_pga_p95": float(np.percentile(t, 95)) if t.size else None,
         "max_abs_jerk": col("max_abs_jerk", np.max),
         "p95_abs_jerk_mean": col("p95_abs_jerk", np.mean),
+        "t_pga_context_mean": col("t_pga_context", np.mean),
         "planned_jerk_max": col("planned_jerk_max", np.max),
         "planned_jerk_max_all": col("planned_jerk_max_all", np.max),
+        "planned_jerk_nominal_max": col("planned_jerk_max_nominal", np.max),
+        "planned_jerk_nominal_p50": col("planned_jerk_max_nominal", np.median),
+        "nominal_jerk_over_episodes": sum(
+            (r.get("planned_jerk_max_nominal") or 0.0) > JERK_BOUND + 1e-6 for r in rows
+        ),
+        "fail_safe_episodes": sum(bool(r.get("fail_safe_cycles")) for r in rows),
+        "jerk_relaxed_episodes": sum(bool(r.get("jerk_relaxed_cycles")) for r in rows),
         "emergency_episodes": sum(bool(r.get("emergency_cycles")) for r in rows),
         "min_d_lane": col("min_d_lane", np.min), "plan_p99_ms_max": col("plan_p99_ms", np.max),
         "collisions_with": sorted({str(r.get("collision_with")) for r in rows if r["collision"]}),
     }  # fmt: skip
 
 
-def t_pga_ratio(rows: list[dict], planner: str, reference: str) -> dict | None:
+def t_pga_ratio(rows: list[dict], planner: str, reference: str, key: str = "t_pga") -> dict | None:
     """Mean t_PGA of ``planner`` over that of ``reference`` on the episodes both reached the
-    PGA in (ratio of the means, and the mean of the per-episode ratios)."""
-    ref = {r["index"]: r["t_pga"] for r in rows if r["planner"] == reference}
-    pairs = [(r["t_pga"], ref[r["index"]]) for r in rows if r["planner"] == planner
-             and r["t_pga"] is not None and ref.get(r["index"]) is not None]  # fmt: skip
+    PGA in (ratio of the means, and the mean of the per-episode ratios); ``key``
+    "t_pga_context" counts from entering the merge context instead of the episode's start."""
+    ref = {r["index"]: r.get(key) for r in rows if r["planner"] == reference}
+    pairs = [(r[key], ref[r["index"]]) for r in rows if r["planner"] == planner
+             and r.get(key) is not None and ref.get(r["index"]) is not None]  # fmt: skip
     if not pairs:
         return None
     a, b = np.array(pairs, dtype=float).T
@@ -266,8 +277,10 @@ def t_pga_ratio(rows: list[dict], planner: str, reference: str) -> dict | None:
 
 def aggregate(rows: list[dict]) -> dict:
     """Per planner, and per planner and fault class: :func:`_stats` of the rows; per planner
-    its t_PGA ratio to the oracle's and the creeper's (:func:`t_pga_ratio`), where present."""
-    out: dict = {"planners": {}, "faults": {}, "ratios": {}}
+    its t_PGA ratio to the oracle's and the creeper's (:func:`t_pga_ratio`), where present,
+    from the episode's start ("ratios") and from entering the merge context
+    ("ratios_context")."""
+    out: dict = {"planners": {}, "faults": {}, "ratios": {}, "ratios_context": {}}
     names = list(dict.fromkeys(r["planner"] for r in rows))
     for p in names:
         mine = [r for r in rows if r["planner"] == p]
@@ -277,6 +290,7 @@ def aggregate(rows: list[dict]) -> dict:
         for ref in ("oracle", "creeper"):
             if ref in names and ref != p:
                 out["ratios"][f"{p}/{ref}"] = t_pga_ratio(rows, p, ref)
+                out["ratios_context"][f"{p}/{ref}"] = t_pga_ratio(rows, p, ref, "t_pga_context")
     return out
 
 
@@ -288,29 +302,40 @@ def table_markdown(summary: dict) -> str:
     """The comparison tables of a campaign summary (per planner, t_PGA ratios, per fault
     class) as Markdown."""
     head = ("| planner | episodes | merged | collisions | rate 95 % CI | t_PGA mean | p50 | p95 "
-            "| planned \\|j\\| max | executed \\|j\\| max | emergency eps. | d_Lane min "
+            "| t_PGA in context | planned \\|j\\| I≥1 max / p50 | eps. > bound | fail-safe eps. "
+            "| executed \\|j\\| max | emergency eps. | d_Lane min "
             "| plan p99 max [ms] |")  # fmt: skip
+    cols = head.replace("\\|", "").count("|") - 1
     out = [f"# cavplan campaign: {summary.get('episodes')} episodes, seed {summary.get('seed')}",
-           "", "## Per planner", "", head, "|" + "---|" * 13]  # fmt: skip
+           "", "## Per planner", "", head, "|" + "---|" * cols]  # fmt: skip
 
     def line(key: str, st: dict) -> str:
         lo, hi = st["collision_rate_ci95"]
         return (f"| {key} | {st['episodes']} | {st['merged']} | {st['collisions']} "
                 f"| [{lo:.4f}, {hi:.4f}] | {_fmt(st['t_pga_mean'])} | {_fmt(st['t_pga_p50'])} "
-                f"| {_fmt(st['t_pga_p95'])} | {_fmt(st.get('planned_jerk_max'))} "
+                f"| {_fmt(st['t_pga_p95'])} | {_fmt(st.get('t_pga_context_mean'))} "
+                f"| {_fmt(st.get('planned_jerk_nominal_max'))} / "
+                f"{_fmt(st.get('planned_jerk_nominal_p50'))} "
+                f"| {st.get('nominal_jerk_over_episodes', 0)} | {st.get('fail_safe_episodes', 0)} "
                 f"| {_fmt(st['max_abs_jerk'])} | {st.get('emergency_episodes', 0)} "
                 f"| {_fmt(st['min_d_lane'], 3)} | {_fmt(st['plan_p99_ms_max'])} |")  # fmt: skip
 
     out += [line(k, st) for k, st in summary["planners"].items()]
-    ratios = summary.get("ratios", {})
+    ratios, in_ctx = summary.get("ratios", {}), summary.get("ratios_context", {})
     if ratios:
         out += ["", "## Time to the PGA against the oracle and the creeper", "",
-                "| planner / reference | paired episodes | ratio of means | mean ratio |",
-                "|---|---|---|---|"]  # fmt: skip
+                "From the episode's start, and (last two columns) from entering the merge "
+                "context.", "",
+                "| planner / reference | paired episodes | ratio of means | mean ratio "
+                "| in context: ratio of means | mean ratio |",
+                "|---|---|---|---|---|---|"]  # fmt: skip
         for k, r in ratios.items():
             if r is not None:
+                c = in_ctx.get(k)
+                tail = (f"| {c['ratio_of_means']:.3f} | {c['mean_ratio']:.3f} |" if c
+                        else "| — | — |")  # fmt: skip
                 out.append(f"| {k} | {r['episodes']} | {r['ratio_of_means']:.3f} "
-                           f"| {r['mean_ratio']:.3f} |")  # fmt: skip
-    out += ["", "## Per planner and fault class", "", head, "|" + "---|" * 13]
+                           f"| {r['mean_ratio']:.3f} {tail}")  # fmt: skip
+    out += ["", "## Per planner and fault class", "", head, "|" + "---|" * cols]
     out += [line(k, st) for k, st in sorted(summary["faults"].items())]
     return "\n".join(out) + "\n"

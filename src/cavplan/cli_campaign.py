@@ -106,8 +106,8 @@ def campaign(
         return
     t = Table(title=f"cavplan campaign — {episodes} episodes × {len(names)} planners, "
               f"{ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
-    for c in ("planner", "n", "merged", "coll.", "rate 95 % CI", "t_PGA mean", "|j| plan max",
-              "|j| exec max", "d_Lane min", "plan p99 max"):  # fmt: skip
+    for c in ("planner", "n", "merged", "coll.", "rate 95 % CI", "t_PGA mean", "|j| plan I≥1",
+              "fail-safe eps", "|j| exec max", "d_Lane min", "plan p99 max"):  # fmt: skip
         t.add_column(c, justify="right")
 
     def f(v, d=2):
@@ -116,13 +116,16 @@ def campaign(
     for key, st in (*summary["planners"].items(), *summary["faults"].items()):
         lo, hi = st["collision_rate_ci95"]
         t.add_row(key, str(st["episodes"]), str(st["merged"]), str(st["collisions"]),
-                  f"[{lo:.3f}, {hi:.3f}]", f(st["t_pga_mean"]), f(st["planned_jerk_max"]),
+                  f"[{lo:.3f}, {hi:.3f}]", f(st["t_pga_mean"]),
+                  f(st.get("planned_jerk_nominal_max")), str(st.get("fail_safe_episodes", 0)),
                   f(st["max_abs_jerk"]),
                   f(st["min_d_lane"], 3), f(st["plan_p99_ms_max"]))  # fmt: skip
     Console().print(t)
     for k, r in summary["ratios"].items():
         if r is not None:
+            c = summary.get("ratios_context", {}).get(k)
+            ctx = f" (from the merge context {c['ratio_of_means']:.3f})" if c else ""
             Console().print(f"t_PGA {k}: ratio of means {r['ratio_of_means']:.3f} over "
-                            f"{r['episodes']} paired episodes")  # fmt: skip
+                            f"{r['episodes']} paired episodes{ctx}")  # fmt: skip
     Console().print(f"results: {out / 'results.jsonl'}, summary: {out / 'summary.json'}, "
                     f"tables: {out / 'table.md'}")  # fmt: skip

@@ -41,6 +41,12 @@ class LimitParams(_Frozen):
         2.0, gt=0, description="time to return below v_max from an initial excess [s]"
     )
     a_tolerance: float = Field(1e-6, ge=0, description="tolerance of the acceleration check")
+    jerk_max: float | None = Field(
+        1.5,
+        gt=0,
+        description="comfort bound on |jerk| of the options with I >= 1 [m/s³] (not in the "
+        "paper; None: the paper's S_C). Fail-safe stops (I = 0) and the emergency brake are exempt",
+    )
 
 
 class SafetyParams(_Frozen):

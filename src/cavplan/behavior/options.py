@@ -8,7 +8,8 @@ one kind and one number of targets form a `OptionGroup` (one vectorised batch). 
   at that speed (S_RA: constant speed in curves); the PGA velocity is sampled up to v_sl. Arrival
   times at the PGA are sampled uniformly and, per relevant road user, just before and after it
   passes the merge point (its predicted gap). Passed targets are dropped.
-- gentle stop (I = 1): [s_stop, 0, 0] at sampled times; fail-safe (I = 0): the same, harder.
+- gentle stop (I = 1): [s_stop, 0, 0] at sampled times; fail-safe (I = 0): the same, harder, plus
+  the gentle ones again (exempt from the comfort bound on jerk, which applies to I ≥ 1 only).
 - follow (behind a lead vehicle on the ego lane, N_t = 2): ([s_pred(t_f1) − gap, v_pred(t_f1), 0],
   t_f1) then the yield line (follow-and-stop, I = 1) or the PGA (follow-to-PGA, I = 2).
 - lane keeping: one option to the current v_max; curves: the shifted pre-computed templates.
@@ -66,6 +67,22 @@ def _nominal_time(ds: np.ndarray, v_a: np.ndarray, v_b: np.ndarray) -> np.ndarra
     return 2.0 * np.maximum(ds, 0.0) / np.maximum(v_a + v_b, 0.2)
 
 
+def consistent_time(ds: np.ndarray, v_a: np.ndarray, a_a: float, v_b: np.ndarray) -> np.ndarray:
+    """Duration [s] over which the minimum-jerk move from (v_a, a_a) to (v_b, 0) covers ds [m]
+    with a linear jerk — the end position it would choose if it were free, so the fixed one
+    costs no extra jerk: ds = T (v_a + v_b)/2 + a_a T²/12. Its jerk runs from
+    6Δv/T² − 4a_a/T to −6Δv/T² + 2a_a/T. Where no positive root exists (a strong deceleration
+    that stops short), and for a_a = 0, the constant-acceleration time `_nominal_time`."""
+    ds = np.maximum(np.asarray(ds, dtype=float), 0.0)
+    m = 0.5 * (np.asarray(v_a, dtype=float) + np.asarray(v_b, dtype=float))
+    nominal = _nominal_time(ds, v_a, v_b)
+    if abs(a_a) < 1e-6:
+        return nominal
+    disc = m * m + a_a * ds / 3.0
+    root = (np.sqrt(np.maximum(disc, 0.0)) - m) / (a_a / 6.0)
+    return np.where((disc >= 0.0) & (root > 0.0) & np.isfinite(root), root, nominal)
+
+
 def _crossing_times(objects: ObjectPredictions, t: np.ndarray, s_cross: float) -> np.ndarray:
     """First time each object's mean reaches s_cross [m]; NaN if not within the grid."""
     if objects.count == 0:
@@ -73,6 +90,18 @@ def _crossing_times(objects: ObjectPredictions, t: np.ndarray, s_cross: float) -
     past = objects.mu >= s_cross
     hit = past.any(axis=1) & ~past[:, 0]
     return np.where(hit, t[np.argmax(past, axis=1)], np.nan)
+
+
+MIN_JERK_PEAK = 6.0  # max |j| T²/|Δv| of the OCP's change of speed (a = 0 at both ends)
+
+
+def jerk_time(dv: np.ndarray, j_max: float | None, margin: float = 0.95) -> np.ndarray:
+    """Shortest T [s] of the OCP's change of speed by dv [m/s] (a = 0 at both ends, the distance
+    the mean speed gives: a = 6 dv τ(1 − τ)/T, τ = t/T, so j = 6 dv (1 − 2τ)/T²) whose peak
+    jerk 6·|dv|/T², at both ends, stays within margin·j_max (0 without a bound)."""
+    if j_max is None:
+        return np.zeros_like(np.asarray(dv, dtype=float))
+    return np.sqrt(MIN_JERK_PEAK * np.abs(dv) / (margin * j_max))
 
 
 def _time_factors(n: int, f_max: np.ndarray) -> np.ndarray:
@@ -95,18 +124,28 @@ def merge_options(
 ) -> list[OptionGroup]:
     """I = 2 dynamic merges: ⟨PNR, curve exit, PGA⟩ with passed targets dropped."""
     sp, sf, lim = cfg.sampling, cfg.safety, cfg.limits
-    s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
+    s0, v0, a0 = float(x0[0]), max(float(x0[1]), 0.0), float(x0[2])
     v1 = (
         np.linspace(0.35 * geo.v_curve, geo.v_curve, sp.merge_v_pnr)
         if sp.merge_v_pnr > 1
         else (np.array([geo.v_curve]))
     )
+    # and the current speed, so that a merge under way can keep its speed through the curve
+    v_now = np.clip(v0, 0.35 * geo.v_curve, geo.v_curve)
+    if np.min(np.abs(v1 - v_now)) > 0.05:
+        v1 = np.append(v1, v_now)
     frac = np.linspace(0.0, 1.0, sp.merge_v_pga) if sp.merge_v_pga > 1 else np.ones(1)
     v1g, fg = np.meshgrid(v1, frac, indexing="ij")
     v1g, v3g = v1g.ravel(), (v1g + fg * (geo.v_sl - v1g)).ravel()
     s1 = geo.s_stop - stopping_distance(v1g, sf.ego_reaction_time, -lim.a_min)
     dt2 = (geo.s_exit - s1) / v1g
-    dt3 = _nominal_time(geo.s_pga - geo.s_exit, v1g, v3g)
+    # curve exit → PGA: constant acceleration's time, or longer where the OCP's change of
+    # speed would exceed the comfort bound; the target then lies past the PGA, at the same
+    # mean speed (the PGA is passed on the way)
+    dt3 = np.maximum(
+        _nominal_time(geo.s_pga - geo.s_exit, v1g, v3g), jerk_time(v3g - v1g, lim.jerk_max)
+    )
+    s3 = np.maximum(geo.s_exit + 0.5 * (v1g + v3g) * dt3, geo.s_pga)
     # arrival times at the PGA: uniform plus around each road user's passing of the merge point
     t_cross = _crossing_times(objects, t, geo.s_exit)
     offsets = np.asarray(sp.merge_gap_offsets)
@@ -123,14 +162,15 @@ def merge_options(
     for st in np.unique(stage):
         rows = np.flatnonzero(stage == st)
         a_v1, a_v3, a_s1 = v1g[rows], v3g[rows], s1[rows]
+        # the first segment from the current state (v0, a0): its jerk-consistent duration
         if st == 2:  # only the PGA remains: reach v3 and drive through it
-            t_first = np.maximum(_nominal_time(geo.s_pga - s0, v0, a_v3), 1.0)
+            t_first = np.maximum(consistent_time(geo.s_pga - s0, v0, a0, a_v3), 1.0)
             rest = np.zeros(rows.size)
         elif st == 1:
-            t_first = _nominal_time(geo.s_exit - s0, v0, a_v1)
+            t_first = consistent_time(geo.s_exit - s0, v0, a0, a_v1)
             rest = dt3[rows]
         else:
-            t_first = _nominal_time(a_s1 - s0, v0, a_v1)
+            t_first = consistent_time(a_s1 - s0, v0, a0, a_v1)
             rest = dt2[rows] + dt3[rows]
         # arrival times at the PGA: first-segment durations around the nominal time and up to
         # the horizon, plus around each road user's passing of the merge point (its predicted gap)
@@ -141,9 +181,9 @@ def merge_options(
         rep = np.repeat(np.arange(rows.size), t_arr.shape[1])
         t3 = t_arr.ravel()
         zeros = np.zeros(t3.size)
-        pga = np.stack([np.full(t3.size, geo.s_pga), a_v3[rep], zeros], -1)
+        pga = np.stack([s3[rows][rep], a_v3[rep], zeros], -1)
         if st == 2:
-            s_f = np.maximum(s0 + 0.5 * (v0 + a_v3[rep]) * t3, geo.s_pga)
+            s_f = np.maximum(s0 + 0.5 * (v0 + a_v3[rep]) * t3 + a0 * t3 * t3 / 12.0, geo.s_pga)
             pga[:, 0] = s_f
             states, times = pga[:, None, :], t3[:, None]
         else:
@@ -168,13 +208,17 @@ def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -
     # at the line already: stop where a gentle 1 m/s² brake gets to (never backwards)
     s_f = max(geo.s_stop, s0 + v0 * v0 / 2.0) if s0 >= geo.s_stop - 0.5 else geo.s_stop
     ds = s_f - s0
-    # constant deceleration from v0, or (nearly at rest) a gentle 0.5 m/s² creep-and-stop
-    t_nom = max(min(2.0 * ds / max(v0, 1e-3), 2.0 * np.sqrt(ds / 0.5)), 1.0)
+    # the jerk-consistent stop from (v0, a0), or (nearly at rest) a gentle 0.5 m/s² creep-and-stop
+    t_stop = float(consistent_time(np.array(ds), np.array(max(v0, 1e-3)), float(x0[2]), 0.0))
+    t_nom = max(min(t_stop, 2.0 * np.sqrt(ds / 0.5)), 1.0)
+    gentle = np.linspace(1.0, 2.5, sp.stop_times) if sp.stop_times > 1 else np.array([2.5])
     if kind == "gentle_stop":
-        n, lo, hi = sp.stop_times, 1.0, 2.5
-    else:
-        n, lo, hi = sp.failsafe_times, 0.6, 1.0
-    times = (t_nom * (np.linspace(lo, hi, n) if n > 1 else np.array([hi])))[:, None]
+        factors = gentle
+    else:  # harder, and the gentle ones too: those beyond the comfort bound land here (I = 0)
+        hard = np.linspace(0.6, 1.0, sp.failsafe_times) if sp.failsafe_times > 1 else np.ones(1)
+        factors = np.concatenate([hard, gentle])
+    times = (t_nom * factors)[:, None]
+    n = times.shape[0]
     states = np.tile(np.array([s_f, 0.0, 0.0]), (n, 1))[:, None, :]
     groups = _group(kind, states, times, sp.min_segment_time)
     return groups + _free_stops(kind, s0, v0, float(x0[2]), geo, cfg)

@@ -3,7 +3,8 @@
 All from the recorded physics-rate trajectory of the CAV and the planner records:
 
 * ``t_pga`` [s]: first time the CAV's centre is at or past s_PGA (None if never); ``t_merge``
-  likewise for the merge point s_exit;
+  likewise for the merge point s_exit; ``t_pga_context`` [s]: from entering the merge context
+  to the PGA (the junction itself, without the common approach);
 * ``min_d_lane`` [m]: minimum of d_Lane (eqs. 14–15) of the CAV's box on its lane (the minor
   road, then the target lane) over the episode;
 * ``max_abs_jerk`` [m/s³]: maximum of |da/dt| of the executed acceleration, by central
@@ -11,7 +12,11 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
   while the CAV moves (the instant of coming to rest is left out, see :func:`rolling`);
   ``p95_abs_jerk`` its 95th percentile; ``planned_jerk_max`` [m/s³]: max |j| of the chosen
   plans over the part executed before the next cycle, emergency brakes left out
-  (``planned_jerk_max_all``: with them; their ramp is ``jerk_emergency`` by design);
+  (``planned_jerk_max_all``: with them; their ramp is ``jerk_emergency`` by design;
+  ``planned_jerk_max_nominal``: the plans with I ≥ 1 only, which the comfort bound
+  ``LimitParams.jerk_max`` covers, unless no candidate within it was valid
+  (``jerk_relaxed_cycles``); ``fail_safe_cycles``: cycles that chose a fail-safe stop (I = 0)
+  or the emergency brake);
   ``max_abs_a`` [m/s²]; ``max_lat_acc`` [m/s²] =
   max |δ v² / (l (1 + (v/v_char)²))| (eq. 13);
 * ``min_gap`` [m]: smallest box-to-box distance to another vehicle (sampled at the planner
@@ -42,6 +47,7 @@ from cavplan.sim.episode import Episode
 from cavplan.sim.vehicle import VehicleModel, lateral_acceleration
 
 STANDSTILL = 0.05  # [m/s]
+FAIL_SAFE = ("fail_safe", "fail_safe_emergency")  # the behaviours of importance 0
 
 
 def _first_time(t: np.ndarray, mask: np.ndarray) -> float | None:
@@ -89,6 +95,14 @@ def _reaction(ep: Episode) -> float | None:
     return None if t is None else float(t - scn.fault_start)
 
 
+def _time_in_merge_context(ep: Episode, planner: Planner) -> float | None:
+    """Time [s] from entering the merge context to the PGA (None if the PGA is never reached)."""
+    merge = next(c for c in planner.contexts if c.kind == "merge")
+    t_pga = _first_time(ep.t, ep.s >= planner.junction.s_pga)
+    t_in = _first_time(ep.t, ep.s >= merge.s_start)
+    return None if t_pga is None or t_in is None else float(t_pga - t_in)
+
+
 def episode_metrics(
     ep: Episode, planner: Planner, model: VehicleModel | None = None, wall_s: float | None = None
 ) -> dict:
@@ -118,12 +132,17 @@ def episode_metrics(
         "collision_with": ep.collision_with,
         "t_pga": _first_time(t, ep.s >= j.s_pga),
         "t_merge": _first_time(t, ep.s >= j.s_exit),
+        "t_pga_context": _time_in_merge_context(ep, planner),
         "min_d_lane": float(np.min(dl)),
         "max_abs_jerk": float(np.max(jk)),
         "planned_jerk_max": max(
             (p.jerk_next for p in ep.plans if p.behavior != "fail_safe_emergency"), default=0.0
         ),
         "planned_jerk_max_all": max((p.jerk_next for p in ep.plans), default=0.0),
+        "planned_jerk_max_nominal": max(
+            (p.jerk_next for p in ep.plans if p.behavior not in FAIL_SAFE), default=0.0
+        ),
+        "fail_safe_cycles": int(sum(behaviours.get(b, 0) for b in FAIL_SAFE)),
         "p95_abs_jerk": float(np.percentile(jk, 95)),
         "max_abs_a": float(np.max(np.abs(a))),
         "max_lat_acc": float(np.max(lat)),
@@ -132,6 +151,7 @@ def episode_metrics(
         "stop_time": float(np.count_nonzero(at_line) * dt),
         "emergency_cycles": int(behaviours.get("fail_safe_emergency", 0)),
         "risk_relaxed_cycles": int(sum(p.risk_relaxed for p in ep.plans)),
+        "jerk_relaxed_cycles": int(sum(p.jerk_relaxed for p in ep.plans)),
         "plan_p50_ms": float(np.percentile(times, 50)) if times.size else None,
         "plan_p99_ms": float(np.percentile(times, 99)) if times.size else None,
         "controller": ep.scenario.controller,

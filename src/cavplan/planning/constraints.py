@@ -1,4 +1,5 @@
-"""Constraint check of candidates (paper eq. 11): a_min ≤ a ≤ a_max, 0 ≤ v ≤ v_max(s, t).
+"""Constraint check of candidates (paper eq. 11): a_min ≤ a ≤ a_max, 0 ≤ v ≤ v_max(s, t), and
+(beyond the paper) the comfort bound |j| ≤ j_max for the options with I ≥ 1.
 
 Each check returns a (K,) boolean of violations, so rejections can be counted by reason. The
 static limit gets a grace ramp: if the ego is already above v_max(s₀) by e₀ (tracking error), the
@@ -21,6 +22,11 @@ T_GRACE = 2.0  # [s], the default of LimitParams.t_grace
 def acceleration_violation(a: np.ndarray, a_min: float, a_max: float, tol: float) -> np.ndarray:
     """Outside [a_min, a_max] anywhere — or not finite (a NaN never passes)."""
     return np.any(~((a >= a_min - tol) & (a <= a_max + tol)), axis=1)
+
+
+def jerk_violation(j: np.ndarray, j_max: float, tol: float = 1e-6) -> np.ndarray:
+    """|jerk| above the comfort bound anywhere on the grid — or not finite."""
+    return np.any(~(np.abs(j) <= j_max + tol), axis=1)
 
 
 def negative_speed(v: np.ndarray, tol: float) -> np.ndarray:

@@ -3,7 +3,8 @@ own view allows.
 
 The behaviour follows what Autoware's intersection module does at an occluded junction (stop
 at the first stop line, creep towards the occlusion edge, go once the attention area is
-visible and clear); the implementation and the parameters are ours:
+visible and clear); the implementation is ours, the default parameters are Autoware's
+(:class:`CreepParams`):
 
 1. outside the merge context, and past the yield line: the paper's planner (Algorithm 1);
 2. in the merge context, while the own end of sight along the target lane
@@ -21,7 +22,8 @@ visible and clear); the implementation and the parameters are ours:
 
 d_req = v_sl · speeding_tolerance · (t_clear + ``margin``): the distance a rational driver
 covers while the CAV reaches the PGA, accelerating from its speed at ``a_go`` [m/s²] up to
-the curve speed. It uses no external information (run it with ``external=False``).
+``v_pass`` (at most the curve speed). It uses no external information (run it with
+``external=False``).
 """
 
 from __future__ import annotations
@@ -44,16 +46,22 @@ NEAR_LINE = 0.5  # [m] this close to a line counts as at it
 
 
 class CreepParams(BaseModel):
-    """Parameters of the creeping baseline (SI units)."""
+    """Parameters of the creeping baseline (SI units). The defaults are those of Autoware's
+    intersection module (``intersection.param.yaml`` of autoware.universe): the creep speed
+    without a traffic light (occlusion.absence_traffic_light.creep_velocity), the ego's assumed
+    acceleration and speed through the junction (common.intersection_max_accel,
+    common.intersection_velocity) and the margin before a crossing vehicle
+    (collision_detection.not_prioritized.collision_start_margin_time); the creep line is ours."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    v_creep: float = Field(0.83, gt=0, description="creep speed (3 km/h) [m/s]")
+    v_creep: float = Field(1.388, gt=0, description="creep speed (5 km/h) [m/s]")
     creep_distance: float = Field(
         4.0, gt=NEAR_LINE, description="creep line before the yield line [m]"
     )
-    a_go: float = Field(1.0, gt=0, description="acceleration assumed for the crossing [m/s²]")
-    margin: float = Field(1.0, ge=0, description="time margin of the sight distance [s]")
+    a_go: float = Field(0.5, gt=0, description="acceleration assumed for the crossing [m/s²]")
+    v_pass: float = Field(2.778, gt=0, description="speed assumed for the crossing [m/s]")
+    margin: float = Field(4.0, ge=0, description="time margin of the sight distance [s]")
 
 
 class CreepPlanner(Planner):
@@ -75,10 +83,12 @@ class CreepPlanner(Planner):
 
     @property
     def v_go(self) -> float:
-        """Speed through the junction's curve [m/s] (the merge context's assumption)."""
+        """Speed assumed through the junction [m/s]: ``v_pass``, at most the curve speed of
+        the merge context."""
         merge = next(c for c in self.contexts if c.kind == "merge")
         curve = merge.assumptions.curve
-        return curve.v_curve if curve is not None else self.junction.v_sl
+        v_curve = curve.v_curve if curve is not None else self.junction.v_sl
+        return min(self.creep.v_pass, v_curve)
 
     def spec(self) -> tuple[type, tuple]:
         return type(self), (self.junction, self.config, self.creep)
@@ -130,15 +140,24 @@ class CreepPlanner(Planner):
         groups += stop_options(x0, target, cfg, "gentle_stop")
         return groups + stop_options(x0, geo, cfg, "fail_safe")
 
+    def creep_stop_distance(self) -> float:
+        """Distance [m] over which the creep comes to rest at the yield line: ``NEAR_LINE``, or
+        more where the comfort bound requires it — the minimum-jerk stop from v with a = 0 over
+        d peaks at 1.5 v³/d² (linear jerk), so d ≥ √(1.5 v³ / (0.9 j_max))."""
+        j_max = self.config.limits.jerk_max
+        if j_max is None:
+            return NEAR_LINE
+        return max(NEAR_LINE, float(np.sqrt(1.5 * self.creep.v_creep**3 / (0.9 * j_max))))
+
     def creep_options(self, x0: np.ndarray, phase: str) -> list[OptionGroup]:
         """I = 2 "creep" (preferred over the stops): to ``v_creep`` at the creep line (approach
-        only), on at v_creep to
-        ``NEAR_LINE`` before the yield line, and stop at it; the first arrival time sampled
-        around the constant-acceleration one."""
+        only), on at v_creep to `creep_stop_distance` before the yield line, and stop at it;
+        the first arrival time sampled around the constant-acceleration one."""
         c, sp = self.creep, self.config.sampling
         s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
-        s_hold = self.s_stop_ref - NEAR_LINE
-        t_last = 2.0 * NEAR_LINE / c.v_creep  # creep speed to rest over NEAR_LINE
+        d_last = self.creep_stop_distance()
+        s_hold = self.s_stop_ref - d_last
+        t_last = 2.0 * d_last / c.v_creep  # creep speed to rest over d_last
         if phase == "approach":
             pts = [(self.s_creep, c.v_creep), (s_hold, c.v_creep), (self.s_stop_ref, 0.0)]
             dts = [(s_hold - self.s_creep) / c.v_creep, t_last]

@@ -7,6 +7,12 @@
         if one was found: stop (early termination, options of lower I are not explored)
     fall back to the fail-safe emergency brake, which is always feasible.
 
+Beyond the paper, the classes with I ≥ 1 obey a comfort bound |j| ≤ ``LimitParams.jerk_max``
+(the fail-safe stops, I = 0, do not). Past the PNR, if no class has a valid candidate, the least
+risky merge that passes S_C is taken (``risk_relaxed``); if still none, the classes with I ≥ 1
+are searched again without the comfort bound (``jerk_relaxed``), and only then, with neither,
+the emergency brake.
+
 The candidates of one class are evaluated together; within a class the risk model runs in order
 of increasing cost without risk, and stops once that lower bound exceeds the best total cost
 (p_risk ≥ 0, so this returns exactly the candidate the full loop of Algorithm 1 returns;
@@ -225,11 +231,12 @@ class Planner:
         )  # fmt: skip
 
     def _evaluate_level(
-        self, x0: np.ndarray, groups: list[OptionGroup], check_args: tuple
+        self, x0: np.ndarray, groups: list[OptionGroup], check_args: tuple, jerk: bool = True
     ) -> tuple[Trajectories, np.ndarray, Passageway]:
         """Candidates of one importance class: trajectories, rejection reasons ('' = passes
         S_C) and passageways — evaluated and checked in one compiled pass per group
-        (`reference_check` is the numpy equivalent of the check)."""
+        (`reference_check` is the numpy equivalent of the check); ``jerk=False`` leaves the
+        comfort bound out."""
         parts = [
             evaluate_batch(x0, g.batch, self.t, self.config.cost.w_t, check=check_args)
             for g in groups
@@ -239,7 +246,20 @@ class Planner:
             np.concatenate([p[1][i] for p in parts]) for i in range(5)
         )
         reason = np.asarray(REASONS, dtype=object)[code]
+        if jerk:
+            self._jerk_check(traj, reason, groups[0].importance if groups else 0)
         return traj, reason, Passageway(leaves, reaches, i_pnr, i_pga)
+
+    def _jerk_check(self, traj: Trajectories, reason: np.ndarray, importance: int) -> None:
+        """The comfort bound (``LimitParams.jerk_max``, beyond the paper) on the candidates of
+        a class with I ≥ 1 that pass everything else: ``reason`` becomes "jerk" in place.
+        Fail-safe stops (I = 0) and the emergency brake are exempt: a stop before the line may
+        need more."""
+        j_max = self.config.limits.jerk_max
+        if j_max is None or importance < 1:
+            return
+        bad = (reason == "") & cc.jerk_violation(traj.j, j_max)
+        reason[bad] = "jerk"
 
     def _lead_gap(self) -> tuple[float, float, float]:
         """(δ, |a_ego|, |a_lead|) of s⁺ behind a lead vehicle."""
@@ -258,9 +278,15 @@ class Planner:
         return self.s_stop_ref + STOP_TOLERANCE, ctx.assumptions.s_pga
 
     def reference_check(
-        self, traj: Trajectories, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects
+        self,
+        traj: Trajectories,
+        x0: np.ndarray,
+        ctx: SituationContext,
+        rel: RelevantObjects,
+        importance: int = 0,
     ) -> tuple[np.ndarray, Passageway]:
-        """numpy reference of `_check` (same reasons, same passageways) for the tests."""
+        """numpy reference of `_evaluate_level`'s check (same reasons, same passageways) for the
+        tests, for candidates of class ``importance``."""
         lim, cfg = self.config.limits, self.config
         reason = np.full(traj.size, "", dtype=object)
         v_max = cc.static_speed_violation(
@@ -282,6 +308,9 @@ class Planner:
             traj.s, traj.v, s_stop, s_pga, cfg.safety.ego_reaction_time, -lim.a_min
         )
         checks.append(("no_pga", passage.leaves_stop_set & ~passage.reaches_pga))
+        j_max = lim.jerk_max
+        if j_max is not None and importance >= 1:
+            checks.append(("jerk", cc.jerk_violation(traj.j, j_max)))
         for name, bad in reversed(checks):  # the first failing check names the reason
             reason[bad] = name
         return reason, passage
@@ -326,16 +355,23 @@ class Planner:
         risk_relaxed = False
         levels = sorted({g.importance for g in groups}, reverse=True)
         # Algorithm 1; past the PNR a second pass takes the least risky merge, but only if no
-        # class (stops included) had a valid candidate in the first
-        passes = [(lv, False) for lv in levels]
-        if committed and any(g.kind == "merge" for g in groups):
-            passes.append((max(g.importance for g in groups if g.kind == "merge"), True))
-        for level, relax in passes:
+        # class (stops included) had a valid candidate in the first; last, before the
+        # emergency brake, the classes with I ≥ 1 again without the comfort bound on jerk
+        passes = [(lv, False, False) for lv in levels]
+        merge_level = max((g.importance for g in groups if g.kind == "merge"), default=None)
+        if committed and merge_level is not None:
+            passes.append((merge_level, True, False))
+        if cfg.limits.jerk_max is not None:
+            passes += [(lv, False, True) for lv in levels if lv >= 1]
+            if committed and merge_level is not None:
+                passes.append((merge_level, True, True))
+        jerk_relaxed = False
+        for level, relax, no_jerk in passes:
             if chosen is not None:
                 break
             lv = [g for g in groups if g.importance == level]
             t1 = time.perf_counter()
-            traj, reason, passage = self._evaluate_level(x0, lv, check_args)
+            traj, reason, passage = self._evaluate_level(x0, lv, check_args, not no_jerk)
             t2 = t3 = time.perf_counter()
             base = traj.cost_jerk + cfg.cost.w_tf * traj.cost_time
             p_risk, reason = self._risk(traj, passage, base, reason, rel, exhaustive or relax)
@@ -343,7 +379,7 @@ class Planner:
                 reason = np.where(reason == "risk", "feasible", reason)
             t4 = time.perf_counter()
             t_traj, t_risk = t_traj + t2 - t1, t_risk + t4 - t3
-            if not relax:
+            if not (relax or no_jerk):
                 evaluated += traj.size
                 for r in reason:
                     if r not in ("", "feasible"):
@@ -364,6 +400,7 @@ class Planner:
                     risk_relaxed = True
                 else:
                     k = int(idx[np.argmin(cost[idx])])
+                jerk_relaxed = no_jerk
                 g = lv[gidx[k]]
                 chosen = (g, int(rows[k]), traj, k, float(cost[k]), float(p_risk[k]), passage)
         timings.update(trajectories_and_constraints_ms=t_traj * 1e3, risk_ms=t_risk * 1e3)
@@ -373,8 +410,8 @@ class Planner:
         if keep_candidates:
             cands = tuple(sets)
         return replace(
-            result, past_pnr=committed, risk_relaxed=risk_relaxed, timings_ms=timings,
-            candidates=cands,
+            result, past_pnr=committed, risk_relaxed=risk_relaxed, jerk_relaxed=jerk_relaxed,
+            timings_ms=timings, candidates=cands,
         )  # fmt: skip
 
     def committed(self, x0: np.ndarray, ctx: SituationContext) -> bool:

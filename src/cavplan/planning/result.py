@@ -60,6 +60,7 @@ class PlanResult:
     dropped_objects: dict[str, tuple[str, ...]]
     past_pnr: bool = False
     risk_relaxed: bool = False
+    jerk_relaxed: bool = False  # no candidate within the comfort bound: the cheapest without it
     timings_ms: dict[str, float] = field(default_factory=dict)
     candidates: tuple[CandidateSet, ...] | None = None
 
@@ -72,6 +73,7 @@ class PlanResult:
             "feasible": self.feasible,
             "past_pnr": self.past_pnr,
             "risk_relaxed": self.risk_relaxed,
+            "jerk_relaxed": self.jerk_relaxed,
             "cost": self.cost,
             "p_risk": self.p_risk,
             "t_pga": self.t_pga,

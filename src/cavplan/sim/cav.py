@@ -62,6 +62,7 @@ class PlanInfo:
     ext_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) [m]
     evidence: object = None  # the reliability Evidence of the cycle, if estimated
     jerk_next: float = 0.0  # max |planned jerk| [m/s³] on the grid up to the next tick
+    jerk_relaxed: bool = False  # no candidate within the comfort bound on jerk was valid
 
 
 @dataclass
@@ -122,6 +123,7 @@ class CavStack:
             plan.context, len(ego_objs), len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
             np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
             np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence, jerk_next,
+            plan.jerk_relaxed,
         )  # fmt: skip
 
     def command(self, t: float, x: np.ndarray, s_e: float, d_e: float, dpsi_e: float):
