@@ -104,14 +104,15 @@ def fault_class(scn: Scenario) -> str:
 _PLANNERS: dict = {}
 
 
-def make_planner(name: str):
-    """The planner of a campaign variant (:data:`PLANNERS`) on the built-in junction."""
+def make_planner(name: str, junction=None):
+    """The planner of a campaign variant (:data:`PLANNERS`) on ``junction`` (default: the
+    built-in one)."""
     from cavplan.config import EnvironmentParams, PlannerConfig, RiskParams
     from cavplan.planning.creep import CreepPlanner
     from cavplan.planning.planner import Planner
     from cavplan.road.junction import load_builtin
 
-    j = load_builtin("occluded_yield_junction")
+    j = junction if junction is not None else load_builtin("occluded_yield_junction")
     if name == "creeper":
         return CreepPlanner(j)
     cfg = {

@@ -30,6 +30,7 @@ from cavplan.cli_bench import BenchArgumentError, bench, snapshots
 from cavplan.cli_campaign import CampaignArgumentError, campaign
 from cavplan.cli_experiment import ExperimentArgumentError, experiment
 from cavplan.cli_keys import keys_app
+from cavplan.cli_map import map_app
 from cavplan.cli_mec import mec, vehicle
 from cavplan.cli_sim import SimulationArgumentError, scenarios, simulate
 from cavplan.io.jsonable import jsonable
@@ -182,6 +183,7 @@ app.command()(snapshots)
 app.command()(simulate)
 app.command()(scenarios)
 app.add_typer(keys_app, name="keys")
+app.add_typer(map_app, name="map")
 app.command()(mec)
 app.command()(vehicle)
 app.command()(experiment)

@@ -43,6 +43,31 @@ def _parse_animate(text: str, names: list[str], seeds: list[int]) -> tuple[str, 
     return name, s
 
 
+def _map_junction(map_file: Path | None, route: tuple[int, int] | None, origin: str | None):
+    """The junction of --map/--route/--origin (None: the built-in one)."""
+    if map_file is None:
+        if route is not None or origin is not None:
+            raise SimulationArgumentError("--route and --origin need --map")
+        return None
+    if route is None:
+        raise SimulationArgumentError("--map needs --route FROM_ID TO_ID")
+    lat_lon = None
+    if origin is not None:
+        try:
+            lat, lon = (float(v) for v in origin.split(","))
+        except ValueError:
+            raise SimulationArgumentError(f"--origin must be LAT,LON, not {origin!r}") from None
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise SimulationArgumentError(f"--origin {origin!r} is not a latitude, longitude")
+        lat_lon = (lat, lon)
+    from cavplan.road.lanelet2_map import MapError, load_lanelet2
+
+    try:
+        return load_lanelet2(map_file, route[0], route[1], origin=lat_lon)
+    except MapError as e:
+        raise SimulationArgumentError(str(e)) from None
+
+
 def simulate(
     scenario: Annotated[
         list[str] | None,
@@ -88,6 +113,22 @@ def simulate(
             "(the baselines of `cavplan campaign`)",
         ),
     ] = "full",
+    map_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--map",
+            help="a Lanelet2 OSM map to run on instead of the built-in junction "
+            "(needs --route; the 'maps' extra)",
+        ),
+    ] = None,
+    route: Annotated[
+        tuple[int, int] | None,
+        typer.Option(help="--map: the route, FROM_ID TO_ID (lanelet ids)", show_default=False),
+    ] = None,
+    origin: Annotated[
+        str | None,
+        typer.Option(help="--map: LAT,LON of the projection origin (default: the first node)"),
+    ] = None,
     vehicle_process: Annotated[
         bool | None,
         typer.Option(
@@ -108,6 +149,10 @@ def simulate(
 
     --planner runs one of the baselines instead of the paper's planner (the ego-only ones
     without the MEC, the oracle with ground-truth perception).
+
+    --map FILE.osm --route FROM_ID TO_ID runs the scenarios on a Lanelet2 map: the route must
+    yield (a right_of_way element) and then merge into the priority road; buildings occlude
+    (`cavplan map export` writes the built-in junction as such a map).
 
     Writes to OUT: summary.json (one row per episode and one per scenario), the figures
     st_by_category.png, t_pga.png, d_lane.png and v_a_jerk.png, episode.gif (bird's-eye view)
@@ -151,6 +196,9 @@ def simulate(
         raise SimulationArgumentError(
             "link_fault replayed/forged is simulated on the in-process link only"
         )
+    junction = _map_junction(map_file, route, origin)
+    if junction is not None and link == "zenoh":
+        raise SimulationArgumentError("--map needs --link inprocess")
     scns = [cm.planner_scenario(s, planner_name) for s in scns]
     seed_list = list(range(seed, seed + seeds))
     anim = _parse_animate(animate, names, seed_list)
@@ -168,7 +216,7 @@ def simulate(
         TimeElapsedColumn(), console=err, transient=True, disable=not sys.stderr.isatty(),
     ) as bar:  # fmt: skip
         task = bar.add_task("preparing the planner", total=len(scns) * seeds + 5)
-        planner = cm.make_planner(planner_name)
+        planner = cm.make_planner(planner_name, junction)
 
         def step(msg: str) -> None:
             bar.update(task, advance=1, description=msg)

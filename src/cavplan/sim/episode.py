@@ -255,7 +255,7 @@ def world_sensors(
     ego = ego.model_copy(update={"sensor": _noisier(ego.sensor, k)})
     infra = [
         (sn.model_copy(update={"sensor": _noisier(sn.sensor, k)}), sn.sensor.sigma_pos)
-        for sn in default_infra_sensors()
+        for sn in default_infra_sensors(j)
     ]
     return EgoPerception(j, ego), infra
 
@@ -383,7 +383,9 @@ def run_episode(
     outcome = "timeout"
     last = n_steps
     vp = param_vector(model)
-    y_near = -j.params.lane_width - _NEAR  # south of this the CAV is far from the main road
+    # farther than _NEAR from the main road (both lanes) the CAV cannot meet its traffic
+    main_road = shapely.union(j.target_lane.polygon, j.opposite_lane.polygon)
+    shapely.prepare(main_road)
     s_e = scn.ego_s0
     for k in range(n_steps + 1):
         t = k * dt
@@ -393,7 +395,7 @@ def run_episode(
         dpsi_e = float(wrap_angle(x[2] - np.interp(s_e, route.s, route.heading)))
         ts[k], states[k], s_log[k], d_log[k] = t, x, s_e, d_e
         plan_tick = k % plan_every == 0
-        near_road = x[1] > y_near
+        near_road = bool(shapely.distance(main_road, shapely.points(x[0], x[1])) < _NEAR)
         minor_present = lead is not None and traffic["minor"].n > 0
         check = near_road or minor_present
         if plan_tick or check or (scn.external and k % infra_every == infra_offset):

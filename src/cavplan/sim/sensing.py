@@ -35,11 +35,13 @@ class InfraSensor(BaseModel):
     sensor: SensorParams
 
 
-def default_infra_sensors() -> tuple[InfraSensor, ...]:
-    """A camera east of the junction looking west along the main road and a lidar on a pole
-    40 m west of it; both mounted high (no occlusion by vehicles), both limited to the
-    junction's infrastructure FOV (the main road from 85 m west of the merge point to 10 m
-    east of it), overlapping between x ≈ −85 and 5 m."""
+def default_infra_sensors(junction: Junction | None = None) -> tuple[InfraSensor, ...]:
+    """A camera 8 m past the merge point looking back along the main road and a lidar on a
+    pole 40 m before it; both 7.25 m left of the target lane's centre (5.5 m north of the
+    road's centre line on the built-in junction), mounted high (no occlusion by vehicles),
+    limited to the junction's infrastructure FOV (the main road from 85 m before the merge
+    point to 10 m past it), overlapping between 85 m before and 5 m past it. Placed along
+    ``junction``'s target lane (default: the built-in junction's, x = 8 and −40 m)."""
     camera = SensorParams(
         max_range=100.0, fov_half_angle=np.deg2rad(20.0), sigma_pos=0.4, sigma_v=0.4,
         p_detect=0.92, mutual_occlusion=False,
@@ -47,10 +49,21 @@ def default_infra_sensors() -> tuple[InfraSensor, ...]:
     lidar = SensorParams(
         max_range=60.0, sigma_pos=0.15, sigma_v=0.2, p_detect=0.97, mutual_occlusion=False
     )
+    if junction is None:
+        return (
+            InfraSensor(name="camera", x=8.0, y=5.5, yaw=np.pi, sensor=camera),
+            InfraSensor(name="lidar", x=-40.0, y=5.5, yaw=0.0, sensor=lidar),
+        )
+    centre = junction.target_lane.centre
+    s_m = junction.s_exit + junction.target_offset
+    s = np.array([s_m + 8.0, s_m - 40.0])
+    (cx, cy), (lx, ly) = centre.from_frenet(s, np.full(2, 7.25))
+    h_c, h_l = centre.heading_at(s)
     return (
-        InfraSensor(name="camera", x=8.0, y=5.5, yaw=np.pi, sensor=camera),
-        InfraSensor(name="lidar", x=-40.0, y=5.5, yaw=0.0, sensor=lidar),
-    )
+        InfraSensor(name="camera", x=float(cx), y=float(cy), yaw=float(h_c) + np.pi,
+                    sensor=camera),
+        InfraSensor(name="lidar", x=float(lx), y=float(ly), yaw=float(h_l), sensor=lidar),
+    )  # fmt: skip
 
 
 def ego_lanes(junction: Junction) -> tuple[Lane, ...]:

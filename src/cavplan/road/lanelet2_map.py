@@ -1,0 +1,338 @@
+"""Lanelet2 maps (OSM files) → the junction the planner plans on; and the built-in junction as a
+Lanelet2 map.
+
+Loading (:func:`load_lanelet2`) needs the ``maps`` extra (package ``lanelet2``). The file is
+projected with a local Cartesian projector around ``origin`` (default: the first node's
+lat/lon), so x east, y north [m] as everywhere in cavplan. From the route FROM → TO (the
+shortest path of the routing graph for a German vehicle):
+
+* the ego route is the chain of the path's centre lines;
+* the yield is the first ``right_of_way`` regulatory element that lists a path lanelet among its
+  yield lanelets; its stop line (``ref_line``) crosses the route at the yield line ``s_stop``
+  (without one: the end of the yield lanelet);
+* the route must merge into the priority road: the path lanelet after the yield lanelet (the
+  merge lanelet, where ``s_exit`` lies) must have a right-of-way lanelet among its
+  predecessors. The target lane is that lanelet's chain of unique predecessors up to
+  ``target_upstream`` [m], then the route from the merge point on; the opposite lane is the
+  chain of the other right-of-way lanelet (absent: the target lane mirrored to its left);
+* buildings (polygons or areas tagged ``building``, or ``type=building``) are the occluders;
+* the speed limit is the merge lanelet's ``speed_limit`` tag [km/h] (default 30);
+* the PGA lies ``pga_after_exit`` [m] past the merge point; the infrastructure sees the main road
+  from ``infra_fov_length`` [m] upstream of the merge point to 10 m past it.
+
+``Junction.params`` of a loaded map carries the values the simulation reads from it (lane widths,
+the smallest curve radius of the route, v_sl, the infrastructure's reach, the PGA distance); its
+other fields keep the built-in defaults and describe nothing in the file.
+
+Every problem with the file or the route raises :class:`MapError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, Polygon
+
+from cavplan.road.junction import Junction, JunctionParams, _make_lane
+from cavplan.road.path import ReferencePath
+
+SPACING = 0.25  # [m] sample spacing of the paths built from the map
+DEFAULT_SPEED_KMH = 30.0
+
+
+class MapError(ValueError):
+    """A map file or a route that cannot be used (one-line message)."""
+
+
+def _lanelet2():
+    try:
+        import lanelet2  # noqa: F401
+        from lanelet2 import core, io, projection, routing, traffic_rules
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise MapError("Lanelet2 maps need the 'maps' extra: pip install 'cavplan[maps]'") from exc
+    return core, io, projection, routing, traffic_rules
+
+
+# ------------------------------------------------------------------------------ export
+
+
+def export_lanelet2(junction: Junction, path: Path, origin: tuple[float, float] = (49.0, 8.4)):
+    """Write ``junction`` (the built-in geometry) as a Lanelet2 OSM file at ``path``: the minor
+    road up to the merge point (the yield lanelet, with the stop line at the yield line), the
+    target lane west and east of the merge point, the opposite lane, the house as a building,
+    and a right_of_way element. Returns the ids {"ego", "main_west", "main_east", "opposite"}."""
+    core, io, projection, _, _ = _lanelet2()
+    pts: dict[tuple[float, float], object] = {}
+
+    def point(x: float, y: float, shared: bool = True):
+        key = (round(float(x), 6), round(float(y), 6))
+        if not shared:
+            return core.Point3d(core.getId(), key[0], key[1], 0.0)
+        if key not in pts:  # lanelets that meet share their boundary points (routing)
+            pts[key] = core.Point3d(core.getId(), key[0], key[1], 0.0)
+        return pts[key]
+
+    def line(xy, kind="line_thin", sub="solid", shared=True):
+        attrs = core.AttributeMap({"type": kind, "subtype": sub})
+        return core.LineString3d(core.getId(), [point(x, y, shared) for x, y in xy], attrs)
+
+    def lanelet(left, right, speed_kmh):
+        attrs = {"type": "lanelet", "subtype": "road", "speed_limit": f"{speed_kmh:g}"}
+        return core.Lanelet(core.getId(), left, right, core.AttributeMap(attrs))
+
+    j, w = junction, junction.params.lane_width
+    v_kmh = j.v_sl * 3.6
+    upto = j.ego_route.s <= j.s_exit + 1e-9  # the boundaries share the centre's sampling
+    ego = lanelet(line(j.ego_lane.left.xy[upto]), line(j.ego_lane.right.xy[upto]), v_kmh)
+    west, east = -j.params.main_road_west, j.params.main_road_east
+    main_west = lanelet(line([(west, 0.0), (0.0, 0.0)], sub="dashed"),
+                        line([(west, -w), (0.0, -w)]), v_kmh)  # fmt: skip
+    main_east = lanelet(line([(0.0, 0.0), (east, 0.0)], sub="dashed"),
+                        line([(0.0, -w), (east, -w)]), v_kmh)  # fmt: skip
+    opposite = lanelet(line([(east, 0.0), (west, 0.0)], sub="dashed", shared=False),
+                       line([(east, w), (west, w)], shared=False), v_kmh)  # fmt: skip
+    i_stop = int(np.argmin(np.abs(j.ego_route.s - j.s_stop)))
+    stop = line([j.ego_lane.left.xy[i_stop], j.ego_lane.right.xy[i_stop]], kind="stop_line")
+    attrs = core.AttributeMap({"type": "regulatory_element", "subtype": "right_of_way"})
+    row = core.RightOfWay(core.getId(), attrs, [main_west, opposite], [ego], stop)
+    ego.addRegulatoryElement(row)
+    main_west.addRegulatoryElement(row)
+    opposite.addRegulatoryElement(row)
+    m = core.LaneletMap()
+    for ll in (ego, main_west, main_east, opposite):
+        m.add(ll)
+    house = np.asarray(j.house.exterior.coords)[:-1]
+    m.add(core.Polygon3d(core.getId(), [point(x, y) for x, y in house],
+                         core.AttributeMap({"type": "building", "area": "yes"})))  # fmt: skip
+    io.write(str(path), m, projection.LocalCartesianProjector(io.Origin(*origin)))
+    return {"ego": ego.id, "main_west": main_west.id, "main_east": main_east.id,
+            "opposite": opposite.id}  # fmt: skip
+
+
+# ------------------------------------------------------------------------------ import
+
+
+def _first_origin(path: Path) -> tuple[float, float]:
+    try:
+        for _, el in ET.iterparse(str(path), events=("start",)):
+            if el.tag == "node" and "lat" in el.attrib and "lon" in el.attrib:
+                return float(el.attrib["lat"]), float(el.attrib["lon"])
+    except (ET.ParseError, ValueError) as exc:
+        raise MapError(f"{path}: not a valid OSM file ({exc})") from exc
+    raise MapError(f"{path}: no node with lat/lon (not a Lanelet2 OSM map)")
+
+
+def _xy(linestring) -> np.ndarray:
+    return np.array([[p.x, p.y] for p in linestring], dtype=float).reshape(-1, 2)
+
+
+def _chain_xy(parts: list[np.ndarray]) -> np.ndarray:
+    """Polylines joined end to start (a repeated joint point is dropped), densified to
+    ``SPACING``: a long straight segment keeps its heading up to its end (resampling it as one
+    segment would spread the next bend's turn over half its length)."""
+    out = [parts[0]]
+    for p in parts[1:]:
+        out.append(p[1:] if np.allclose(p[0], out[-1][-1], atol=1e-6) else p)
+    xy = np.vstack(out)
+    pieces = [xy[:1]]
+    for a, b in zip(xy[:-1], xy[1:], strict=True):
+        n = max(int(np.ceil(np.hypot(*(b - a)) / SPACING)), 1)
+        u = np.arange(1, n + 1)[:, None] / n
+        pieces.append(a + u * (b - a))
+    return np.vstack(pieces)
+
+
+def _width(ll) -> float:
+    left, right = _xy(ll.leftBound), _xy(ll.rightBound)
+    return float(np.hypot(*(left[0] - right[0])))
+
+
+def _speed_kmh(ll) -> float:
+    try:
+        return float(ll.attributes["speed_limit"]) if "speed_limit" in ll.attributes else 30.0
+    except ValueError as exc:
+        raise MapError(f"lanelet {ll.id}: speed_limit {ll.attributes['speed_limit']!r}") from exc
+
+
+def _upstream(graph, ll, length: float) -> list:
+    """ll and its chain of unique predecessors, upstream first, up to ``length`` [m]."""
+    chain, total = [ll], float(LineString(_xy(ll.centerline)).length)
+    while total < length:
+        prev = graph.previous(chain[0])
+        if len(prev) != 1 or any(p.id == q.id for p in prev for q in chain):
+            break
+        chain.insert(0, prev[0])
+        total += float(LineString(_xy(prev[0].centerline)).length)
+    return chain
+
+
+def _buildings(lanelet_map) -> list[Polygon]:
+    out = []
+    for is_area, layer in ((False, lanelet_map.polygonLayer), (True, lanelet_map.areaLayer)):
+        for g in layer:
+            a = g.attributes
+            kind = a["type"] if "type" in a else ""
+            if kind != "building" and "building" not in a:
+                continue
+            ring = _xy(g.outerBoundPolygon()) if is_area else _xy(g)
+            if ring.shape[0] >= 3:
+                poly = shapely.make_valid(Polygon(ring))
+                if not poly.is_empty and poly.area > 0:
+                    out.append(poly)
+    return out
+
+
+def load_lanelet2(
+    path: str | Path,
+    route_from: int,
+    route_to: int,
+    origin: tuple[float, float] | None = None,
+    pga_after_exit: float = 10.0,
+    infra_fov_length: float | None = None,
+    target_upstream: float = 200.0,
+) -> Junction:
+    """The junction of the route ``route_from`` → ``route_to`` (lanelet ids) in the Lanelet2
+    map at ``path`` (module docstring). Raises :class:`MapError`."""
+    core, io, projection, routing, traffic_rules = _lanelet2()
+    if infra_fov_length is None:
+        infra_fov_length = JunctionParams().infra_fov_length
+    path = Path(path)
+    if not path.is_file():
+        raise MapError(f"{path}: no such map file")
+    lat, lon = origin if origin is not None else _first_origin(path)
+    proj = projection.LocalCartesianProjector(io.Origin(lat, lon))
+    try:
+        lmap, errors = io.loadRobust(str(path), proj)
+    except Exception as exc:  # the C++ parser's errors
+        raise MapError(f"{path}: cannot load the Lanelet2 map ({exc})") from exc
+    if len(lmap.laneletLayer) == 0:
+        detail = f" ({errors[0]})" if errors else ""
+        raise MapError(f"{path}: no lanelets in the map{detail}")
+    for lid in (route_from, route_to):
+        if not lmap.laneletLayer.exists(lid):
+            raise MapError(f"{path}: no lanelet with id {lid}")
+    rules = traffic_rules.create(
+        traffic_rules.Locations.Germany, traffic_rules.Participants.Vehicle
+    )
+    graph = routing.RoutingGraph(lmap, rules)
+    start, goal = lmap.laneletLayer[route_from], lmap.laneletLayer[route_to]
+    route = graph.getRoute(start, goal)
+    if route is None:
+        raise MapError(f"{path}: no route from lanelet {route_from} to {route_to}")
+    lanelets = list(route.shortestPath())
+    ids = [ll.id for ll in lanelets]
+
+    # the yield: the first right_of_way element with a path lanelet among its yielding ones
+    row, i_yield = None, -1
+    for i, ll in enumerate(lanelets):
+        for re in ll.regulatoryElements:
+            if isinstance(re, core.RightOfWay) and any(y.id == ll.id for y in re.yieldLanelets()):
+                row, i_yield = re, i
+                break
+        if row is not None:
+            break
+    if row is None:
+        raise MapError(f"{path}: the route {route_from} → {route_to} has no yield (right_of_way)")
+    if i_yield + 1 >= len(lanelets):
+        raise MapError(f"{path}: the route ends at its yield lanelet {ids[i_yield]}")
+    merge = lanelets[i_yield + 1]
+    priority = {ll.id for ll in row.rightOfWayLanelets()}
+    feeders = [p for p in graph.previous(merge) if p.id in priority]
+    if not feeders:
+        raise MapError(
+            f"{path}: lanelet {merge.id} after the yield does not continue a right-of-way "
+            "lanelet (only merging into the priority road is supported)"
+        )
+
+    centre = [_xy(ll.centerline) for ll in lanelets]
+    ego_xy = _chain_xy(centre)
+    ego_route = ReferencePath.from_polyline(ego_xy, spacing=SPACING)
+    merge_xy = _xy(merge.centerline)[0]
+    s_exit = float(ego_route.to_frenet(merge_xy[None, :])[0][0])
+    stop = row.stopLine if hasattr(row, "stopLine") else None
+    stop = stop() if callable(stop) else stop
+    yield_end = _xy(lanelets[i_yield].centerline)[-1]
+    s_stop = float(ego_route.to_frenet(yield_end[None, :])[0][0])
+    if stop is not None:
+        cross = LineString(_xy(stop)).intersection(LineString(ego_route.xy))
+        if not cross.is_empty:
+            s_stop = float(ego_route.to_frenet(np.array(cross.centroid.coords))[0][0])
+    if not 0.0 < s_stop < s_exit:
+        raise MapError(f"{path}: the yield line is not on the route before the merge point")
+
+    # target lane: the priority feeder's upstream chain, then the route from the merge point
+    chain = _upstream(graph, feeders[0], target_upstream)
+    up_xy = _chain_xy([_xy(ll.centerline) for ll in chain])
+    after = ego_route.s >= s_exit
+    target_xy = _chain_xy([up_xy, ego_route.xy[after]])
+    target_centre = ReferencePath.from_polyline(target_xy, spacing=SPACING)
+    s_merge_target = float(LineString(up_xy).length)
+    w_target, w_minor = _width(feeders[0]), _width(lanelets[i_yield])
+    target_lane = _make_lane(target_centre, w_target, "target")
+    others = [ll for ll in row.rightOfWayLanelets() if ll.id not in {c.id for c in chain}]
+    if others:
+        opp = _upstream(graph, others[0], target_upstream)
+        opp_centre = ReferencePath.from_polyline(_chain_xy([_xy(ll.centerline) for ll in opp]),
+                                                 spacing=SPACING)  # fmt: skip
+    else:
+        mirrored = target_centre.offset(w_target).xy[::-1]
+        opp_centre = ReferencePath.from_polyline(mirrored, spacing=SPACING)
+    opposite_lane = _make_lane(opp_centre, w_target, "opposite")
+    ego_lane = _make_lane(ego_route, w_minor, "ego")
+
+    s_pga = s_exit + pga_after_exit
+    if s_pga > ego_route.length:
+        raise MapError(f"{path}: the route ends before the PGA ({pga_after_exit:g} m past merging)")
+    offset = s_merge_target - s_exit
+
+    def along_target(s0: float, s1: float, d_left: float = 0.5 * w_target) -> Polygon:
+        """The strip [s0, s1] of the target lane, from its right edge to ``d_left`` [m]."""
+        s = np.linspace(max(s0, 0.0), min(s1, target_centre.length), 200)
+        left = target_centre.from_frenet(s, np.full_like(s, d_left))
+        right = target_centre.from_frenet(s, np.full_like(s, -0.5 * w_target))
+        return Polygon(np.vstack([left, right[::-1]]))
+
+    buildings = _buildings(lmap)
+    house = shapely.union_all(buildings) if buildings else Polygon()
+    kappa = np.abs(ego_route.kappa[(ego_route.s <= s_exit) & (ego_route.s >= s_stop - 30.0)])
+    # the sharpest curvature over 2 m windows (the polyline's kinks averaged out)
+    n_win = max(int(round(2.0 / SPACING)), 1)
+    k_smooth = np.convolve(kappa, np.ones(n_win) / n_win, mode="valid") if kappa.size >= n_win \
+        else kappa  # fmt: skip
+    k_max = float(k_smooth.max()) if k_smooth.size else 0.0
+    radius = 1.0 / k_max if k_max > 1e-6 else 1e3
+    kappa_all = np.abs(ego_route.kappa[ego_route.s <= s_exit])
+    curving = np.flatnonzero(kappa_all > 1e-3)
+    s_curve_start = float(ego_route.s[curving[0]]) if curving.size else s_stop
+    v_kmh = _speed_kmh(merge)
+    # both lanes of the main road (the opposite one on the target lane's left)
+    infra = along_target(s_merge_target - infra_fov_length, s_merge_target + 10.0, 1.5 * w_target)
+    params = JunctionParams(
+        lane_width=w_target,
+        minor_lane_width=w_minor,
+        s_curve_radius=radius,
+        turn_radius=radius,
+        pga_after_exit=pga_after_exit,
+        v_sl_kmh=v_kmh,
+        infra_fov_length=infra_fov_length,
+        main_road_east=max(float(target_centre.length - s_merge_target), pga_after_exit + 1.0),
+    )
+    return Junction(
+        params=params,
+        ego_route=ego_route,
+        ego_lane=ego_lane,
+        target_lane=target_lane,
+        opposite_lane=opposite_lane,
+        house=house,
+        infra_fov=infra,
+        priority_lanes=(along_target(0.0, s_pga + offset),),
+        s_stop=s_stop,
+        s_curve_start=s_curve_start,
+        s_exit=s_exit,
+        s_pga=s_pga,
+        target_offset=offset,
+        v_sl=v_kmh / 3.6,
+    )
