@@ -34,7 +34,7 @@ def test_committed_merge_takes_the_least_risky_feasible_candidate(past):
     res = PLANNER.plan(inp, exhaustive=True, keep_candidates=True)
     assert PLANNER.committed(np.array([s0, 1.0, 0.0]), res_ctx(s0))
     assert res.past_pnr and res.risk_relaxed and res.feasible and res.behavior == "merge"
-    merges = [c for c in res.candidates if np.any(c.kind == "merge")][-1]  # the relaxed pass
+    (merges,) = [c for c in res.candidates if c.relaxed == "risk"]  # the least-risk pass
     ok = merges.status == "feasible"
     assert ok.any()
     assert res.p_risk == pytest.approx(float(np.nanmin(merges.p_risk[ok])), abs=1e-12)

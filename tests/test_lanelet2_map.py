@@ -65,8 +65,13 @@ def test_the_built_in_junction_survives_the_round_trip(exported):
 @pytest.mark.parametrize("name", ["gap", "stop"])
 def test_closed_loop_on_the_lanelet2_map_yields_and_merges(exported, name):
     """The same episode on the loaded map as on the built-in one: no collision, merged, and in
-    the stop scenario the CAV stands at the yield line first; t_PGA within 0.5 s."""
-    _, _, j = exported
+    the stop scenario the CAV stands at the yield line first; t_PGA within 0.5 s. The map is
+    read with its default origin (its first node), so its frame is shifted from the built-in
+    one: nothing may depend on the built-in coordinates."""
+    path, ids, _ = exported
+    j = load_lanelet2(path, ids["ego"], ids["main_east"])
+    shift = j.ego_route.point_at(np.array([j.s_exit]))[0]
+    assert np.hypot(*shift) > 50.0  # the merge point is far from (0, −1.75) in this frame
     p_map, p_ref = Planner(j), Planner(BUILT_IN)
     m = episode_metrics(run_episode(BUILTIN[name], 0, p_map, record_frames=False), p_map)
     r = episode_metrics(run_episode(BUILTIN[name], 0, p_ref, record_frames=False), p_ref)
@@ -79,7 +84,7 @@ def test_closed_loop_on_the_lanelet2_map_yields_and_merges(exported, name):
 R, APPROACH, W = 10.0, 50.0, 3.5  # turn radius, straight approach, lane width [m]
 
 
-def _t_junction(path, stop_s: float = 60.0, speed: str = "50", yield_element: bool = True):
+def _t_junction(path, stop_s: float | None = 60.0, speed: str = "50", yield_element: bool = True):
     """A yield T junction: a straight approach north along x = −R, a right quarter turn of
     radius R into the eastbound lane (centre y = −W/2) at the merge point (0, −W/2), the main
     road from x = −100 to 100, a building west of the approach; stop line at route s = stop_s.
@@ -110,12 +115,12 @@ def _t_junction(path, stop_s: float = 60.0, speed: str = "50", yield_element: bo
     main_east = ll(ls([m_l, pt(100.0, 0.0)]), ls([m_r, pt(100.0, -W)]))
     opposite = ll(ls([pt(100.0, 0.0), pt(-100.0, 0.0)]), ls([pt(100.0, W), pt(-100.0, W)]))
     if yield_element:
-        t = (stop_s - APPROACH) / R  # angle turned at the stop line
+        t = ((stop_s or APPROACH) - APPROACH) / R  # angle turned at the stop line
 
         def at(r):  # noqa: E306
             return pt(-r * np.cos(t), cy + r * np.sin(t))
 
-        stop = ls([at(R + W / 2), at(R - W / 2)], kind="stop_line")
+        stop = None if stop_s is None else ls([at(R + W / 2), at(R - W / 2)], kind="stop_line")
         attrs = AttributeMap({"type": "regulatory_element", "subtype": "right_of_way"})
         row = RightOfWay(getId(), attrs, [main_west, opposite], [turn], stop)
         for lanelet in (turn, main_west, opposite):
@@ -153,6 +158,25 @@ def test_a_t_junction_built_here_matches_its_hand_geometry(tmp_path):
     assert merge.s_start < planner.s_stop_ref < merge.s_end
 
 
+def test_without_a_stop_line_the_yield_line_lies_1_m_before_the_priority_road(tmp_path):
+    """No ref_line: by hand, the route's centre (−R cos θ, −W/2 − R + R sin θ) on the turn
+    reaches the main road's edge y = −W where R sin θ = R − W/2, at s = 50 + Rθ; the yield
+    line lies 1 m before it."""
+    path = tmp_path / "nostop.osm"
+    first, _, last = _t_junction(path, stop_s=None)
+    j = load_lanelet2(path, first, last, origin=ORIGIN)
+    theta = np.arcsin((R - W / 2) / R)
+    assert j.s_stop == pytest.approx(APPROACH + R * theta - 1.0, abs=0.05)
+
+
+@pytest.mark.parametrize(("tag", "kmh"), [("50", 50.0), ("50 km/h", 50.0), ("30 mph", 48.28)])
+def test_speed_limit_tags(tmp_path, tag, kmh):
+    path = tmp_path / "v.osm"
+    first, _, last = _t_junction(path, speed=tag)
+    j = load_lanelet2(path, first, last, origin=ORIGIN)
+    assert j.v_sl * 3.6 == pytest.approx(kmh, abs=0.01)
+
+
 def test_malformed_maps_and_routes_give_one_line_errors(tmp_path, exported):
     path, ids, _ = exported
     bad = tmp_path / "bad.osm"
@@ -163,6 +187,8 @@ def test_malformed_maps_and_routes_give_one_line_errors(tmp_path, exported):
     a, _, c = _t_junction(no_yield, yield_element=False)
     bad_speed = tmp_path / "speed.osm"
     a2, _, c2 = _t_junction(bad_speed, speed="fast")
+    zero_speed = tmp_path / "zero.osm"
+    a3, _, c3 = _t_junction(zero_speed, speed="0")
     cases = [
         (lambda: load_lanelet2(tmp_path / "missing.osm", 1, 2), "no such map file"),
         (lambda: load_lanelet2(bad, 1, 2), "not a valid OSM file"),
@@ -172,6 +198,7 @@ def test_malformed_maps_and_routes_give_one_line_errors(tmp_path, exported):
         (lambda: load_lanelet2(path, ids["main_west"], ids["main_east"], ORIGIN), "no yield"),
         (lambda: load_lanelet2(no_yield, a, c, ORIGIN), "no yield"),
         (lambda: load_lanelet2(bad_speed, a2, c2, ORIGIN), "speed_limit"),
+        (lambda: load_lanelet2(zero_speed, a3, c3, ORIGIN), "speed_limit"),
     ]
     for call, text in cases:
         with pytest.raises(MapError) as err:

@@ -40,10 +40,11 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import beta
 
+from cavplan.config import LimitParams
 from cavplan.sim.faults import LINK_FAULTS, MEC_FAULTS
 from cavplan.sim.scenario import BUILTIN, EGO_FREE_MERGE_TIME, MainRoadVehicle, Scenario
 
-JERK_BOUND = 1.5  # [m/s³] the comfort bound the campaign's planners use (LimitParams.jerk_max)
+JERK_BOUND = LimitParams().jerk_max  # [m/s³] the comfort bound the campaign's planners use
 SAMPLER = 2  # version of sample_scenario: rows of another version are not resumed or mixed
 PLANNERS = ("full", "t2t_ci", "ego_only", "creeper", "set_based", "oracle")
 FAULTS = ("none", *MEC_FAULTS[1:], *LINK_FAULTS[1:], "noise5")
@@ -145,6 +146,7 @@ KEEP = (
     "outcome", "collision", "collision_with", "t_pga", "t_pga_context", "min_d_lane",
     "max_abs_jerk", "p95_abs_jerk", "planned_jerk_max", "planned_jerk_max_all",
     "planned_jerk_max_nominal", "fail_safe_cycles", "jerk_relaxed_cycles", "emergency_cycles",
+    "risk_relaxed_cycles",
     "plan_p99_ms", "p_rel_min", "fallback_reaction_s", "decision_external", "wall_s",
 )  # fmt: skip
 
@@ -257,6 +259,7 @@ def _stats(rows: list[dict]) -> dict:
         "fail_safe_episodes": sum(bool(r.get("fail_safe_cycles")) for r in rows),
         "jerk_relaxed_episodes": sum(bool(r.get("jerk_relaxed_cycles")) for r in rows),
         "emergency_episodes": sum(bool(r.get("emergency_cycles")) for r in rows),
+        "risk_relaxed_episodes": sum(bool(r.get("risk_relaxed_cycles")) for r in rows),
         "min_d_lane": col("min_d_lane", np.min), "plan_p99_ms_max": col("plan_p99_ms", np.max),
         "collisions_with": sorted({str(r.get("collision_with")) for r in rows if r["collision"]}),
     }  # fmt: skip
@@ -304,7 +307,7 @@ def table_markdown(summary: dict) -> str:
     class) as Markdown."""
     head = ("| planner | episodes | merged | collisions | rate 95 % CI | t_PGA mean | p50 | p95 "
             "| t_PGA in context | planned \\|j\\| I≥1 max / p50 | eps. > bound | fail-safe eps. "
-            "| executed \\|j\\| max | emergency eps. | d_Lane min "
+            "| executed \\|j\\| max | emergency eps. | risk-relaxed eps. | d_Lane min "
             "| plan p99 max [ms] |")  # fmt: skip
     cols = head.replace("\\|", "").count("|") - 1
     out = [f"# cavplan campaign: {summary.get('episodes')} episodes, seed {summary.get('seed')}",
@@ -319,6 +322,7 @@ def table_markdown(summary: dict) -> str:
                 f"{_fmt(st.get('planned_jerk_nominal_p50'))} "
                 f"| {st.get('nominal_jerk_over_episodes', 0)} | {st.get('fail_safe_episodes', 0)} "
                 f"| {_fmt(st['max_abs_jerk'])} | {st.get('emergency_episodes', 0)} "
+                f"| {st.get('risk_relaxed_episodes', '—')} "
                 f"| {_fmt(st['min_d_lane'], 3)} | {_fmt(st['plan_p99_ms_max'])} |")  # fmt: skip
 
     out += [line(k, st) for k, st in summary["planners"].items()]

@@ -216,7 +216,7 @@ def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -
         factors = gentle
     else:  # harder, and the gentle ones too: those beyond the comfort bound land here (I = 0)
         hard = np.linspace(0.6, 1.0, sp.failsafe_times) if sp.failsafe_times > 1 else np.ones(1)
-        factors = np.concatenate([hard, gentle])
+        factors = np.concatenate([hard, gentle[~np.isin(gentle, hard)]])  # 1.0 once
     times = (t_nom * factors)[:, None]
     n = times.shape[0]
     states = np.tile(np.array([s_f, 0.0, 0.0]), (n, 1))[:, None, :]

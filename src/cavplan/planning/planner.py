@@ -8,10 +8,10 @@
     fall back to the fail-safe emergency brake, which is always feasible.
 
 Beyond the paper, the classes with I ≥ 1 obey a comfort bound |j| ≤ ``LimitParams.jerk_max``
-(the fail-safe stops, I = 0, do not). Past the PNR, if no class has a valid candidate, the least
-risky merge that passes S_C is taken (``risk_relaxed``); if still none, the classes with I ≥ 1
-are searched again without the comfort bound (``jerk_relaxed``), and only then, with neither,
-the emergency brake.
+(the fail-safe stops, I = 0, do not). If no class has a valid candidate, the classes with I ≥ 1
+are searched again without the comfort bound (``jerk_relaxed``); past the PNR, if still none,
+the least risky merge that passes S_C (without the bound) is taken (``risk_relaxed``); only
+then the emergency brake. Comfort gives way before risk does.
 
 The candidates of one class are evaluated together; within a class the risk model runs in order
 of increasing cost without risk, and stops once that lower bound exceeds the best total cost
@@ -358,13 +358,11 @@ class Planner:
         # class (stops included) had a valid candidate in the first; last, before the
         # emergency brake, the classes with I ≥ 1 again without the comfort bound on jerk
         passes = [(lv, False, False) for lv in levels]
+        if cfg.limits.jerk_max is not None:  # comfort gives way before risk does
+            passes += [(lv, False, True) for lv in levels if lv >= 1]
         merge_level = max((g.importance for g in groups if g.kind == "merge"), default=None)
         if committed and merge_level is not None:
-            passes.append((merge_level, True, False))
-        if cfg.limits.jerk_max is not None:
-            passes += [(lv, False, True) for lv in levels if lv >= 1]
-            if committed and merge_level is not None:
-                passes.append((merge_level, True, True))
+            passes.append((merge_level, True, True))
         jerk_relaxed = False
         for level, relax, no_jerk in passes:
             if chosen is not None:
@@ -390,8 +388,11 @@ class Planner:
             rows = np.concatenate([np.arange(g.batch.size) for g in lv])
             gidx = np.concatenate([np.full(g.batch.size, i) for i, g in enumerate(lv)])
             if keep_candidates:
+                stage = "risk" if relax else ("jerk" if no_jerk else "")
                 sets.append(
-                    CandidateSet(kinds, np.full(traj.size, level), traj, reason, cost, p_risk)
+                    CandidateSet(
+                        kinds, np.full(traj.size, level), traj, reason, cost, p_risk, stage
+                    )
                 )
             if ok.any():
                 idx = np.flatnonzero(ok)
@@ -400,7 +401,8 @@ class Planner:
                     risk_relaxed = True
                 else:
                     k = int(idx[np.argmin(cost[idx])])
-                jerk_relaxed = no_jerk
+                # the chosen plan leaves the comfort bound (a least-risky merge may keep it)
+                jerk_relaxed = no_jerk and not (np.max(np.abs(traj.j[k])) <= cfg.limits.jerk_max)
                 g = lv[gidx[k]]
                 chosen = (g, int(rows[k]), traj, k, float(cost[k]), float(p_risk[k]), passage)
         timings.update(trajectories_and_constraints_ms=t_traj * 1e3, risk_ms=t_risk * 1e3)

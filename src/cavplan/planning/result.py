@@ -14,6 +14,8 @@ class CandidateSet:
     """All candidates of one importance class as evaluated (for plots and diagnostics).
 
     status: "feasible", a rejection reason, or "pruned_by_cost"; p_risk NaN where not evaluated.
+    relaxed: "" for Algorithm 1's pass, "jerk" for the pass without the comfort bound, "risk"
+    for the least-risky merge past the PNR (the same candidates again, judged differently).
     """
 
     kind: np.ndarray
@@ -22,6 +24,7 @@ class CandidateSet:
     status: np.ndarray
     cost: np.ndarray
     p_risk: np.ndarray
+    relaxed: str = ""
 
 
 @dataclass(frozen=True)

@@ -9,14 +9,15 @@ shortest path of the routing graph for a German vehicle):
 * the ego route is the chain of the path's centre lines;
 * the yield is the first ``right_of_way`` regulatory element that lists a path lanelet among its
   yield lanelets; its stop line (``ref_line``) crosses the route at the yield line ``s_stop``
-  (without one: the end of the yield lanelet);
+  (without one: 1 m before the route enters a right-of-way lanelet);
 * the route must merge into the priority road: the path lanelet after the yield lanelet (the
   merge lanelet, where ``s_exit`` lies) must have a right-of-way lanelet among its
   predecessors. The target lane is that lanelet's chain of unique predecessors up to
   ``target_upstream`` [m], then the route from the merge point on; the opposite lane is the
   chain of the other right-of-way lanelet (absent: the target lane mirrored to its left);
 * buildings (polygons or areas tagged ``building``, or ``type=building``) are the occluders;
-* the speed limit is the merge lanelet's ``speed_limit`` tag [km/h] (default 30);
+* the speed limit is the merge lanelet's ``speed_limit`` tag ("50", "50 km/h", "30 mph";
+  default 30 km/h);
 * the PGA lies ``pga_after_exit`` [m] past the merge point; the infrastructure sees the main road
   from ``infra_fov_length`` [m] upstream of the merge point to 10 m past it.
 
@@ -41,6 +42,7 @@ from cavplan.road.path import ReferencePath
 
 SPACING = 0.25  # [m] sample spacing of the paths built from the map
 DEFAULT_SPEED_KMH = 30.0
+YIELD_SETBACK = 1.0  # [m] yield line before the priority road where no stop line is mapped
 
 
 class MapError(ValueError):
@@ -151,10 +153,19 @@ def _width(ll) -> float:
 
 
 def _speed_kmh(ll) -> float:
+    """The lanelet's ``speed_limit`` tag in km/h ("50", "50 km/h" or "30 mph")."""
+    if "speed_limit" not in ll.attributes:
+        return DEFAULT_SPEED_KMH
+    text = str(ll.attributes["speed_limit"]).strip().lower()
+    factor = 1.609344 if text.endswith("mph") else 1.0
+    number = text.removesuffix("mph").removesuffix("km/h").removesuffix("kmh").strip()
     try:
-        return float(ll.attributes["speed_limit"]) if "speed_limit" in ll.attributes else 30.0
-    except ValueError as exc:
-        raise MapError(f"lanelet {ll.id}: speed_limit {ll.attributes['speed_limit']!r}") from exc
+        v = float(number) * factor
+    except ValueError:
+        v = float("nan")
+    if not (np.isfinite(v) and 0.0 < v <= 200.0):
+        raise MapError(f"lanelet {ll.id}: speed_limit {text!r} is not a speed in km/h")
+    return v
 
 
 def _upstream(graph, ll, length: float) -> list:
@@ -195,7 +206,27 @@ def load_lanelet2(
     target_upstream: float = 200.0,
 ) -> Junction:
     """The junction of the route ``route_from`` → ``route_to`` (lanelet ids) in the Lanelet2
-    map at ``path`` (module docstring). Raises :class:`MapError`."""
+    map at ``path`` (module docstring). Raises :class:`MapError` — also for geometry the
+    junction cannot be built from (a lane boundary that crosses itself, say)."""
+    try:
+        return _load(path, route_from, route_to, origin, pga_after_exit, infra_fov_length,
+                     target_upstream)  # fmt: skip
+    except MapError:
+        raise
+    except Exception as exc:  # lanelet2's C++ errors, degenerate geometry, bad values
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise MapError(f"{path}: cannot build the junction: {first}") from exc
+
+
+def _load(
+    path: str | Path,
+    route_from: int,
+    route_to: int,
+    origin: tuple[float, float] | None = None,
+    pga_after_exit: float = 10.0,
+    infra_fov_length: float | None = None,
+    target_upstream: float = 200.0,
+) -> Junction:
     core, io, projection, routing, traffic_rules = _lanelet2()
     if infra_fov_length is None:
         infra_fov_length = JunctionParams().infra_fov_length
@@ -254,12 +285,19 @@ def load_lanelet2(
     s_exit = float(ego_route.to_frenet(merge_xy[None, :])[0][0])
     stop = row.stopLine if hasattr(row, "stopLine") else None
     stop = stop() if callable(stop) else stop
-    yield_end = _xy(lanelets[i_yield].centerline)[-1]
-    s_stop = float(ego_route.to_frenet(yield_end[None, :])[0][0])
+    s_stop = None
     if stop is not None:
         cross = LineString(_xy(stop)).intersection(LineString(ego_route.xy))
         if not cross.is_empty:
             s_stop = float(ego_route.to_frenet(np.array(cross.centroid.coords))[0][0])
+    if s_stop is None:  # no stop line (or one off the route): 1 m before the priority lanes
+        road = shapely.union_all([Polygon(np.vstack([_xy(ll.leftBound),
+                                                     _xy(ll.rightBound)[::-1]]))
+                                  for ll in row.rightOfWayLanelets()])  # fmt: skip
+        inside = shapely.contains_xy(road, ego_route.xy[:, 0], ego_route.xy[:, 1])
+        if not inside[ego_route.s <= s_exit].any():
+            raise MapError(f"{path}: no stop line, and the route does not meet the priority road")
+        s_stop = float(ego_route.s[np.argmax(inside)]) - YIELD_SETBACK
     if not 0.0 < s_stop < s_exit:
         raise MapError(f"{path}: the yield line is not on the route before the merge point")
 

@@ -122,15 +122,22 @@ def _entries(scn: Scenario, j: Junction, rng: np.random.Generator) -> list[_Entr
     params = tr.IDMParams()
     out = []
     lanes = _lanes(j)
+    merge_xy = j.ego_route.point_at(np.array([j.s_exit]))
+    # the merge point on each lane; x along the main road (east on the built-in junction)
+    # runs with the target lane and against the opposite one
+    s_merges = {
+        "target": float(j.s_exit + j.target_offset),
+        "opposite": float(j.opposite_lane.centre.to_frenet(merge_xy)[0][0]),
+    }
     for i, spec in enumerate(scn.vehicles):
         lane = lanes[spec.lane]
-        s_merge = float(lane.centre.to_frenet(np.array([[0.0, lane.centre.xy[0, 1]]]))[0][0])
+        s_merge = s_merges[spec.lane]
         f = float(np.clip(rng.normal(1.0, params.sd), params.factor_min, params.factor_max))
         speed = max(spec.v if spec.v is not None else j.v_sl * f, 0.1)
         t_m = spec.t_merge + scn.jitter_t * float(rng.standard_normal())
         ex = np.nan
         if spec.turn_off_x is not None:
-            ex = float(lane.centre.to_frenet(np.array([[spec.turn_off_x, -1.75]]))[0][0])
+            ex = s_merge + (spec.turn_off_x if spec.lane == "target" else -spec.turn_off_x)
         t_enter = t_m - s_merge / speed
         if speed * -t_enter < lane.centre.length:  # still on the simulated road at t = 0
             out.append(_Entry(t_enter, spec.lane, i, speed, ex))

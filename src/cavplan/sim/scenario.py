@@ -40,7 +40,10 @@ class MainRoadVehicle(BaseModel):
         None, ge=0, description="initial and desired speed [m/s] (default v_sl · f)"
     )
     turn_off_x: float | None = Field(
-        None, lt=0, description="x [m] where it turns right off the main road (target lane)"
+        None,
+        lt=0,
+        description="where it turns right off the main road (target lane): distance [m] from "
+        "the merge point along the road, negative upstream (x on the built-in junction)",
     )
 
 

@@ -43,6 +43,8 @@ def _draw_candidates(ax, result: PlanResult) -> list:
         return handles
     by_class: dict[str, list[np.ndarray]] = {k: [] for k in STYLES}
     for cs in result.candidates:
+        if cs.relaxed:  # the same candidates again, judged without a bound: drawn once
+            continue
         tr = cs.trajectories
         for i, status in enumerate(cs.status):
             by_class[_status_class(str(status))].append(np.column_stack([tr.t, tr.s[i]]))
