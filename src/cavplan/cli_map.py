@@ -9,18 +9,9 @@ import typer
 from rich.console import Console
 
 from cavplan.cli_sim import SimulationArgumentError
+from cavplan.cli_sim import parse_origin as _origin
 
 map_app = typer.Typer(help="Maps: export the built-in junction, inspect a Lanelet2 route.")
-
-
-def _origin(text: str) -> tuple[float, float]:
-    try:
-        lat, lon = (float(v) for v in text.split(","))
-    except ValueError:
-        raise SimulationArgumentError(f"--origin must be LAT,LON, not {text!r}") from None
-    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-        raise SimulationArgumentError(f"--origin {text!r} is not a latitude, longitude")
-    return lat, lon
 
 
 @map_app.command("export")

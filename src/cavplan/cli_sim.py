@@ -43,6 +43,17 @@ def _parse_animate(text: str, names: list[str], seeds: list[int]) -> tuple[str, 
     return name, s
 
 
+def parse_origin(text: str) -> tuple[float, float]:
+    """--origin LAT,LON [deg] of a map's projection."""
+    try:
+        lat, lon = (float(v) for v in text.split(","))
+    except ValueError:
+        raise SimulationArgumentError(f"--origin must be LAT,LON, not {text!r}") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise SimulationArgumentError(f"--origin {text!r} is not a latitude, longitude")
+    return lat, lon
+
+
 def _map_junction(map_file: Path | None, route: tuple[int, int] | None, origin: str | None):
     """The junction of --map/--route/--origin (None: the built-in one)."""
     if map_file is None:
@@ -51,15 +62,7 @@ def _map_junction(map_file: Path | None, route: tuple[int, int] | None, origin: 
         return None
     if route is None:
         raise SimulationArgumentError("--map needs --route FROM_ID TO_ID")
-    lat_lon = None
-    if origin is not None:
-        try:
-            lat, lon = (float(v) for v in origin.split(","))
-        except ValueError:
-            raise SimulationArgumentError(f"--origin must be LAT,LON, not {origin!r}") from None
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            raise SimulationArgumentError(f"--origin {origin!r} is not a latitude, longitude")
-        lat_lon = (lat, lon)
+    lat_lon = None if origin is None else parse_origin(origin)
     from cavplan.road.lanelet2_map import MapError, load_lanelet2
 
     try:

@@ -218,15 +218,8 @@ def load_lanelet2(
         raise MapError(f"{path}: cannot build the junction: {first}") from exc
 
 
-def _load(
-    path: str | Path,
-    route_from: int,
-    route_to: int,
-    origin: tuple[float, float] | None = None,
-    pga_after_exit: float = 10.0,
-    infra_fov_length: float | None = None,
-    target_upstream: float = 200.0,
-) -> Junction:
+def _load(path, route_from, route_to, origin, pga_after_exit, infra_fov_length, target_upstream):
+    """`load_lanelet2` without the wrapping of unexpected errors."""
     core, io, projection, routing, traffic_rules = _lanelet2()
     if infra_fov_length is None:
         infra_fov_length = JunctionParams().infra_fov_length
