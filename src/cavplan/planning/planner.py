@@ -364,12 +364,18 @@ class Planner:
         if committed and merge_level is not None:
             passes.append((merge_level, True, True))
         jerk_relaxed = False
+        evaluated_levels: dict[int, tuple] = {}
         for level, relax, no_jerk in passes:
             if chosen is not None:
                 break
             lv = [g for g in groups if g.importance == level]
             t1 = time.perf_counter()
-            traj, reason, passage = self._evaluate_level(x0, lv, check_args, not no_jerk)
+            if level not in evaluated_levels:  # a relaxed pass judges the same trajectories
+                evaluated_levels[level] = self._evaluate_level(x0, lv, check_args, jerk=False)
+            traj, reason, passage = evaluated_levels[level]
+            reason = reason.copy()
+            if not no_jerk:
+                self._jerk_check(traj, reason, level)
             t2 = t3 = time.perf_counter()
             base = traj.cost_jerk + cfg.cost.w_tf * traj.cost_time
             p_risk, reason = self._risk(traj, passage, base, reason, rel, exhaustive or relax)
