@@ -4,6 +4,7 @@ hand-computed rows, and a small campaign on a local Dask cluster that resumes.""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from scipy.stats import binom
@@ -91,3 +92,37 @@ def test_bad_campaign_arguments(argv, needle, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and needle in err
+
+
+def test_code_fingerprint_follows_the_sources_but_not_the_cli(tmp_path):
+    import shutil
+
+    src = Path(cm.__file__).resolve().parent
+    copies = {}
+    for name, rel, text in (("same", None, None), ("cli", "cli_sim.py", "# another CLI\n"),
+                            ("planner", "planning/planner.py", "# another planner\n")):  # fmt: skip
+        root = tmp_path / name
+        shutil.copytree(src, root, ignore=shutil.ignore_patterns("__pycache__"))
+        if rel:
+            (root / rel).write_text(text)
+        copies[name] = cm.code_fingerprint(root)
+    assert copies["same"] == cm.code_fingerprint(src)
+    assert copies["cli"] == copies["same"]
+    assert copies["planner"] != copies["same"]
+
+
+def test_rows_of_other_code_are_neither_resumed_nor_aggregated(tmp_path):
+    """A row of (0, full) from other code is run again; a row of the current code is kept."""
+    code = cm.code_fingerprint()
+    base = {"index": 0, "seed": 0, "sampler": cm.SAMPLER, "fault": "none", "t_pga": 99.0}
+    old = {**base, "planner": "full", "code": "000000000000", "outcome": "merged"}
+    kept = {**base, "planner": "ego_only", "code": code, "outcome": "merged"}
+    (tmp_path / "results.jsonl").write_text(json.dumps(old) + "\n" + json.dumps(kept) + "\n")
+    rows, ran = cm.run_campaign(tmp_path, 1, 0, ("full", "ego_only"))
+    assert ran == 1
+    assert sorted(r["planner"] for r in rows) == ["ego_only", "full"]
+    assert all(r["code"] == code for r in rows)
+    assert next(r for r in rows if r["planner"] == "ego_only")["t_pga"] == 99.0
+    assert len(cm.load_results(tmp_path / "results.jsonl")) == 3
+    with pytest.raises(RuntimeError, match="differs"):
+        cm.run_job((0, 0, "full", "000000000000"))

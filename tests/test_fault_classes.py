@@ -474,13 +474,14 @@ def _closed_loop(cls: str):
 def test_closed_loop_healthy_reference_trusts_l_ext_throughout():
     """The reference for the fault classes: the healthy secured link is trusted in every
     cycle once the first message arrived (published at 0.05 s; the cycle at 0 s has none), so
-    a fallback below is the fault's doing."""
+    a fallback below is the fault's doing. Every message is accepted but the last one if it
+    is still on its way when the episode ends."""
     ep, m = _closed_loop("none")
     assert m["outcome"] == "merged" and not m["collision"]
     assert [p.t for p in ep.plans if not p.use_external] == [0.0]
     assert m["p_rel_min"] >= P_MIN and m["decision_external"] is True
-    v = ep.link_stats["verifier"]
-    assert v["accepted"] == ep.link_stats["sent"] == ep.link_stats["received"]
+    ls, v = ep.link_stats, ep.link_stats["verifier"]
+    assert v["accepted"] == ls["received"] and 0 <= ls["sent"] - v["accepted"] <= 1
     assert sum(v.values()) == v["accepted"]
 
 
@@ -497,16 +498,20 @@ def test_closed_loop_every_fault_class_merges_without_collision(cls):
 
 @pytest.mark.parametrize("cls", CUT_OR_CORRUPT)
 def test_closed_loop_cut_or_corrupt_l_ext_makes_the_cav_fall_back(cls):
-    """An L_ext that stops (outage; nan: unencodable on the secured link; stale: rejected on
-    arrival), is empty (missing) or wrong (garbage, offset, ghost): within 1.5 s of the fault
-    a cycle plans on L_ego alone, p_rel falls below p_rel_min, and the cycle that committed
-    the CAV to the merge did not use L_ext."""
+    """An L_ext that is empty (missing) or wrong (garbage, offset, ghost): within 1.5 s of the
+    fault a cycle plans on L_ego alone, p_rel falls below p_rel_min, and the cycle that
+    committed the CAV to the merge did not use L_ext. One that stops (outage; nan: unencodable
+    on the secured link; stale: rejected on arrival): the last list stays in use until it is
+    max_external_age = 2 s old (the virtual vehicle advancing at v_sl), then the same, within
+    2.2 s; a merge committed before may have used that list."""
     ep, m = _closed_loop(cls)
+    stops = cls in ("outage", "nan", "stale")
     after = [p for p in ep.plans if p.t >= FAULT_START]
     assert any(not p.use_external for p in after)
-    assert m["fallback_reaction_s"] is not None and m["fallback_reaction_s"] <= 1.5
+    limit = PlannerConfig().environment.max_external_age + 0.2 if stops else 1.5
+    assert m["fallback_reaction_s"] is not None and m["fallback_reaction_s"] <= limit
     assert min(p.p_rel for p in after) < P_MIN
-    assert m["decision_external"] is False
+    assert m["decision_external"] is False or stops
     ls, v = ep.link_stats, ep.link_stats["verifier"]
     if cls in ("outage", "nan"):  # nothing leaves the MEC after the start
         assert ls["sent"] == v["accepted"] == N_BEFORE
@@ -525,7 +530,7 @@ def test_closed_loop_attacks_are_rejected_and_change_nothing(cls):
     ref, _ = _closed_loop("none")
     ls, v = ep.link_stats, ep.link_stats["verifier"]
     n_att = ls["attacker_sent"]
-    assert n_att > 0 and v["accepted"] == ls["sent"] == ls["received"]
+    assert n_att > 0 and v["accepted"] == ls["received"] and 0 <= ls["sent"] - v["accepted"] <= 1
     rejected = sum(v.values()) - v["accepted"]
     if cls == "forged":
         assert v["bad_signature"] == rejected == n_att

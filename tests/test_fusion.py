@@ -3,6 +3,8 @@ rational-driver rule with its exception for road users clearly violating the rul
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -107,3 +109,52 @@ def test_rational_driver_rule_and_its_exception_for_a_rule_violator():
     i = rel.risk_objects.ids.index("mec2")
     # no speed-limit assumption for it: its prediction keeps its 12 m/s (> v_sl · tolerance)
     assert rel.risk_objects.v[i, 0] == pytest.approx(12.0, abs=0.5)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.2, 0.5])
+@pytest.mark.parametrize("stamp", [None, 9.85, 9.6])
+def test_virtual_vehicle_lies_inside_the_end_of_sight_by_the_unlisted_time(delay, stamp):
+    """Hand computation: the virtual vehicle's centre at t = 0 lies at the target-lane arc length
+    of the merge point − the end of sight + v_sl · (unlisted time) − half a car length: the
+    infrastructure's 85 m with L_ext in use (unlisted: confirm_delay + its age 10 − stamp), the
+    ego's own sight without (unlisted: confirm_delay); it then moves at v_sl."""
+    cfg = PlannerConfig().model_copy(
+        update={"risk": PlannerConfig().risk.model_copy(update={"confirm_delay": delay})}
+    )
+    s_ego = 120.0
+    xy = J.ego_route.point_at(np.array([s_ego]))[0]
+    yaw = float(J.ego_route.heading_at(np.array([s_ego]))[0])
+    inp = PlanningInput(EgoState(float(xy[0]), float(xy[1]), yaw, 5.0), (), 1.0, 10.0, stamp)
+    rel = extract_relevant_objects(J, s_ego, inp, GRID, cfg)
+    k = rel.risk_objects.ids.index("virtual_eos")
+    ego_only = extract_relevant_objects(J, s_ego, replace(inp, external_timestamp=None), GRID,
+                                        PlannerConfig())  # fmt: skip
+    eos_ego = ego_only.eos_upstream + J.v_sl * PlannerConfig().risk.confirm_delay
+    assert eos_ego < 40.0  # the house hides the road: the infrastructure sees farther
+    if stamp is None:
+        sight = eos_ego - J.v_sl * delay
+    else:
+        sight = 85.0 - J.v_sl * (delay + 10.0 - stamp)
+    assert rel.eos_upstream == pytest.approx(sight)
+    s_target = J.s_exit + J.target_offset - sight - 0.5 * cfg.safety.other_length
+    assert rel.risk_objects.mu[k, 0] + J.target_offset == pytest.approx(s_target)
+    assert rel.risk_objects.mu[k, 10] - rel.risk_objects.mu[k, 0] == pytest.approx(J.v_sl * 1.0)
+
+
+def test_a_late_external_list_stays_in_use_up_to_max_external_age():
+    """L_ext 1.5 s old is used (its object kept, the infrastructure's sight minus 1.5 s of
+    v_sl); 2.5 s old it is not (L_ego alone, the object dropped as stale)."""
+    s_ego = 120.0
+    xy = J.ego_route.point_at(np.array([s_ego]))[0]
+    yaw = float(J.ego_route.heading_at(np.array([s_ego]))[0])
+    ego = EgoState(float(xy[0]), float(xy[1]), yaw, 5.0)
+    for age, used in ((1.5, True), (2.5, False)):
+        obj = ObjectState("mec7", -40.0, -1.75, 0.0, 8.0, "external", 10.0 - age)
+        rel = extract_relevant_objects(J, s_ego, PlanningInput(ego, (obj,), 1.0, 10.0, 10.0 - age),
+                                       GRID, PlannerConfig())  # fmt: skip
+        assert rel.use_external is used
+        assert ("mec7" in rel.risk_objects.ids) is used
+        if used:
+            assert rel.eos_upstream == pytest.approx(85.0 - J.v_sl * (0.2 + age))
+        else:
+            assert "mec7" in rel.dropped["stale"]

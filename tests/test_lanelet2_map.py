@@ -31,6 +31,7 @@ from cavplan.road.junction import load_builtin  # noqa: E402
 from cavplan.road.lanelet2_map import MapError, export_lanelet2, load_lanelet2  # noqa: E402
 from cavplan.sim.episode import run_episode  # noqa: E402
 from cavplan.sim.scenario import BUILTIN, MainRoadVehicle  # noqa: E402
+from junction_checks import assert_same_junction  # noqa: E402
 
 ORIGIN = (49.0, 8.4)
 BUILT_IN = load_builtin("occluded_yield_junction")
@@ -47,19 +48,7 @@ def test_the_built_in_junction_survives_the_round_trip(exported):
     """Written as lanelets (boundaries, stop line, right_of_way, building) and read back, the
     junction has the same key positions, route, lanes, occluder, FOV and priority area."""
     _, _, j = exported
-    b = BUILT_IN
-    for key in ("s_stop", "s_exit", "s_pga", "target_offset"):
-        assert getattr(j, key) == pytest.approx(getattr(b, key), abs=2e-3), key
-    assert j.v_sl == pytest.approx(b.v_sl)
-    s = np.linspace(0.0, b.ego_route.length, 400)
-    assert np.max(np.hypot(*(j.ego_route.point_at(s) - b.ego_route.point_at(s)).T)) < 2e-3
-    for name in ("house", "infra_fov"):
-        assert getattr(j, name).symmetric_difference(getattr(b, name)).area < 1e-2, name
-    assert j.priority_lanes[0].symmetric_difference(b.priority_lanes[0]).area < 1e-2
-    assert j.target_lane.polygon.symmetric_difference(b.target_lane.polygon).area < 1e-2
-    assert j.opposite_lane.polygon.symmetric_difference(b.opposite_lane.polygon).area < 1e-2
-    # the curve radius from the lanelet centre line: the built-in arcs are 12.5 m
-    assert j.params.turn_radius == pytest.approx(12.5, rel=0.05)
+    assert_same_junction(j, BUILT_IN)
 
 
 @pytest.mark.parametrize("name", ["gap", "stop"])

@@ -32,18 +32,21 @@ def healthy() -> list[dict]:
 def test_a_faulty_mec_makes_the_cav_fall_back_and_merge_on_its_own(fault, healthy):
     """The fault starts 14 s in, with the CAV about 9 m before the stop line (its view of the
     main road opening) and a main-road vehicle ahead of the gap: the fallback engages within
-    1.5 s (an outage after max_age = 0.5 s; a discrepancy once the ego sees it for
-    confirm_cycles), the committing cycle used L_ego only, nothing collides, and the merge
-    comes no earlier than with the healthy MEC (waiting and looking costs time)."""
+    1.5 s of a discrepancy (once the ego sees it for confirm_cycles), and of an outage once the
+    last list is older than max_external_age = 2 s (until then it is used with the virtual
+    vehicle advancing), within 2.2 s; the committing cycle used L_ego only (after an outage it
+    may still use the last list, younger than 2 s), nothing collides, and the merge comes no
+    earlier than with the healthy MEC (waiting and looking costs time)."""
     # 40 s: with the comfort bound on jerk a stop that ends in a gap's last moment is not
     # turned into a rolling merge, so a late fallback may wait for the next gap
     rows = _rows(f"gap:duration=40,mec_fault={fault},fault_start=14", range(3))
     for r, h in zip(rows, healthy, strict=True):
         assert not r["collision"], r
         assert r["outcome"] == "merged", r
-        assert r["fallback_reaction_s"] is not None and r["fallback_reaction_s"] <= 1.5, r
+        limit = PlannerConfig().environment.max_external_age + 0.2 if fault == "outage" else 1.5
+        assert r["fallback_reaction_s"] is not None and r["fallback_reaction_s"] <= limit, r
         assert r["p_rel_min"] < P_MIN
-        assert r["decision_external"] is False, r
+        assert r["decision_external"] is False or fault == "outage", r
         assert r["t_pga"] >= h["t_pga"] - 0.2, (r["t_pga"], h["t_pga"])
 
 

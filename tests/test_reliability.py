@@ -99,8 +99,8 @@ def test_a_silent_source_loses_trust_and_no_view_keeps_the_opinion():
     far = _run(est, 100, EGO_FAR, lambda t: (), lambda t: (_car("mec1", -60.0, t),))
     assert np.all(far == p0)  # the car at x = -60 is hidden from the minor road: no evidence
     t = 10.0
-    ps = [est.update(t + 0.1 * k, EGO_AT_STOP, (), (), 9.95) for k in range(12)]
-    assert ps[4] >= P_MIN  # still fresh (age ≤ 0.5 s)
+    ps = [est.update(t + 0.1 * k, EGO_AT_STOP, (), (), 9.95) for k in range(26)]
+    assert min(ps[:20]) >= P_MIN  # still fresh (age ≤ max_age = 2 s)
     assert ps[-1] < P_MIN and est.last.stale
 
 

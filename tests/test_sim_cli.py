@@ -96,3 +96,72 @@ def test_scenarios_lists_the_builtins(capsys):
     }
     code, out, _ = run(["scenarios"], capsys)
     assert code == 0 and "turn_off" in out
+
+
+def test_simulate_log_writes_the_animated_episode_as_mcap(tmp_path, capsys):
+    """--log: every per-cycle topic has one message per planning cycle of the episode (a
+    6 s stop episode at 10 Hz: 61 cycles); the static layers once."""
+    pytest.importorskip("mcap")
+    pytest.importorskip("foxglove")
+    from cavplan.io.mcap_log import STATIC_TOPICS, TOPICS, read_mcap_summary
+
+    log = tmp_path / "run.mcap"
+    code, _, err = run(
+        ["simulate", "stop:duration=6", "--seeds", "1", "--out", str(tmp_path / "o"),
+         "--animate", "stop@0", "--log", str(log), "--workers", "1"], capsys,
+    )  # fmt: skip
+    assert code == 0, err
+    counts = read_mcap_summary(log)
+    assert set(counts) == set(TOPICS)
+    for topic, n in counts.items():
+        assert n == (1 if topic in STATIC_TOPICS else 61), topic
+
+
+@pytest.mark.parametrize(
+    "extra,needle",
+    [(["--animate", "none"], "--animate"), (["--animate", "stop@0"], "--log")],
+)
+def test_simulate_log_errors(tmp_path, capsys, extra, needle):
+    bad = str(tmp_path / "missing" / "run.mcap") if needle == "--log" else str(tmp_path / "a.mcap")
+    code, out, err = run(["simulate", "stop:duration=2", "--seeds", "1", *extra, "--log", bad,
+                          "--out", str(tmp_path / "o")], capsys)  # fmt: skip
+    assert_one_line_error(code, out, err)
+    assert needle in err
+
+
+def test_simulate_commonroad_then_check_accepts_the_solution(tmp_path, capsys):
+    """The built-in junction as a CommonRoad file: `simulate --commonroad` merges and writes
+    the animated episode as a solution beside its scenario; `cavplan check` accepts it (exit
+    0) and prints both verdicts; a missing solution is a one-line error."""
+    pytest.importorskip("commonroad_dc")
+    from cavplan.io.commonroad_export import export_commonroad
+    from cavplan.road.junction import load_builtin
+
+    xml = tmp_path / "builtin.xml"
+    export_commonroad(load_builtin("occluded_yield_junction"), xml)
+    out = tmp_path / "run"
+    code, stdout, err = run(["simulate", "--commonroad", str(xml), "--seeds", "1", "--out",
+                             str(out), "--workers", "1", "--json"], capsys)  # fmt: skip
+    assert code == 0, err
+    rows = json.loads(stdout)["episodes"]
+    assert [r["outcome"] for r in rows] == ["merged"] and not rows[0]["collision"]
+    solution = out / "commonroad" / "solution.xml"
+    assert solution.is_file() and (out / "commonroad" / "scenario.xml").is_file()
+    code, stdout, err = run(["check", str(solution)], capsys)
+    assert code == 0, (stdout, err)
+    assert "collision-free" in stdout and "feasible" in stdout and "accepted" in stdout
+    code, stdout, err = run(["check", str(tmp_path / "none.xml")], capsys)
+    assert_one_line_error(code, stdout, err)
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["simulate", "gap", "--traffic", "tram"], "--traffic"),
+        (["simulate", "--commonroad", "missing.xml"], "--commonroad"),
+    ],
+)
+def test_simulate_traffic_and_commonroad_errors(argv, needle, capsys):
+    code, out, err = run(argv, capsys)
+    assert_one_line_error(code, out, err)
+    assert needle in err

@@ -91,8 +91,9 @@ def test_three_processes_give_the_same_decisions_as_one(tmp_path):
 
 def test_mec_process_killed_mid_manoeuvre(tmp_path):
     """SIGKILL to the MEC process 14 s into a gap episode (the CAV ~9 m before the stop line):
-    the link notices, p_rel falls below p_rel_min, the CAV never commits on external
-    information and merges on its own perception without a collision."""
+    the link notices; the last L_ext stays in use until it is max_external_age = 2 s old (the
+    virtual vehicle advancing at v_sl), then p_rel falls below p_rel_min and the CAV plans on
+    its own perception; it merges without a collision."""
     scn = parse_scenario("gap:duration=35")
     with zenoh_run(_free_endpoint(), log_dir=tmp_path, prefix="cavplan-kill") as r:
         make, made = _capture(r.transport(scn))
@@ -119,9 +120,8 @@ def test_mec_process_killed_mid_manoeuvre(tmp_path):
     assert 135 <= ep.link_stats["sent"] <= 150
     assert not m["collision"] and m["outcome"] == "merged"
     assert m["p_rel_min"] < P_MIN
-    assert m["decision_external"] is False
     t_dead = max(p.t for p in ep.plans if p.use_external)
-    assert 14.0 <= t_dead <= 15.0
+    assert 14.0 <= t_dead <= 14.5 + PlannerConfig().environment.max_external_age
 
 
 def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp_path):

@@ -24,8 +24,10 @@ The fault class of an episode is recorded for every planner (so rows pair up acr
 planners); faults of the MEC and the link do not touch the planners without L_ext.
 
 Results go to ``results.jsonl``, one line per (episode, planner), appended as they finish; a
-rerun with the same output directory skips what is there (rows of the same seed and
-:data:`SAMPLER` version only: another version's episodes differ). :func:`aggregate` gives per
+rerun with the same output directory skips what is there (rows of the same seed,
+:data:`SAMPLER` version and :func:`code_fingerprint` only: another sampler draws other episodes,
+other code drives them differently; such rows stay in the file but are neither resumed nor
+aggregated). :func:`aggregate` gives per
 planner and per fault class the collision rate with its Clopper–Pearson 95 % bound, the time
 to the PGA, jerk (executed and planned), d_Lane and planning time, and per planner the mean
 ratio of its time to the PGA to the oracle's and the creeper's on the same episodes.
@@ -33,6 +35,8 @@ ratio of its time to the PGA to the oracle's and the creeper's on the same episo
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -50,6 +54,28 @@ PLANNERS = ("full", "t2t_ci", "ego_only", "creeper", "set_based", "oracle")
 FAULTS = ("none", *MEC_FAULTS[1:], *LINK_FAULTS[1:], "noise5")
 NO_FAULT_SHARE = 0.4
 _WITHOUT_MEC = ("ego_only", "creeper", "oracle")
+
+
+# what does not change how an episode runs: the command line, plots, benchmarks
+_NOT_IN_FINGERPRINT = ("cli", "viz/", "bench")
+
+
+def code_fingerprint(root: Path | None = None) -> str:
+    """The first 12 hex digits of a SHA-256 over the package's sources that drive an episode
+    (every file under ``root``, default the installed :mod:`cavplan`, but the CLI, plots and
+    benchmarks), so rows of different code are not mixed."""
+    return _fingerprint(Path(__file__).resolve().parent if root is None else root)
+
+
+@functools.cache
+def _fingerprint(root: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*")):
+        rel = f.relative_to(root).as_posix()
+        if f.is_dir() or "__pycache__" in rel or rel.startswith(_NOT_IN_FINGERPRINT):
+            continue
+        h.update(rel.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
 
 
 def fault_update(fault: str, start: float) -> dict:
@@ -151,14 +177,19 @@ KEEP = (
 )  # fmt: skip
 
 
-def run_job(job: tuple[int, int, str]) -> dict:
-    """Run (seed, index, planner) and return its result row (JSON-ready)."""
+def run_job(job: tuple[int, int, str] | tuple[int, int, str, str]) -> dict:
+    """Run (seed, index, planner[, code fingerprint of the submitting side]) and return its
+    result row (JSON-ready). A worker whose code differs from the fingerprint given refuses
+    (RuntimeError): a cluster must run the code the results are keyed on."""
     import time
 
     from cavplan.metrics.episode import episode_metrics
     from cavplan.sim.episode import run_episode
 
-    seed, index, planner_name = job
+    seed, index, planner_name = job[:3]
+    code = code_fingerprint()
+    if len(job) > 3 and job[3] != code:
+        raise RuntimeError(f"worker code {code} differs from the campaign's {job[3]}")
     scn = sample_scenario(seed, index)
     fault = fault_class(scn)
     scn = planner_scenario(scn, planner_name)
@@ -167,8 +198,8 @@ def run_job(job: tuple[int, int, str]) -> dict:
     ep = run_episode(scn, index, planner, record_frames=False)
     m = episode_metrics(ep, planner, wall_s=time.perf_counter() - t0)
     row = {k: m[k] for k in KEEP}
-    row.update(index=index, seed=seed, sampler=SAMPLER, planner=planner_name, fault=fault,
-               vehicles=len(scn.vehicles), loss=scn.link.loss)  # fmt: skip
+    row.update(index=index, seed=seed, sampler=SAMPLER, code=code, planner=planner_name,
+               fault=fault, vehicles=len(scn.vehicles), loss=scn.link.loss)  # fmt: skip
     return row
 
 
@@ -198,9 +229,11 @@ def run_campaign(
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "results.jsonl"
     rows = load_results(path)
-    rows = [r for r in rows if r.get("seed") == seed and r.get("sampler") == SAMPLER]
+    code = code_fingerprint()
+    rows = [r for r in rows if r.get("seed") == seed and r.get("sampler") == SAMPLER
+            and r.get("code") == code]  # fmt: skip
     done = {_key(r) for r in rows}
-    todo = [(seed, i, p) for i in range(episodes) for p in planners if (i, p) not in done]
+    todo = [(seed, i, p, code) for i in range(episodes) for p in planners if (i, p) not in done]
     with path.open("a") as f:
 
         def record(row: dict) -> None:

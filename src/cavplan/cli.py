@@ -28,6 +28,7 @@ from typer.exceptions import TyperException
 from cavplan import __version__
 from cavplan.cli_bench import BenchArgumentError, bench, snapshots
 from cavplan.cli_campaign import CampaignArgumentError, campaign
+from cavplan.cli_check import check
 from cavplan.cli_experiment import ExperimentArgumentError, experiment
 from cavplan.cli_keys import keys_app
 from cavplan.cli_map import map_app
@@ -188,6 +189,7 @@ app.command()(mec)
 app.command()(vehicle)
 app.command()(experiment)
 app.command()(campaign)
+app.command()(check)
 
 
 # ---------------------------------------------------------------------------- entry point

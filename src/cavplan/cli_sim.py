@@ -71,6 +71,43 @@ def _map_junction(map_file: Path | None, route: tuple[int, int] | None, origin: 
         raise SimulationArgumentError(str(e)) from None
 
 
+def _commonroad_case(path: Path):
+    """The CommonRoad case of --commonroad and its cavplan scenario (one-line errors)."""
+    from cavplan.road.commonroad_map import MapError, load_commonroad
+    from cavplan.sim.commonroad_traffic import case_scenario
+
+    try:
+        case = load_commonroad(path)
+        return case, [case_scenario(case)]
+    except (MapError, ValueError) as e:
+        raise SimulationArgumentError(f"--commonroad: {e}") from None
+
+
+def _write_solution(out_dir: Path, episodes, anim: tuple[str, int], case) -> Path:
+    """The animated episode as a CommonRoad solution (and scenario) in ``out_dir``."""
+    from cavplan.io.commonroad_export import write_solution
+    from cavplan.road.commonroad_map import MapError
+
+    ep = next(e for e in episodes if e.frames and (e.scenario.name, e.seed) == anim)
+    try:
+        return write_solution(ep, case, out_dir)["solution"]
+    except MapError as e:
+        raise SimulationArgumentError(f"--commonroad: {e}") from None
+
+
+def _write_log(path: Path, episodes, anim: tuple[str, int], planner) -> None:
+    """The MCAP log of the animated episode (one-line error if it did not run or fails)."""
+    from cavplan.io.mcap_log import LogError, write_episode_mcap
+
+    ep = next((e for e in episodes if e.frames and (e.scenario.name, e.seed) == anim), None)
+    if ep is None:
+        raise SimulationArgumentError(f"--log: episode {anim[0]}@{anim[1]} has no frames")
+    try:
+        write_episode_mcap(ep, planner.junction, path, planner.config)
+    except LogError as e:
+        raise SimulationArgumentError(f"--log: {e}") from None
+
+
 def simulate(
     scenario: Annotated[
         list[str] | None,
@@ -132,6 +169,27 @@ def simulate(
         str | None,
         typer.Option(help="--map: LAT,LON of the projection origin (default: the first node)"),
     ] = None,
+    commonroad: Annotated[
+        Path | None,
+        typer.Option(
+            help="a CommonRoad scenario XML to run instead of the scenarios: its junction, its "
+            "traffic and the CAV's start (the 'peers' extra)",
+        ),
+    ] = None,
+    traffic: Annotated[
+        str,
+        typer.Option(
+            help="who drives the main-road vehicles: 'idm' (built in) or 'sumo' "
+            "(SUMO via libsumo, the 'sumo' extra)"
+        ),
+    ] = "idm",
+    log: Annotated[
+        Path | None,
+        typer.Option(
+            help="write the animated episode (--animate) as an MCAP log for Foxglove "
+            "(the 'viz' extra)",
+        ),
+    ] = None,
     vehicle_process: Annotated[
         bool | None,
         typer.Option(
@@ -157,6 +215,20 @@ def simulate(
     yield (a right_of_way element) and then merge into the priority road; buildings occlude
     (`cavplan map export` writes the built-in junction as such a map).
 
+    --commonroad FILE.xml runs the scenario of a CommonRoad file: the junction from its lanelet
+    network (the route of its planning problem must yield, then merge into the priority road),
+    its dynamic obstacles as the main-road traffic, the CAV's start from the planning problem.
+    The animated episode's executed trajectory is written as a CommonRoad solution beside a
+    scenario with the traffic as executed (OUT/commonroad/); `cavplan check` gives the
+    drivability checker's verdict on it.
+
+    --traffic sumo lets SUMO drive the main-road vehicles (the CAV is synchronised into SUMO
+    every physics step; the SUMO network is built from whichever junction runs).
+
+    --log run.mcap writes the --animate episode per planning cycle as an MCAP file: lanes,
+    buildings, fields of view and occlusion shadows, the vehicles, the objects of L_ego and
+    L_ext, the chosen trajectory and the decision (`cavplan.io.mcap_log`).
+
     Writes to OUT: summary.json (one row per episode and one per scenario), the figures
     st_by_category.png, t_pga.png, d_lane.png and v_a_jerk.png, episode.gif (bird's-eye view)
     and report.html (tables and figures on one page).
@@ -172,10 +244,21 @@ def simulate(
         raise SimulationArgumentError("--seeds must be between 1 and 1000")
     if not 0 <= seed <= 2**31:
         raise SimulationArgumentError("--seed must be between 0 and 2^31")
-    try:
-        scns = [parse_scenario(s) for s in (scenario or list(BUILTIN))]
-    except ValueError as e:
-        raise SimulationArgumentError(str(e)) from None
+    if traffic not in ("idm", "sumo"):
+        raise SimulationArgumentError(f"--traffic must be 'idm' or 'sumo', not {traffic!r}")
+    case = None
+    if commonroad is not None:
+        if scenario or map_file is not None:
+            raise SimulationArgumentError("--commonroad runs the file's scenario: no scenario "
+                                          "names and no --map with it")  # fmt: skip
+        case, scns = _commonroad_case(commonroad)
+    else:
+        try:
+            scns = [parse_scenario(s) for s in (scenario or list(BUILTIN))]
+        except ValueError as e:
+            raise SimulationArgumentError(str(e)) from None
+    if traffic == "sumo":
+        scns = [s.model_validate({**s.model_dump(), "traffic": "sumo"}) for s in scns]
     names = [s.name for s in scns]
     if len(set(names)) != len(names):
         raise SimulationArgumentError("a scenario is given twice")
@@ -199,12 +282,16 @@ def simulate(
         raise SimulationArgumentError(
             "link_fault replayed/forged is simulated on the in-process link only"
         )
-    junction = _map_junction(map_file, route, origin)
+    junction = case.junction if case is not None else _map_junction(map_file, route, origin)
     if junction is not None and link == "zenoh":
         raise SimulationArgumentError("--map needs --link inprocess")
     scns = [cm.planner_scenario(s, planner_name) for s in scns]
     seed_list = list(range(seed, seed + seeds))
     anim = _parse_animate(animate, names, seed_list)
+    if log is not None and anim is None:
+        raise SimulationArgumentError("--log needs an episode to log: --animate NAME[@SEED]")
+    if log is not None and (log.is_dir() or not log.parent.is_dir()):
+        raise SimulationArgumentError(f"--log: {log} is not a file in an existing directory")
     out_dir = out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     if out_dir.exists() and not out_dir.is_dir():
         raise SimulationArgumentError(f"--out: {out_dir} is not a directory")
@@ -232,6 +319,11 @@ def simulate(
                 scns, seed_list, planner, anim, progress=step, workers=workers
             )
         files = write_results(out_dir, episodes, rows, planner, anim, progress=step)
+    if log is not None:
+        _write_log(log, episodes, anim, planner)
+    solution = None
+    if case is not None and anim is not None:
+        solution = _write_solution(out_dir / "commonroad", episodes, anim, case)
     if as_json:
         sys.stdout.write(files["summary"].read_text())
         return
@@ -249,6 +341,8 @@ def simulate(
     console = Console()
     console.print(table)
     console.print(f"report: {files['report']}")
+    if solution is not None:
+        console.print(f"CommonRoad solution: {solution} (verdict: cavplan check {solution})")
 
 
 def _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys, asn1, out_dir, vehicle):

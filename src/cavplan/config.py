@@ -82,6 +82,12 @@ class RiskParams(_Frozen):
     p_rel_ego: float = Field(1.0, ge=0, le=1, description="reliability of the ego perception")
     sigma_virtual_0: float = Field(1.0, gt=0, description="σ of the virtual vehicle at t=0 [m]")
     sigma_virtual_rate: float = Field(0.5, ge=0, description="growth of its σ [m/s]")
+    confirm_delay: float = Field(
+        0.2, ge=0,
+        description="time [s] a vehicle may already be in sight before its track is confirmed "
+        "and listed; the virtual vehicle lies v_sl × (this + the list's age) inside the end of "
+        "sight (0 and a fresh list: at the end of sight, as in the paper)",
+    )  # fmt: skip
     sigma_accel: float = Field(
         0.2, ge=0, description="process noise [m/s²] when an object carries no prediction"
     )
@@ -106,6 +112,12 @@ class EnvironmentParams(_Frozen):
     """How L_ego and L_ext are used in parallel (paper Sec. IV-A)."""
 
     max_object_age: float = Field(0.5, gt=0, description="older objects/messages are stale [s]")
+    max_external_age: float = Field(
+        2.0, gt=0,
+        description="L_ext up to this age [s] stays in use after the last message (a lost or "
+        "late one): its objects predicted to now, the virtual vehicle v_sl × age inside the "
+        "infrastructure's end of sight; older, L_ego alone is used",
+    )  # fmt: skip
     future_tolerance: float = Field(
         0.05, ge=0, description="timestamps further in the future are rejected [s]"
     )

@@ -2,8 +2,12 @@
 
 Rules, in order (each dropped object is reported with its reason):
 1. invalid — non-finite or negative fields; future — timestamp beyond t_now + tolerance;
-   stale — older than max_object_age. A stale or missing external message, or p_rel below
-   p_rel_min, makes the planner fall back to L_ego alone (reason "external_unused").
+   stale — older than max_object_age (L_ext objects: max_external_age). A missing external
+   message, one older than max_external_age, or p_rel below p_rel_min, makes the planner fall
+   back to L_ego alone (reason "external_unused"). Up to that age the last L_ext stays in use:
+   what it lists is predicted to now, and what it cannot list (a vehicle that came into sight
+   after it was sent) is covered by the virtual vehicle, which advances from the
+   infrastructure's end of sight at v_sl for the list's age.
 2. duplicate — an external object within the nearest-neighbour gate of an ego object: the pair
    is one object, and the estimate with the smaller position σ predicted to t_now is kept (the
    ego's on a tie); with ``EnvironmentParams.fusion = "t2t_ci"`` the pair is instead fused by
@@ -137,9 +141,10 @@ def extract_relevant_objects(
         dropped.setdefault(reason, []).append(obj.id)
 
     ext_alive = inp.external_timestamp is not None and np.isfinite(inp.external_timestamp)
+    ext_age = 0.0
     if ext_alive:
-        age = inp.t_now - float(inp.external_timestamp)
-        ext_alive = -env.future_tolerance <= age <= env.max_object_age
+        ext_age = inp.t_now - float(inp.external_timestamp)
+        ext_alive = -env.future_tolerance <= ext_age <= env.max_external_age
     use_external = bool(ext_alive and inp.p_rel >= rk.p_rel_min)
     p_rel = float(inp.p_rel) if use_external else rk.p_rel_ego
 
@@ -149,7 +154,9 @@ def extract_relevant_objects(
             drop("invalid", obj)
         elif obj.timestamp > inp.t_now + env.future_tolerance:
             drop("future", obj)
-        elif inp.t_now - obj.timestamp > env.max_object_age:
+        elif inp.t_now - obj.timestamp > (
+            env.max_external_age if obj.source == "external" else env.max_object_age
+        ):
             drop("stale", obj)
         elif obj.source == "external" and not use_external:
             drop("external_unused", obj)
@@ -230,9 +237,13 @@ def extract_relevant_objects(
     if eos_ego is None:
         ego_xy = route.point_at(np.array([s_ego]))[0]
         eos_ego = end_of_sight_upstream(junction, ego_xy, rk.ego_sensor_range)
-    eos = float(eos_ego)
+    # a vehicle confirm_delay in sight may not be listed yet; L_ext shows the world ext_age ago
+    eos = float(eos_ego) - junction.v_sl * rk.confirm_delay
     if use_external:
-        eos = max(eos, junction.params.infra_fov_length)  # the infrastructure's end of sight
+        eos_ext = junction.params.infra_fov_length - junction.v_sl * (
+            rk.confirm_delay + max(ext_age, 0.0)
+        )
+        eos = max(eos, eos_ext)  # the longer of the two sights, both in use
     s_merge_target = junction.s_exit + junction.target_offset
     s_virt = s_merge_target - eos - 0.5 * cfg.safety.other_length
     if junction.s_pga <= s_ego:

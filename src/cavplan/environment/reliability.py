@@ -26,7 +26,10 @@ Negative evidence (discrepancy, plausibility):
 - ``w_implausible`` per L_ext object that is non-finite, off every lane the MEC tracks, or
   faster than ``v_plausible`` [m/s];
 - ``w_stale`` per cycle in which the newest L_ext message is older than ``max_age`` [s] (or
-  none has arrived ``max_age`` after the first cycle): a silent MEC loses trust.
+  none has arrived ``max_age`` after the first cycle): a silent MEC loses trust. ``max_age``
+  equals the planner's ``EnvironmentParams.max_external_age`` (2 s): a list the planner still
+  uses (a few lost messages) is not held against the source; the planner covers its age itself
+  (its objects predicted to now, the virtual vehicle advancing at v_sl).
 
 Ageing: before a cycle's evidence is added, r and s are multiplied by ``forgetting`` — only in
 cycles that bring evidence, so an opinion is kept while the ego cannot compare (far from the
@@ -71,7 +74,7 @@ class ReliabilityParams(BaseModel):
     confirm_cycles: int = Field(3, ge=1, description="cycles unmatched before a miss counts")
     min_free_length: float = Field(10.0, ge=0, description="lane for free-space evidence [m]")
     v_plausible: float = Field(25.0, gt=0, description="highest plausible speed [m/s]")
-    max_age: float = Field(0.5, gt=0, description="older L_ext messages are stale [s]")
+    max_age: float = Field(2.0, gt=0, description="older L_ext messages are stale [s]")
     ego_range: float = Field(80.0, gt=0, description="range of the ego's line of sight [m]")
     sample_step: float = Field(2.0, gt=0, description="lane sampling for the mutual FOV [m]")
 

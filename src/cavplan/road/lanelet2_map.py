@@ -21,9 +21,11 @@ shortest path of the routing graph for a German vehicle):
 * the PGA lies ``pga_after_exit`` [m] past the merge point; the infrastructure sees the main road
   from ``infra_fov_length`` [m] upstream of the merge point to 10 m past it.
 
-``Junction.params`` of a loaded map carries the values the simulation reads from it (lane widths,
-the smallest curve radius of the route, v_sl, the infrastructure's reach, the PGA distance); its
-other fields keep the built-in defaults and describe nothing in the file.
+The Junction is assembled by :func:`cavplan.road.map_junction.junction_from_geometry` (shared
+with the CommonRoad loader): ``Junction.params`` of a loaded map carries the values the
+simulation reads from it (lane widths, the smallest curve radius of the route, v_sl, the
+infrastructure's reach, the PGA distance); its other fields keep the built-in defaults and
+describe nothing in the file.
 
 Every problem with the file or the route raises :class:`MapError` with a one-line message.
 """
@@ -37,16 +39,16 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
-from cavplan.road.junction import Junction, JunctionParams, _make_lane
+from cavplan.road.junction import Junction
+from cavplan.road.map_junction import (
+    DEFAULT_SPEED_KMH,
+    SPACING,
+    YIELD_SETBACK,
+    MapError,
+    chain_xy,
+    junction_from_geometry,
+)
 from cavplan.road.path import ReferencePath
-
-SPACING = 0.25  # [m] sample spacing of the paths built from the map
-DEFAULT_SPEED_KMH = 30.0
-YIELD_SETBACK = 1.0  # [m] yield line before the priority road where no stop line is mapped
-
-
-class MapError(ValueError):
-    """A map file or a route that cannot be used (one-line message)."""
 
 
 def _lanelet2():
@@ -131,22 +133,6 @@ def _xy(linestring) -> np.ndarray:
     return np.array([[p.x, p.y] for p in linestring], dtype=float).reshape(-1, 2)
 
 
-def _chain_xy(parts: list[np.ndarray]) -> np.ndarray:
-    """Polylines joined end to start (a repeated joint point is dropped), densified to
-    ``SPACING``: a long straight segment keeps its heading up to its end (resampling it as one
-    segment would spread the next bend's turn over half its length)."""
-    out = [parts[0]]
-    for p in parts[1:]:
-        out.append(p[1:] if np.allclose(p[0], out[-1][-1], atol=1e-6) else p)
-    xy = np.vstack(out)
-    pieces = [xy[:1]]
-    for a, b in zip(xy[:-1], xy[1:], strict=True):
-        n = max(int(np.ceil(np.hypot(*(b - a)) / SPACING)), 1)
-        u = np.arange(1, n + 1)[:, None] / n
-        pieces.append(a + u * (b - a))
-    return np.vstack(pieces)
-
-
 def _width(ll) -> float:
     left, right = _xy(ll.leftBound), _xy(ll.rightBound)
     return float(np.hypot(*(left[0] - right[0])))
@@ -221,8 +207,6 @@ def load_lanelet2(
 def _load(path, route_from, route_to, origin, pga_after_exit, infra_fov_length, target_upstream):
     """`load_lanelet2` without the wrapping of unexpected errors."""
     core, io, projection, routing, traffic_rules = _lanelet2()
-    if infra_fov_length is None:
-        infra_fov_length = JunctionParams().infra_fov_length
     path = Path(path)
     if not path.is_file():
         raise MapError(f"{path}: no such map file")
@@ -272,7 +256,7 @@ def _load(path, route_from, route_to, origin, pga_after_exit, infra_fov_length, 
         )
 
     centre = [_xy(ll.centerline) for ll in lanelets]
-    ego_xy = _chain_xy(centre)
+    ego_xy = chain_xy(centre)
     ego_route = ReferencePath.from_polyline(ego_xy, spacing=SPACING)
     merge_xy = _xy(merge.centerline)[0]
     s_exit = float(ego_route.to_frenet(merge_xy[None, :])[0][0])
@@ -291,79 +275,16 @@ def _load(path, route_from, route_to, origin, pga_after_exit, infra_fov_length, 
         if not inside[ego_route.s <= s_exit].any():
             raise MapError(f"{path}: no stop line, and the route does not meet the priority road")
         s_stop = float(ego_route.s[np.argmax(inside)]) - YIELD_SETBACK
-    if not 0.0 < s_stop < s_exit:
-        raise MapError(f"{path}: the yield line is not on the route before the merge point")
 
     # target lane: the priority feeder's upstream chain, then the route from the merge point
     chain = _upstream(graph, feeders[0], target_upstream)
-    up_xy = _chain_xy([_xy(ll.centerline) for ll in chain])
-    after = ego_route.s >= s_exit
-    target_xy = _chain_xy([up_xy, ego_route.xy[after]])
-    target_centre = ReferencePath.from_polyline(target_xy, spacing=SPACING)
-    s_merge_target = float(LineString(up_xy).length)
-    w_target, w_minor = _width(feeders[0]), _width(lanelets[i_yield])
-    target_lane = _make_lane(target_centre, w_target, "target")
     others = [ll for ll in row.rightOfWayLanelets() if ll.id not in {c.id for c in chain}]
-    if others:
-        opp = _upstream(graph, others[0], target_upstream)
-        opp_centre = ReferencePath.from_polyline(_chain_xy([_xy(ll.centerline) for ll in opp]),
-                                                 spacing=SPACING)  # fmt: skip
-    else:
-        mirrored = target_centre.offset(w_target).xy[::-1]
-        opp_centre = ReferencePath.from_polyline(mirrored, spacing=SPACING)
-    opposite_lane = _make_lane(opp_centre, w_target, "opposite")
-    ego_lane = _make_lane(ego_route, w_minor, "ego")
-
-    s_pga = s_exit + pga_after_exit
-    if s_pga > ego_route.length:
-        raise MapError(f"{path}: the route ends before the PGA ({pga_after_exit:g} m past merging)")
-    offset = s_merge_target - s_exit
-
-    def along_target(s0: float, s1: float, d_left: float = 0.5 * w_target) -> Polygon:
-        """The strip [s0, s1] of the target lane, from its right edge to ``d_left`` [m]."""
-        s = np.linspace(max(s0, 0.0), min(s1, target_centre.length), 200)
-        left = target_centre.from_frenet(s, np.full_like(s, d_left))
-        right = target_centre.from_frenet(s, np.full_like(s, -0.5 * w_target))
-        return Polygon(np.vstack([left, right[::-1]]))
-
+    opp = _upstream(graph, others[0], target_upstream) if others else None
     buildings = _buildings(lmap)
-    house = shapely.union_all(buildings) if buildings else Polygon()
-    kappa = np.abs(ego_route.kappa[(ego_route.s <= s_exit) & (ego_route.s >= s_stop - 30.0)])
-    # the sharpest curvature over 2 m windows (the polyline's kinks averaged out)
-    n_win = max(int(round(2.0 / SPACING)), 1)
-    k_smooth = np.convolve(kappa, np.ones(n_win) / n_win, mode="valid") if kappa.size >= n_win \
-        else kappa  # fmt: skip
-    k_max = float(k_smooth.max()) if k_smooth.size else 0.0
-    radius = 1.0 / k_max if k_max > 1e-6 else 1e3
-    kappa_all = np.abs(ego_route.kappa[ego_route.s <= s_exit])
-    curving = np.flatnonzero(kappa_all > 1e-3)
-    s_curve_start = float(ego_route.s[curving[0]]) if curving.size else s_stop
-    v_kmh = _speed_kmh(merge)
-    # both lanes of the main road (the opposite one on the target lane's left)
-    infra = along_target(s_merge_target - infra_fov_length, s_merge_target + 10.0, 1.5 * w_target)
-    params = JunctionParams(
-        lane_width=w_target,
-        minor_lane_width=w_minor,
-        s_curve_radius=radius,
-        turn_radius=radius,
-        pga_after_exit=pga_after_exit,
-        v_sl_kmh=v_kmh,
-        infra_fov_length=infra_fov_length,
-        main_road_east=max(float(target_centre.length - s_merge_target), pga_after_exit + 1.0),
-    )
-    return Junction(
-        params=params,
-        ego_route=ego_route,
-        ego_lane=ego_lane,
-        target_lane=target_lane,
-        opposite_lane=opposite_lane,
-        house=house,
-        infra_fov=infra,
-        priority_lanes=(along_target(0.0, s_pga + offset),),
-        s_stop=s_stop,
-        s_curve_start=s_curve_start,
-        s_exit=s_exit,
-        s_pga=s_pga,
-        target_offset=offset,
-        v_sl=v_kmh / 3.6,
-    )
+    return junction_from_geometry(
+        ego_route, s_exit, s_stop, chain_xy([_xy(ll.centerline) for ll in chain]),
+        chain_xy([_xy(ll.centerline) for ll in opp]) if opp is not None else None,
+        _width(feeders[0]), _width(lanelets[i_yield]),
+        shapely.union_all(buildings) if buildings else Polygon(), _speed_kmh(merge),
+        pga_after_exit, infra_fov_length, str(path),
+    )  # fmt: skip

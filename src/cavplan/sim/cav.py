@@ -10,6 +10,7 @@ detections into L_ego, estimates p_rel, plans at the planning ticks and tracks t
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,7 +22,8 @@ from cavplan.sim.mec import ExternalMessage, ExternalReceiver
 from cavplan.sim.scenario import Scenario
 from cavplan.sim.sensing import EgoPerception
 
-SELF_GATE = 2.5  # [m]: L_ext objects this close to the CAV are the CAV itself
+SELF_GATE = 2.5  # [m]: L_ext objects this close to where the CAV was are the CAV itself
+TRAIL_S = 3.0  # [s] of the CAV's own past positions kept to recognise its echo in L_ext
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,15 @@ class CavStack:
     def __post_init__(self) -> None:
         self.perception = EgoPerception(self.planner.junction)
         self.reliability = ReliabilityEstimator(self.planner.junction, self.scn.reliability)
+        # (t, x, y) of every step: an L_ext object is the CAV's echo if it lies where the CAV
+        # was at the object's time stamp (the list may be a few lost messages old)
+        self._trail: deque = deque(maxlen=int(TRAIL_S / self.scn.physics_dt) + 2)
+
+    def _position_at(self, stamps: np.ndarray) -> np.ndarray:
+        """(N, 2) positions [m] of the CAV at the times ``stamps`` [s] (clamped to the trail)."""
+        tr = np.array(self._trail).reshape(-1, 3)
+        return np.stack([np.interp(stamps, tr[:, 0], tr[:, 1]),
+                         np.interp(stamps, tr[:, 0], tr[:, 2])], -1)  # fmt: skip
 
     def receive(self, messages: list[ExternalMessage]) -> None:
         self.receiver.accept(messages)
@@ -98,9 +109,13 @@ class CavStack:
         if latest is not None:
             ext_stamp = latest.stamp
             # an object is the CAV's echo only if it is finitely close (NaN ones stay)
+            objs = latest.objects
+            stamps = np.array([o.timestamp for o in objs], dtype=float)
+            was = self._position_at(np.where(np.isfinite(stamps), stamps, t))
             ext_objs = tuple(
-                o for o in latest.objects if not np.hypot(o.x - x[0], o.y - x[1]) <= SELF_GATE
-            )
+                o for o, w in zip(objs, was, strict=True)
+                if not np.hypot(o.x - w[0], o.y - w[1]) <= SELF_GATE
+            )  # fmt: skip
         evidence = None
         if scn.p_rel is not None:
             p_rel = scn.p_rel
@@ -136,6 +151,7 @@ class CavStack:
         """One physics step: deliveries, a planning cycle if ``det`` is given, the command.
         Returns (δ, a, PlanInfo | None)."""
         self.receive(messages)
+        self._trail.append((float(t), float(x[0]), float(x[1])))
         info = self.plan_cycle(t, x, s_e, det) if det is not None else None
         delta, a = self.command(t, x, s_e, d_e, dpsi_e)
         return float(delta), float(a), info

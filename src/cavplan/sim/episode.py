@@ -12,6 +12,8 @@ Main-road vehicles follow the rules (IDM along their lane, priority over the CAV
 the CAV once its box overlaps their lane. The CAV's own detection in L_ext (the infrastructure
 sees it too) is removed on the vehicle side: external objects within ``SELF_GATE`` [m] of the
 ego's position are its own echo.
+With ``scn.traffic == "sumo"`` SUMO drives the main road instead (:mod:`cavplan.sim.sumo_traffic`:
+its vehicles follow the CAV once it is in the merge zone or on their lane).
 
 Outcome: "collision" (boxes overlap; the episode stops), "merged" (centre past s_PGA +
 ``past_pga``), "stopped" (at rest before the yield line when the time is up) or "timeout".
@@ -19,6 +21,7 @@ Outcome: "collision" (boxes overlap; the episode stops), "merged" (centre past s
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -99,6 +102,7 @@ class Episode:
     link_stats: dict = field(default_factory=dict)
     control: list[SolveRecord] = field(default_factory=list)  # NMPC solves (empty: baseline)
     evidence: list = field(default_factory=list)  # (t, p_rel, Evidence) per planning cycle
+    traffic_stats: dict = field(default_factory=dict)  # the SUMO backend's (sim.sumo_traffic)
 
 
 def _lanes(j: Junction) -> dict[str, Lane]:
@@ -310,6 +314,23 @@ def make_tracker(
     return NmpcTracker(route, params, rate=scn.control_rate, record=record)
 
 
+def _closing_sumo(run: Callable[..., Episode]) -> Callable[..., Episode]:
+    """Close the episode's SUMO session (``scn.traffic == "sumo"``) however it ends."""
+
+    @functools.wraps(run)
+    def wrapper(scn: Scenario, *args, **kwargs) -> Episode:
+        try:
+            return run(scn, *args, **kwargs)
+        finally:
+            if scn.traffic == "sumo":
+                from cavplan.sim.sumo_traffic import close_active
+
+                close_active()
+
+    return wrapper
+
+
+@_closing_sumo
 def run_episode(
     scn: Scenario,
     seed: int,
@@ -327,7 +348,9 @@ def run_episode(
     MEC link from the episode's simulated radio link (default: the MEC in this process,
     :class:`cavplan.v2x.link.InProcessLink`; the caller closes what it made); ``cav`` the
     vehicle's software (default :class:`cavplan.sim.cav.CavStack` in this process, with
-    ``tracker``)."""
+    ``tracker``). ``scn.traffic == "sumo"``: SUMO drives the main road
+    (:mod:`cavplan.sim.sumo_traffic`; the minor-road vehicle ahead stays on the internal model
+    until it has merged)."""
     planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
     j, cfg = planner.junction, planner.config
     model = model or VehicleModel(wheelbase=cfg.vehicle.wheelbase, tau_delta=scn.steer_lag)
@@ -337,7 +360,8 @@ def run_episode(
         np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5)
     )
     traffic = {name: tr.spawn(lane, [], [], j.v_sl) for name, lane in _lanes(j).items()}
-    pending = _admit(traffic, _entries(scn, j, r_traffic), 0.0, j)
+    entries = _entries(scn, j, r_traffic)
+    pending = _admit(traffic, entries, 0.0, j) if scn.traffic == "idm" else []
     lead = scn.lead
     released = True
     if lead is not None:
@@ -355,6 +379,13 @@ def run_episode(
     xy0 = route.from_frenet(np.array([scn.ego_s0]), np.array([scn.ego_d0]))[0]
     yaw0 = float(route.heading_at(np.array([scn.ego_s0]))[0]) + scn.ego_dpsi0
     x = np.array([xy0[0], xy0[1], yaw0, v0, 0.0, 0.0])
+    sumo = None
+    if scn.traffic == "sumo":  # lazy import: the 'sumo' extra
+        from cavplan.sim.sumo_traffic import SumoTraffic
+
+        sumo = SumoTraffic(j, entries, scn.physics_dt, seed, ego_len, ego_w, x, scn.ego_s0,
+                           OTHER_WIDTH)  # fmt: skip
+        traffic.update(sumo.snapshot())
 
     sensors, infra = world_sensors(scn, j)  # the world's part: the sensor models
     link = SimulatedLink(scn.link, r_link, LinkFaultSpec(scn.link_fault, scn.fault_start))
@@ -485,6 +516,9 @@ def run_episode(
         x = step_fast(x, np.array([delta_cmd, a_cmd]), dt, vp)
         if lead is not None and traffic["minor"].n:
             traffic, released = _step_lead(traffic, j, lead, released, v_curve, s_merge_target, dt)
+        if sumo is not None:  # SUMO moves the main road, with the CAV at x
+            traffic = sumo.step(traffic, x, t + dt)
+            continue
         obstacle = None
         if near_road:
             obstacle = _ego_obstacle(
@@ -499,6 +533,7 @@ def run_episode(
                 traffic[name] = tr.step_fast(traffic[name], dt)
 
     n = last + 1
+    traffic_stats = sumo.close() if sumo is not None else {}
     if outcome == "timeout" and states[last, 3] < 0.05 and s_log[last] < planner.s_stop_ref + 1.0:
         outcome = "stopped"
     return Episode(
@@ -521,4 +556,5 @@ def run_episode(
         },
         control=cav.control_log,
         evidence=evidence,
+        traffic_stats=traffic_stats,
     )

@@ -108,6 +108,11 @@ class Scenario(BaseModel):
     ego_d0: float = Field(0.0, ge=-1, le=1, description="CAV initial lateral offset [m]")
     ego_dpsi0: float = Field(0.0, ge=-0.3, le=0.3, description="CAV initial heading error [rad]")
     steer_lag: float = Field(0.1, gt=0, le=1, description="steering actuator time constant [s]")
+    traffic: Literal["idm", "sumo"] = Field(
+        "idm",
+        description="who drives the main-road vehicles: cavplan's IDM lanes (sim.traffic), or "
+        "SUMO co-simulated through libsumo (sim.sumo_traffic; the 'sumo' extra)",
+    )
 
     @model_validator(mode="after")
     def _check_clock(self) -> Scenario:
