@@ -120,6 +120,32 @@ def test_scene_cubes_are_the_frame_poses(episode, log):
 
 
 @viz
+def test_candidates_are_algorithm_1s_of_the_cycle_on_the_route(episode, junction, log):
+    """Per cycle one line per candidate the planner evaluated in Algorithm 1's pass, each on
+    the route at the candidate's s every 0.5 s, counted by status in the metadata; the chosen
+    plan's profile is among the feasible ones when the cycle did not relax anything."""
+    msgs = _messages(log, "/candidates")
+    assert len(msgs) == len(episode.frames)
+    some = 0
+    for (_, upd), f, p in zip(msgs, episode.frames, episode.plans, strict=True):
+        ent = upd.entities[0]
+        assert len(ent.lines) == len(p.candidates_status) == p.candidates_s.shape[0]
+        assert f.candidates_status == p.candidates_status
+        counts = {kv.key: int(kv.value) for kv in ent.metadata}
+        assert sum(counts.values()) == len(p.candidates_status)
+        for line, s in zip(ent.lines, p.candidates_s, strict=True):
+            xy = junction.ego_route.point_at(s)
+            assert np.allclose([(q.x, q.y) for q in line.points], xy, atol=1e-9)
+        if p.feasible and not (p.jerk_relaxed or p.risk_relaxed) and p.behavior != "fail_safe":
+            ok = [s for s, st in zip(p.candidates_s, p.candidates_status, strict=True)
+                  if st == "feasible"]  # fmt: skip
+            chosen = p.plan_s[:: p.plan_s.size // (p.candidates_s.shape[1] - 1) or 1]
+            assert any(np.allclose(s, chosen[: s.size]) for s in ok), p.t
+            some += 1
+    assert some > 100
+
+
+@viz
 def test_objects_plan_and_decision_are_the_cycle_records(episode, log):
     ego, ext = _messages(log, "/objects/ego"), _messages(log, "/objects/ext")
     plan, profile = _messages(log, "/plan"), _messages(log, "/plan/profile")

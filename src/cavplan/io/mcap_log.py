@@ -29,6 +29,9 @@ Topics (all ``foxglove.SceneUpdate``, protobuf, unless said otherwise):
 * ``/objects/ego``, ``/objects/ext``: the positions of the objects the planner used from L_ego
   and from L_ext (as delivered, own echo removed) as spheres; the frame keeps positions only;
 * ``/plan``: the chosen trajectory's positions along the route (``Frame.plan_xy``) as a line;
+* ``/candidates``: Algorithm 1's candidates of the cycle (``Frame.candidates_xy``, every 0.5 s
+  of the grid) as lines: green feasible, red rejected by the risk model, grey rejected by a
+  constraint or pruned; the entity's metadata counts them by status;
 * ``/plan/profile`` (JSON, schema ``cavplan.PlanProfile``): t, the plan's grid times t_rel [s]
   after t (null if the grid of ``planner_config`` does not match), s [m] and v [m/s];
 * ``/decision`` (JSON, ``cavplan.Decision``): behaviour, feasible, p_risk, p_rel, context,
@@ -36,10 +39,9 @@ Topics (all ``foxglove.SceneUpdate``, protobuf, unless said otherwise):
 * ``/tf`` (``foxglove.FrameTransform``): the CAV's pose, frame ``cav`` in ``map`` (to follow it).
 
 Every per-cycle SceneUpdate first deletes the topic's older entities (vanished vehicles do not
-linger). Not logged, as the episode record does not keep them: the candidate trajectories of a
-cycle (PlanInfo keeps only the chosen plan's s, v, not PlanResult's CandidateSet), the ids,
-speeds and σ of the L_ego/L_ext objects (frames keep x, y), the plan's a and j. Every problem
-(extra missing, bad path, episode without frames) raises :class:`LogError`, one line.
+linger). Not logged, as the episode record does not keep them: the ids, speeds and σ of the
+L_ego/L_ext objects (frames keep x, y), the plan's a and j. Every problem (extra missing, bad
+path, episode without frames) raises :class:`LogError`, one line.
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ _VIZ_MISSING = "MCAP logs need the 'viz' extra: pip install 'cavplan[viz]'"
 SCENE = "foxglove.SceneUpdate"
 TOPICS: dict[str, str] = {  # topic → schema name (module docstring), in the order of writing
     "/lanes": SCENE, "/buildings": SCENE, "/fov": SCENE, "/occlusion": SCENE, "/scene": SCENE,
-    "/objects/ego": SCENE, "/objects/ext": SCENE, "/plan": SCENE,
+    "/objects/ego": SCENE, "/objects/ext": SCENE, "/plan": SCENE, "/candidates": SCENE,
     "/plan/profile": "cavplan.PlanProfile", "/decision": "cavplan.Decision",
     "/tf": "foxglove.FrameTransform",
 }  # fmt: skip
@@ -89,7 +91,8 @@ RGBA: dict[str, tuple[float, float, float, float]] = {
     "ego_fov": (0.2, 0.6, 1.0, 0.8), "shadow": (0.05, 0.05, 0.12, 0.55),
     "cav": (0.1, 0.75, 0.25, 1.0), "other": (0.6, 0.6, 0.65, 1.0),
     "ego": (0.15, 0.45, 0.95, 0.95), "ext": (1.0, 0.55, 0.1, 0.95),
-    "plan": (0.1, 0.95, 0.35, 1.0),
+    "plan": (0.1, 0.95, 0.35, 1.0), "feasible": (0.2, 0.8, 0.3, 0.35),
+    "risk": (0.95, 0.2, 0.2, 0.35), "rejected": (0.6, 0.6, 0.6, 0.2),
 }  # fmt: skip
 
 _DECISION_FIELDS = {  # PlanInfo field → JSON type ("number?": number or null for NaN, ±inf)
@@ -272,6 +275,11 @@ def _cycle(d: _Draw, ns: int, f, p, ctx: dict) -> list[tuple[str, object]]:
     }
     plan = d.entity(ns, "plan", {"behavior": str(p.behavior)},
                     lines=[d.line(f.plan_xy, "plan", 0.06, 0.3)])  # fmt: skip
+    status = list(f.candidates_status)
+    counts = {k: str(status.count(k)) for k in sorted(set(status))}
+    cands = d.entity(ns, "candidates", counts, lines=[
+        d.line(xy, st if st in ("feasible", "risk") else "rejected", 0.04, 0.08)
+        for xy, st in zip(f.candidates_xy, status, strict=True)])  # fmt: skip
     s, v, grid = np.ravel(p.plan_s), np.ravel(p.plan_v), ctx["grid"]
     profile = {"t": float(f.t), "t_rel": grid.tolist() if grid.size == s.size else None,
                "s": [_num(x) for x in s], "v": [_num(x) for x in v]}  # fmt: skip
@@ -286,6 +294,7 @@ def _cycle(d: _Draw, ns: int, f, p, ctx: dict) -> list[tuple[str, object]]:
         ("/objects/ego", d.update(ns, [objects["ego"]])),
         ("/objects/ext", d.update(ns, [objects["ext"]])),
         ("/plan", d.update(ns, [plan])),
+        ("/candidates", d.update(ns, [cands])),
         ("/plan/profile", profile),
         ("/decision", _decision(p)),
         ("/tf", tf),

@@ -24,6 +24,7 @@ from cavplan.sim.sensing import EgoPerception
 
 SELF_GATE = 2.5  # [m]: L_ext objects this close to where the CAV was are the CAV itself
 TRAIL_S = 3.0  # [s] of the CAV's own past positions kept to recognise its echo in L_ext
+CANDIDATE_STRIDE = 5  # grid points of a kept candidate: every 5th (0.5 s on the 0.1 s grid)
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,11 @@ class PlanInfo:
     evidence: object = None  # the reliability Evidence of the cycle, if estimated
     jerk_next: float = 0.0  # max |planned jerk| [m/s³] on the grid up to the next tick
     jerk_relaxed: bool = False  # no candidate within the comfort bound on jerk was valid
+    # Algorithm 1's candidates of the cycle (only with CavStack.keep_candidates): s [m] on
+    # every CANDIDATE_STRIDE-th grid point (K, G'), their kinds and statuses (CandidateSet)
+    candidates_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    candidates_kind: tuple[str, ...] = ()
+    candidates_status: tuple[str, ...] = ()
 
 
 @dataclass
@@ -78,6 +84,7 @@ class CavStack:
     receiver: ExternalReceiver = field(default_factory=ExternalReceiver)
     plan: object = None
     t_plan: float = 0.0
+    keep_candidates: bool = False  # record Algorithm 1's candidates in PlanInfo (for logs)
 
     def __post_init__(self) -> None:
         self.perception = EgoPerception(self.planner.junction)
@@ -128,7 +135,13 @@ class CavStack:
             EgoState(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[5]), t),
             ego_objs + ext_objs, p_rel, t, ext_stamp,
         )  # fmt: skip
-        plan = self.planner.plan(inp)
+        plan = self.planner.plan(inp, keep_candidates=self.keep_candidates)
+        cand_s, cand_kind, cand_status = np.zeros((0, 0)), (), ()
+        sets = [c for c in plan.candidates or () if not c.relaxed]  # Algorithm 1's own pass
+        if sets:
+            cand_s = np.concatenate([c.trajectories.s[:, ::CANDIDATE_STRIDE] for c in sets])
+            cand_kind = tuple(str(k) for c in sets for k in c.kind)
+            cand_status = tuple(str(r) for c in sets for r in c.status)
         self.plan, self.t_plan = plan, t
         upto = self.planner.t <= 1.0 / scn.plan_rate + 1e-9  # both ends of the driven part
         jerk_next = float(np.max(np.abs(plan.j[upto]))) if upto.any() else 0.0
@@ -138,7 +151,7 @@ class CavStack:
             plan.context, len(ego_objs), len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
             np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
             np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence, jerk_next,
-            plan.jerk_relaxed,
+            plan.jerk_relaxed, cand_s, cand_kind, cand_status,
         )  # fmt: skip
 
     def command(self, t: float, x: np.ndarray, s_e: float, d_e: float, dpsi_e: float):

@@ -80,6 +80,9 @@ class Frame:
     ego_objects: np.ndarray  # (M, 2) x, y of L_ego
     ext_objects: np.ndarray  # (K, 2) x, y of L_ext (as delivered, own echo removed)
     plan_xy: np.ndarray  # (P, 2) planned positions along the route
+    # Algorithm 1's candidates of the cycle: (K, P', 2) positions along the route, statuses
+    candidates_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
+    candidates_status: tuple[str, ...] = ()
 
 
 @dataclass
@@ -402,7 +405,7 @@ def run_episode(
     else:
         mec_link = transport(link)
     if cav is None:
-        cav = CavStack(scn, planner, tracker)
+        cav = CavStack(scn, planner, tracker, keep_candidates=record_frames)
     evidence: list = []
 
     dt = scn.physics_dt
@@ -509,6 +512,10 @@ def run_episode(
                         info.ego_xy,
                         info.ext_xy,
                         route.point_at(info.plan_s[::5]),
+                        route.point_at(info.candidates_s.ravel()).reshape(
+                            *info.candidates_s.shape, 2
+                        ),
+                        info.candidates_status,
                     )  # fmt: skip
                 )
 
