@@ -45,7 +45,6 @@ Every problem raises :class:`MapError` with a one-line message.
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,9 +52,9 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
+from cavplan.road import commonroad_lanelets as lanelets
 from cavplan.road.junction import Junction
 from cavplan.road.map_junction import (
-    DEFAULT_SPEED_KMH,
     SPACING,
     YIELD_SETBACK,
     MapError,
@@ -181,139 +180,6 @@ def load_commonroad(
         raise MapError(f"{path}: cannot build the junction: {_first_line(exc)}") from exc
 
 
-# ------------------------------------------------------------------------------ network
-
-
-def _length(ll) -> float:
-    return float(ll.distance[-1])
-
-
-def _width(ll) -> float:
-    return float(np.median(np.hypot(*(ll.left_vertices - ll.right_vertices).T)))
-
-
-def _area(ll) -> Polygon:
-    return shapely.make_valid(Polygon(np.vstack([ll.left_vertices, ll.right_vertices[::-1]])))
-
-
-def _sign_kinds(net, ll) -> dict[str, list]:
-    """Element names of the signs on lanelet ``ll`` → their elements' additional values."""
-    out: dict[str, list] = {}
-    ids = set(ll.traffic_signs or ())
-    ids |= {ts.traffic_sign_id for ts in net.traffic_signs
-            if ll.lanelet_id in (ts.first_occurrence or ())}  # fmt: skip
-    for sid in ids:
-        sign = net.find_traffic_sign_by_id(sid)
-        for el in sign.traffic_sign_elements if sign is not None else ():
-            name = getattr(el.traffic_sign_element_id, "name", str(el.traffic_sign_element_id))
-            out.setdefault(name, []).append(list(el.additional_values or ()))
-    return out
-
-
-def _heading_error(ll, xy: np.ndarray, yaw: float) -> float:
-    c = ll.center_vertices
-    k = int(np.argmin(np.hypot(*(c[:-1] - xy).T)))
-    k = min(k, len(c) - 2)
-    h = np.arctan2(*(c[k + 1] - c[k])[::-1])
-    return abs(float(np.angle(np.exp(1j * (h - yaw)))))
-
-
-def _route(net, starts: list[int], goals: set[int]) -> list[int] | None:
-    """Shortest chain of lanelet ids (by centre length) from one of ``starts`` to ``goals``."""
-    for start in starts:
-        best = {start: 0.0}
-        prev: dict[int, int] = {}
-        queue = [(0.0, start)]
-        while queue:
-            cost, lid = heapq.heappop(queue)
-            if lid in goals:
-                ids = [lid]
-                while ids[0] != start:
-                    ids.insert(0, prev[ids[0]])
-                return ids
-            if cost > best[lid]:
-                continue
-            for nxt in _ids(net.find_lanelet_by_id(lid).successor):
-                nxt_ll = net.find_lanelet_by_id(nxt)
-                c = cost + _length(nxt_ll) if nxt_ll is not None else np.inf
-                if c < best.get(nxt, np.inf):
-                    best[nxt], prev[nxt] = c, lid
-                    heapq.heappush(queue, (c, nxt))
-    return None
-
-
-def _ids(ids) -> list[int]:
-    return list(ids or ())
-
-
-def _chain(net, ll, up: float, down: float = 0.0) -> list:
-    """``ll`` with its unique predecessors (up to ``up`` [m]) and successors (``down`` [m])."""
-    chain, total = [ll], _length(ll)
-    while total < up:
-        prev = [p for p in _ids(chain[0].predecessor) if net.find_lanelet_by_id(p) is not None]
-        if len(prev) != 1 or prev[0] in {c.lanelet_id for c in chain}:
-            break
-        chain.insert(0, net.find_lanelet_by_id(prev[0]))
-        total += _length(chain[0])
-    ahead = 0.0
-    while ahead < down:
-        nxt = [s for s in _ids(chain[-1].successor) if net.find_lanelet_by_id(s) is not None]
-        if len(nxt) != 1 or nxt[0] in {c.lanelet_id for c in chain}:
-            break
-        chain.append(net.find_lanelet_by_id(nxt[0]))
-        ahead += _length(chain[-1])
-    return chain
-
-
-def _opposite(net, *lanelets):
-    """The first lanelet left of one of ``lanelets`` in the opposite direction, or None."""
-    for ll in lanelets:
-        if ll.adj_left is not None and ll.adj_left_same_direction is False:
-            other = net.find_lanelet_by_id(ll.adj_left)
-            if other is not None:
-                return other
-    return None
-
-
-def _occluders(scenario, obstacle_type) -> list[Polygon]:
-    from commonroad.geometry.shape import Polygon as CrPolygon
-    from commonroad.geometry.shape import Rectangle, ShapeGroup
-
-    shapes = []
-    for obs in scenario.static_obstacles:
-        if obs.obstacle_type == obstacle_type.ROAD_BOUNDARY:
-            continue
-        occ = obs.occupancy_at_time(obs.initial_state.time_step)
-        shapes.append(occ.shape if occ is not None else None)
-    for obs in scenario.environment_obstacle:
-        if obs.obstacle_type == obstacle_type.BUILDING:
-            shapes.append(obs.obstacle_shape)
-    out = []
-    for shape in shapes:
-        parts = shape.shapes if isinstance(shape, ShapeGroup) else [shape]
-        for p in parts:
-            if isinstance(p, (Rectangle, CrPolygon)):
-                poly = shapely.make_valid(Polygon(np.asarray(p.vertices)[:, :2]))
-                if not poly.is_empty and poly.area > 0:
-                    out.append(poly)
-    return out
-
-
-def _speed_kmh(net, lanelets) -> float:
-    """The first max-speed sign on ``lanelets`` (value in m/s) in km/h; default 30 km/h."""
-    for ll in lanelets:
-        for values in _sign_kinds(net, ll).get("MAX_SPEED", []):
-            try:
-                v = float(values[0]) * 3.6
-            except (IndexError, ValueError):
-                v = float("nan")
-            if not (np.isfinite(v) and 0.0 < v <= 200.0):
-                raise MapError(f"lanelet {ll.lanelet_id}: max-speed sign {values!r} is not a "
-                               "speed in m/s")  # fmt: skip
-            return v
-    return DEFAULT_SPEED_KMH
-
-
 # ------------------------------------------------------------------------------ the case
 
 
@@ -335,23 +201,23 @@ def _load(path, pp_id, pga_after_exit, infra_fov_length, target_upstream) -> Com
     ids = [ll.lanelet_id for ll in route]
 
     # the yield sign, the merge lanelet and the road merged into
-    kinds = [_sign_kinds(net, ll) for ll in route]
+    kinds = [lanelets.sign_kinds(net, ll) for ll in route]
     i_sign = next((i for i, k in enumerate(kinds) if YIELD_SIGNS & k.keys()), None)
     if i_sign is None:
         raise MapError(f"{path}: the route {ids[0]} → {ids[-1]} has no yield or stop sign")
-    i_merge = next((i for i in range(i_sign + 1, len(route))
-                    if set(_ids(route[i].predecessor)) - {ids[i - 1]}), None)  # fmt: skip
+    preds = [set(lanelets.lanelet_ids(ll.predecessor)) for ll in route]
+    i_merge = next((i for i in range(i_sign + 1, len(route)) if preds[i] - {ids[i - 1]}), None)
     if i_merge is None:
         raise MapError(f"{path}: the route does not merge into another road after its yield "
                        f"sign on lanelet {ids[i_sign]} (only merging is supported)")  # fmt: skip
     merge = route[i_merge]
     ranked = []
-    for p in _ids(merge.predecessor):
+    for p in lanelets.lanelet_ids(merge.predecessor):
         feeder = net.find_lanelet_by_id(p)
         if p == ids[i_merge - 1] or feeder is None:
             continue
-        up = _chain(net, feeder, target_upstream)
-        names = set().union(*(_sign_kinds(net, ll).keys() for ll in up))
+        up = lanelets.chain(net, feeder, target_upstream)
+        names = set().union(*(lanelets.sign_kinds(net, ll).keys() for ll in up))
         if not YIELD_SIGNS & names:
             ranked.append((0 if PRIORITY_SIGNS & names else 1, p, up))
     if not ranked:
@@ -359,22 +225,24 @@ def _load(path, pp_id, pga_after_exit, infra_fov_length, target_upstream) -> Com
                        "yields too (no priority road)")  # fmt: skip
     chain = min(ranked, key=lambda r: r[:2])[2]
     feeder = chain[-1]
-    opp = _opposite(net, merge, feeder)
-    opp_chain = _chain(net, opp, target_upstream, target_upstream) if opp is not None else []
+    opp = lanelets.opposite(net, merge, feeder)
+    opp_chain = (
+        lanelets.chain(net, opp, target_upstream, target_upstream) if opp is not None else []
+    )
 
     ego_route = ReferencePath.from_polyline(chain_xy([ll.center_vertices for ll in route]),
                                             spacing=SPACING)  # fmt: skip
     s_exit = float(ego_route.to_frenet(np.asarray(merge.center_vertices[:1], float))[0][0])
     stop_lines = [route[i].stop_line for i in range(i_merge - 1, i_sign - 1, -1)]
     s_stop = _yield_line(path, ego_route, s_exit, stop_lines, chain + opp_chain)
-    house = _occluders(scenario, obstacle_type)
+    house = lanelets.occluders(scenario, obstacle_type)
     j = junction_from_geometry(
         ego_route, s_exit, s_stop, chain_xy([ll.center_vertices for ll in chain]),
         chain_xy([ll.center_vertices for ll in opp_chain]) if opp_chain else None,
-        _width(feeder), _width(route[i_merge - 1]),
+        lanelets.width(feeder), lanelets.width(route[i_merge - 1]),
         shapely.union_all(house) if house else Polygon(),
-        _speed_kmh(net, [feeder, merge, *chain[::-1][1:]]), pga_after_exit, infra_fov_length,
-        str(path),
+        lanelets.speed_kmh(net, [feeder, merge, *chain[::-1][1:]]), pga_after_exit,
+        infra_fov_length, str(path),
     )  # fmt: skip
     ego_s0, ego_v0 = _start(path, j, pp.initial_state)
     notes: list[str] = []
@@ -396,7 +264,9 @@ def _ego_route(path, net, pp) -> list:
     if not starts:
         raise MapError(f"{path}: the CAV's initial position {x0.round(2).tolist()} is on no "
                        "lanelet")  # fmt: skip
-    starts = sorted(starts, key=lambda i: _heading_error(net.find_lanelet_by_id(i), x0, yaw0))
+    starts = sorted(
+        starts, key=lambda i: lanelets.heading_error(net.find_lanelet_by_id(i), x0, yaw0)
+    )
     goals = {i for ids in (pp.goal.lanelets_of_goal_position or {}).values() for i in ids}
     for st in pp.goal.state_list:
         if getattr(st, "position", None) is not None and not goals:
@@ -404,12 +274,12 @@ def _ego_route(path, net, pp) -> list:
     if not goals:
         raise MapError(f"{path}: the goal of planning problem {pp.planning_problem_id} is on no "
                        "lanelet")  # fmt: skip
-    ids = _route(net, starts, goals)
+    ids = lanelets.route(net, starts, goals)
     if ids is None:
         raise MapError(f"{path}: no route along successors from lanelet {starts[0]} to the "
                        f"goal lanelets {sorted(goals)}")  # fmt: skip
     route = [net.find_lanelet_by_id(i) for i in ids]
-    return route[:-1] + _chain(net, route[-1], 0.0, EXTEND)
+    return route[:-1] + lanelets.chain(net, route[-1], 0.0, EXTEND)
 
 
 def _yield_line(path, ego_route, s_exit: float, stop_lines, priority) -> float:
@@ -423,7 +293,7 @@ def _yield_line(path, ego_route, s_exit: float, stop_lines, priority) -> float:
             s = float(ego_route.to_frenet(np.array(cross.centroid.coords))[0][0])
             if s < s_exit:
                 return s
-    road = shapely.union_all([_area(ll) for ll in priority])
+    road = shapely.union_all([lanelets.area(ll) for ll in priority])
     before = ego_route.s <= s_exit
     inside = shapely.contains_xy(road, ego_route.xy[before, 0], ego_route.xy[before, 1])
     if not inside.any():
