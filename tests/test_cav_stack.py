@@ -53,3 +53,28 @@ def test_the_echo_of_an_old_list_is_where_the_cav_was_not_where_it_is():
     assert np.hypot(*(then[:2] - now[:2])) > SELF_GATE + 2.0  # the old test would keep it
     assert info.t == 1.0 and info.n_ext == 1
     np.testing.assert_allclose(info.ext_xy, [car_xy])
+
+
+def test_plan_info_with_candidates_survives_the_vehicle_process_wire():
+    """PlanInfo → msgpack → PlanInfo (the vehicle process's answer) keeps every field,
+    including the candidates' (K, G') s array, kinds and statuses."""
+    import msgspec
+
+    from cavplan.sim.cav import PlanInfo
+    from cavplan.v2x.vehicle_service import _info_from_wire, _info_to_wire
+
+    rng = np.random.default_rng(3)
+    info = PlanInfo(
+        1.5, 120.0, "merge", True, 0.01, 8.2, 3.1, True, rng.random(101), rng.random(101),
+        "merge", 2, 1, candidates_s=rng.random((4, 21)), candidates_kind=("merge",) * 4,
+        candidates_status=("feasible", "risk", "jerk", "feasible"),
+    )  # fmt: skip
+    wire = msgspec.msgpack.decode(msgspec.msgpack.encode(_info_to_wire(info)))
+    back = _info_from_wire(wire)
+    for k, v in info.__dict__.items():
+        got = getattr(back, k)
+        if isinstance(v, np.ndarray):
+            np.testing.assert_array_equal(got, v.reshape(got.shape))
+            assert got.shape == v.shape or v.ndim == 1, k
+        else:
+            assert got == v, k

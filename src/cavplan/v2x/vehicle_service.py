@@ -54,6 +54,7 @@ def _info_to_wire(info: PlanInfo) -> dict:
         d[k] = _arr(d[k])
     for k in ("ego_xy", "ext_xy"):
         d[k] = _arr(d[k])
+    d["candidates_s"] = [list(np.shape(info.candidates_s)), _arr(info.candidates_s)]
     d["evidence"] = asdict(info.evidence) if info.evidence is not None else None
     return d
 
@@ -64,6 +65,10 @@ def _info_from_wire(d: dict) -> PlanInfo:
         d[k] = np.array(d[k], dtype=float)
     for k in ("ego_xy", "ext_xy"):
         d[k] = np.array(d[k], dtype=float).reshape(-1, 2)
+    shape, data = d["candidates_s"]
+    d["candidates_s"] = np.array(data, dtype=float).reshape(shape)
+    d["candidates_kind"], d["candidates_status"] = (
+        tuple(d["candidates_kind"]), tuple(d["candidates_status"]))  # fmt: skip
     d["evidence"] = Evidence(**d["evidence"]) if d["evidence"] is not None else None
     return PlanInfo(**d)
 
