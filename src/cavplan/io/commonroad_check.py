@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cavplan.io.errors import first_line
 from cavplan.road.commonroad_map import PEERS_HINT, MapError, read_scenario
 
 FEAS_TOL = (0.02, 0.02, 0.03)  # [m, m, rad] commonroad_dc's defaults, kept
@@ -69,8 +70,7 @@ def read_solution(path: str | Path):
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise SolutionError(PEERS_HINT) from exc
     except Exception as exc:  # the reader's parse errors
-        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise SolutionError(f"{path}: not a valid CommonRoad solution ({text})") from exc
+        raise SolutionError(f"{path}: not a valid CommonRoad solution ({first_line(exc)})") from exc
     if not solution.planning_problem_solutions:
         raise SolutionError(f"{path}: the solution has no planning-problem solution")
     return solution

@@ -59,6 +59,7 @@ import numpy as np
 from shapely.geometry import LineString
 
 from cavplan.config import PlannerConfig
+from cavplan.io.errors import first_line
 from cavplan.longitudinal.candidates import time_grid
 from cavplan.road.junction import Junction
 from cavplan.sim.perception import SensorParams
@@ -381,17 +382,13 @@ def write_episode_mcap(
         Path(tmp).unlink(missing_ok=True)
         if isinstance(exc, LogError):
             raise
-        raise LogError(f"cannot write the MCAP log {target}: {_first_line(exc)}") from exc
+        raise LogError(f"cannot write the MCAP log {target}: {first_line(exc)}") from exc
     finally:
         for ch in channels.values():
             ch.close()
     summary = {t: {"schema": TOPICS[t], "messages": n} for t, n in counts.items()}
     return {"path": str(target), "frames": len(cycles), "t_end": float(cycles[-1][0].t),
             "channels": summary}  # fmt: skip
-
-
-def _first_line(exc: BaseException) -> str:
-    return str(exc).splitlines()[0] if str(exc).strip() else type(exc).__name__
 
 
 def _iter_log(path: str | os.PathLike, topics: list[str] | None = None):
@@ -403,7 +400,7 @@ def _iter_log(path: str | os.PathLike, topics: list[str] | None = None):
         try:
             yield from make_reader(fh).iter_messages(topics=topics, log_time_order=False)
         except (McapError, ValueError, EOFError, OSError) as exc:
-            raise LogError(f"cannot read the MCAP log {path}: {_first_line(exc)}") from exc
+            raise LogError(f"cannot read the MCAP log {path}: {first_line(exc)}") from exc
 
 
 def read_mcap_summary(path: str | os.PathLike) -> dict[str, int]:

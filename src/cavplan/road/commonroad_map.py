@@ -52,6 +52,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
+from cavplan.io.errors import first_line
 from cavplan.road import commonroad_lanelets as lanelets
 from cavplan.road.junction import Junction
 from cavplan.road.map_junction import (
@@ -154,12 +155,7 @@ def read_scenario(path: str | Path):
     try:
         return reader(str(path)).open()
     except Exception as exc:  # lxml / the reader's own errors
-        raise MapError(f"{path}: not a valid CommonRoad scenario ({_first_line(exc)})") from exc
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+        raise MapError(f"{path}: not a valid CommonRoad scenario ({first_line(exc)})") from exc
 
 
 def load_commonroad(
@@ -177,7 +173,7 @@ def load_commonroad(
     except MapError:
         raise
     except Exception as exc:  # degenerate geometry, bad values
-        raise MapError(f"{path}: cannot build the junction: {_first_line(exc)}") from exc
+        raise MapError(f"{path}: cannot build the junction: {first_line(exc)}") from exc
 
 
 # ------------------------------------------------------------------------------ the case

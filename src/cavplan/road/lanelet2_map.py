@@ -39,6 +39,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
+from cavplan.io.errors import first_line
 from cavplan.road.junction import Junction
 from cavplan.road.map_junction import (
     DEFAULT_SPEED_KMH,
@@ -200,8 +201,7 @@ def load_lanelet2(
     except MapError:
         raise
     except Exception as exc:  # lanelet2's C++ errors, degenerate geometry, bad values
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise MapError(f"{path}: cannot build the junction: {first}") from exc
+        raise MapError(f"{path}: cannot build the junction: {first_line(exc)}") from exc
 
 
 def _load(path, route_from, route_to, origin, pga_after_exit, infra_fov_length, target_upstream):
