@@ -1,8 +1,9 @@
 """Past the yield line the CAV is committed: clearing the conflict zone beats braking in it.
 
-Hand set-up: the CAV's centre 0.5 m or more past the yield-line reference (beyond the 0.3 m stop
-tolerance) at 1 m/s, a car on the target lane 45 m before the merge point at v_sl — close
-enough that every merge exceeds p_risk,max. Before the line the same situation must give a stop.
+Hand set-up: the CAV's centre 0.8 m or more past the yield-line reference (beyond the hold
+limit, where its box would stand 0.2 m in the target lane) at 1 m/s, a car on the target lane
+45 m before the merge point at v_sl — close enough that every merge exceeds p_risk,max.
+Before the line the same situation must give a stop.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
+from cavplan.longitudinal.candidates import emergency_brake
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.safety.iss import STOP_TOLERANCE
@@ -27,7 +29,7 @@ def _input(s_ego: float, v: float, car_x: float) -> PlanningInput:
                          0.0, 0.0)  # fmt: skip
 
 
-@pytest.mark.parametrize("past", [0.5, 1.0, 2.0, 4.0])
+@pytest.mark.parametrize("past", [0.8, 1.0, 2.0, 4.0])
 def test_committed_merge_takes_the_least_risky_feasible_candidate(past):
     s0 = PLANNER.s_stop_ref + past
     inp = _input(s0, 1.0, -45.0)
@@ -62,27 +64,32 @@ def test_not_committed_within_the_stop_tolerance_or_after_the_pga():
 
 
 @pytest.mark.parametrize("v0", [1.0, 2.0, 4.0])
-def test_committed_exactly_when_the_emergency_brake_ends_past_the_line(v0):
+def test_committed_exactly_when_the_emergency_brake_ends_past_the_hold_limit(v0):
     """Hand kinematics: from (v0, a0 = 0) the brake ramps to a_min at jerk J, so it travels
     v0 τ − J τ³/6 during the ramp τ = |a_min|/J (if v0 lasts that long) and then
-    v1²/(2|a_min|) with v1 = v0 − J τ²/2. Committed iff s0 + that distance > line + tolerance."""
+    v1²/(2|a_min|) with v1 = v0 − J τ²/2. Committed iff s0 + that distance > the hold limit
+    (where the box would stand HOLD_INTRUSION deep in the priority lane)."""
     lim = PLANNER.config.limits
     a, jk = -lim.a_min, lim.jerk_emergency
     tau = a / jk
     v1 = v0 - jk * tau**2 / 2
     assert v1 > 0  # the ramp completes for these speeds
     dist = v0 * tau - jk * tau**3 / 6 + v1**2 / (2 * a)
-    line = PLANNER.s_stop_ref + STOP_TOLERANCE
+    assert PLANNER.s_hold_ref >= PLANNER.s_stop_ref + STOP_TOLERANCE
     for margin, expected in ((0.02, False), (-0.02, True)):
-        s0 = line - dist - margin
+        s0 = PLANNER.s_hold_ref - dist - margin
         assert PLANNER.committed(np.array([s0, v0, 0.0]), res_ctx(s0)) is expected
 
 
 def test_past_the_pnr_a_valid_stop_still_beats_a_risky_merge():
     """Review case: 2.75 m before the line at 3.5 m/s, accelerating at 2 m/s², a car 60 m
-    away (every merge too risky). The jerk-bounded emergency brake would end past the line
-    (past the PNR), but a stop candidate still passes S_C: Algorithm 1 must take it, not relax
-    the risk of a merge."""
+    away (every merge too risky). The jerk-bounded emergency brake would end past the line's
+    tolerance, but short of the hold limit, and a stop candidate still passes S_C: the CAV is
+    not committed, and Algorithm 1 must take the stop, not relax the risk of a merge."""
+    lim = PLANNER.config.limits
+    x0 = np.array([PLANNER.s_stop_ref - 2.75, 3.5, 2.0])
+    s_brake = emergency_brake(x0, PLANNER.t, lim.a_min, lim.jerk_emergency)[0]
+    assert PLANNER.s_stop_ref + STOP_TOLERANCE < s_brake[-1] <= PLANNER.s_hold_ref
     s0 = PLANNER.s_stop_ref - 2.75
     xy = J.ego_route.point_at(np.array([s0]))[0]
     yaw = float(J.ego_route.heading_at(np.array([s0]))[0])
@@ -90,6 +97,6 @@ def test_past_the_pnr_a_valid_stop_still_beats_a_risky_merge():
     inp = PlanningInput(EgoState(float(xy[0]), float(xy[1]), yaw, 3.5, 2.0, 0.0), (car,), 0.99,
                         0.0, 0.0)  # fmt: skip
     res = PLANNER.plan(inp)
-    assert res.past_pnr
+    assert not res.past_pnr
     assert res.behavior in ("gentle_stop", "fail_safe") and not res.risk_relaxed
     assert res.s[-1] <= PLANNER.s_stop_ref + STOP_TOLERANCE + 1e-6

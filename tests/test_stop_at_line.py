@@ -61,10 +61,14 @@ def test_slow_states_at_the_line_stop_before_it(s0, v0, a0):
                         0.0, 0.0)  # fmt: skip
     res = PLANNER.plan(inp)
     stops = ("gentle_stop", "fail_safe", "fail_safe_emergency")
-    if s_brake > LINE:  # past the point of no return: a stop only if it is a real one
+    if s_brake > PLANNER.s_hold_ref:  # past the point of no return: a stop if a real one
         assert res.past_pnr
         if res.behavior not in stops[:2]:
             return  # a merge, or the emergency brake (which cannot end before the line here)
+    elif s_brake > LINE:  # can no longer stop at the line, but still short of the lane: it stops
+        assert not res.past_pnr and res.behavior in stops and not res.risk_relaxed
+        assert res.v[-1] <= 1e-6 and res.s[-1] <= PLANNER.s_hold_ref + 1e-6
+        return
     assert res.behavior in stops
     assert np.all(res.v >= -lim.v_negative_tolerance)
     assert res.v[-1] <= 1e-6 and res.s[-1] <= LINE + 1e-6

@@ -39,6 +39,7 @@ import functools
 import hashlib
 import json
 from collections.abc import Callable, Iterable
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
@@ -247,12 +248,28 @@ def run_campaign(
             for job in todo:
                 record(run_job(job))
         elif todo:
-            from distributed import as_completed
-
-            futures = client.map(run_job, todo, pure=False)
-            for fut in as_completed(futures):
-                record(fut.result())
+            _run_windowed(client, todo, record)
     return [r for r in rows if r["index"] < episodes], len(todo)
+
+
+def _run_windowed(client, todo: list, record: Callable[[dict], None]) -> None:
+    """Run ``todo`` on the Dask ``client`` with at most two jobs per worker in flight; each
+    future is released once its row is recorded (no scheduler state grows with the campaign)."""
+    from distributed import as_completed
+
+    n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+    jobs = iter(todo)
+    first = [client.submit(run_job, j, pure=False) for j in islice(jobs, 2 * n_workers + 1)]
+    pending = as_completed(first)
+    del first
+    for fut in pending:
+        row = fut.result()
+        fut.release()
+        del fut
+        record(row)
+        job = next(jobs, None)
+        if job is not None:
+            pending.add(client.submit(run_job, job, pure=False))
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:

@@ -61,6 +61,7 @@ def campaign(
                                     f"{', '.join(cm.PLANNERS)})")  # fmt: skip
     if out.exists() and not out.is_dir():
         raise CampaignArgumentError(f"--out: {out} is not a directory")
+    import dask
     from distributed import Client, LocalCluster
 
     t0 = time.perf_counter()
@@ -69,8 +70,11 @@ def campaign(
             client = Client(scheduler, timeout="10s")
             cluster = None
         else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None)  # fmt: skip
+            # The workers' statistical profiler (a 10 ms sampling thread) costs the jobs time
+            # and grows with a long campaign: off for the local cluster.
+            with dask.config.set({"distributed.worker.profile.enabled": False}):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None)  # fmt: skip
             client = Client(cluster)
     except (OSError, TimeoutError) as exc:
         raise CampaignArgumentError(f"--scheduler: cannot connect ({exc})") from None

@@ -38,7 +38,10 @@ class LimitParams(_Frozen):
         1e-3, ge=0, description="tolerance of the v ≥ 0 check [m/s]"
     )
     t_grace: float = Field(
-        2.0, gt=0, description="time to return below v_max from an initial excess [s]"
+        3.0,
+        gt=0,
+        description="time to return below v_max from an initial excess [s] (3 s: a 1 m/s "
+        "excess is shed within the comfort bound on jerk)",
     )
     a_tolerance: float = Field(1e-6, ge=0, description="tolerance of the acceleration check")
     jerk_max: float | None = Field(

@@ -26,7 +26,7 @@ from cavplan.context.situation import IMPORTANCE, SituationContext
 from cavplan.context.update import shift_template
 from cavplan.longitudinal.candidates import TargetBatch
 from cavplan.risk.model import ObjectPredictions
-from cavplan.safety.iss import STOP_TOLERANCE
+from cavplan.safety.iss import STOP_MARGIN, STOP_TOLERANCE
 from cavplan.safety.safe_distance import safe_distance, stopping_distance
 
 
@@ -199,14 +199,27 @@ def merge_options(
     return groups
 
 
-def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -> list[OptionGroup]:
-    """Gentle stop (I = 1, a = 0 at the end) or fail-safe stop (I = 0) at the yield line."""
+def stop_options(
+    x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str, s_limit: float | None = None
+) -> list[OptionGroup]:
+    """Gentle stop (I = 1, a = 0 at the end) or fail-safe stop (I = 0) at the yield line.
+
+    ``s_limit`` [m]: the farthest stop position (default: the line plus ``STOP_TOLERANCE``);
+    the planner passes its hold limit before the priority lane for a CAV that overshot the
+    line, which then stops where a gentle brake or its own motion gets it to. Stops aim
+    ``STOP_MARGIN`` short of the limit (not behind the line), so that the tracker's lag does
+    not carry the CAV past it; the free stops use the margin only if none ends before it."""
     sp = cfg.sampling
     s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
-    if s0 > geo.s_stop + STOP_TOLERANCE:
+    limit = geo.s_stop + STOP_TOLERANCE if s_limit is None else s_limit
+    if s0 > limit:
         return []
-    # at the line already: stop where a gentle 1 m/s² brake gets to (never backwards)
+    aim = max(limit - STOP_MARGIN, geo.s_stop)
+    # at the line already: stop where a gentle 1 m/s² brake gets to (never backwards), not
+    # beyond the aim if still before it
     s_f = max(geo.s_stop, s0 + v0 * v0 / 2.0) if s0 >= geo.s_stop - 0.5 else geo.s_stop
+    if s0 < aim:
+        s_f = min(s_f, aim)
     ds = s_f - s0
     # the jerk-consistent stop from (v0, a0), or (nearly at rest) a gentle 0.5 m/s² creep-and-stop
     t_stop = float(consistent_time(np.array(ds), np.array(max(v0, 1e-3)), float(x0[2]), 0.0))
@@ -221,25 +234,28 @@ def stop_options(x0: np.ndarray, geo: Geometry, cfg: PlannerConfig, kind: str) -
     n = times.shape[0]
     states = np.tile(np.array([s_f, 0.0, 0.0]), (n, 1))[:, None, :]
     groups = _group(kind, states, times, sp.min_segment_time)
-    return groups + _free_stops(kind, s0, v0, float(x0[2]), geo, cfg)
+    return groups + _free_stops(kind, s0, v0, float(x0[2]), geo, cfg, aim, limit)
 
 
 FREE_STOP_WINDOW = 2.0  # [m] before the yield line where the free stops are added
 
 
 def _free_stops(
-    kind: str, s0: float, v0: float, a0: float, geo: Geometry, cfg: PlannerConfig
-) -> list[OptionGroup]:
+    kind: str, s0: float, v0: float, a0: float, geo: Geometry, cfg: PlannerConfig, aim: float,
+    limit: float,
+) -> list[OptionGroup]:  # fmt: skip
     """Within ``FREE_STOP_WINDOW`` [m] of the line and still moving (or starting to): stops
     where the motion itself ends.
 
     The jerk-optimal profile to rest at a free position over T is
     v(t) = (T−t)² (v0 + (2v0/T + a0) t)/T², ≥ 0 for all T if a0 ≥ 0 and for T ≤ 3 v0/|a0| if
     a0 < 0, covering ds = v0 T/2 + a0 T²/12: no overshoot into v < 0. T is sampled from one
-    grid step up to that bound (or 2 s), plus the two T whose stop ends just short of the
-    line + tolerance; stops beyond it are dropped, and so are those whose acceleration leaves
-    [a_min, a_max] between the grid points (short T from speed). (Nearly at rest with a strong
-    deceleration the bound is below one grid step; T = one step then overshoots by O(v0²).)
+    grid step up to that bound (or 2 s), plus the two T whose stop ends just short of ``aim``
+    [m] (``limit`` once past it); stops beyond ``aim`` are dropped if any ends before it, all
+    beyond ``limit`` (the line + tolerance, or the hold limit) are, and so are those whose
+    acceleration leaves [a_min, a_max] between the grid points (short T from speed). (Nearly
+    at rest with a strong deceleration the bound is below one grid step; T = one step then
+    overshoots by O(v0²).)
     """
     sp = cfg.sampling
     if s0 < geo.s_stop - FREE_STOP_WINDOW or not (v0 > 0.0 or a0 > 0.0):
@@ -248,7 +264,7 @@ def _free_stops(
     braking = a0 < -1e-9
     t_max = min(3.0 * v0 / -a0, sp.T_pred) if braking else max(2.0, min(3.0 * v0, sp.T_pred))
     t_stop = np.linspace(t_min, max(t_max, t_min), max(sp.stop_times, 2))
-    room = geo.s_stop + STOP_TOLERANCE - s0  # a0 T²/12 + v0 T/2 = room
+    room = (aim if s0 < aim else limit) - s0  # a0 T²/12 + v0 T/2 = room
     if room > 0.0 and v0 > 0.0:
         if abs(a0) <= 1e-9:
             t_line = 2.0 * room / v0
@@ -260,7 +276,9 @@ def _free_stops(
     t_stop = np.maximum(t_stop, t_min)
     ds = np.maximum(v0 * t_stop / 2.0 + (a0 if braking or a0 > 0 else 0.0) * t_stop**2 / 12.0, 0)
     s_f = s0 + ds
-    keep = s_f <= geo.s_stop + STOP_TOLERANCE
+    keep = s_f <= aim
+    if not keep.any():
+        keep = s_f <= limit
     if not keep.any():
         return []
     t_stop, s_f = t_stop[keep], s_f[keep]

@@ -16,7 +16,7 @@ from cavplan.context.speed_limits import PiecewiseConstant
 from cavplan.risk.model import ObjectPredictions
 from cavplan.safety.safe_distance import safe_distance
 
-T_GRACE = 2.0  # [s], the default of LimitParams.t_grace
+T_GRACE = 3.0  # [s], the default of LimitParams.t_grace
 
 
 def acceleration_violation(a: np.ndarray, a_min: float, a_max: float, tol: float) -> np.ndarray:

@@ -52,9 +52,10 @@ from cavplan.planning import constraints as cc
 from cavplan.planning.result import CandidateSet, PlanResult
 from cavplan.risk.kernel import risk_fast
 from cavplan.risk.model import SafetyGaps
+from cavplan.road.conflict import box_entry
 from cavplan.road.junction import Junction
 from cavplan.road.visibility import end_of_sight_upstream
-from cavplan.safety.iss import STOP_TOLERANCE, Passageway, passageway
+from cavplan.safety.iss import HOLD_INTRUSION, STOP_TOLERANCE, Passageway, passageway
 
 RISK_CHUNK = 64
 STANDSTILL_SPEED = 1e-3  # [m/s] at or below it a negative initial acceleration is taken as 0
@@ -95,6 +96,13 @@ class Planner:
             ego_length=c.vehicle.length,
         )
         self.s_stop_ref = junction.s_stop - 0.5 * c.vehicle.length
+        # the CAV's reference where its box would stand HOLD_INTRUSION deep in a priority
+        # lane: up to here a CAV that overshot the line (tracking) can still hold
+        self.s_hold_ref = max(
+            self.s_stop_ref + STOP_TOLERANCE,
+            box_entry(junction, self.s_stop_ref, c.vehicle.length, c.vehicle.width,
+                      clearance=-HOLD_INTRUSION),
+        )  # fmt: skip
         self._eos_s, self._eos = self._end_of_sight_table()
         self._warm_up()
 
@@ -174,6 +182,9 @@ class Planner:
             if before_line:
                 groups += stop_options(x0, geo, cfg, "gentle_stop")
                 groups += stop_options(x0, geo, cfg, "fail_safe")
+            elif not self.committed(x0, ctx):  # overshot the line: hold before the lane
+                groups += stop_options(x0, geo, cfg, "gentle_stop", s_limit=self.s_hold_ref)
+                groups += stop_options(x0, geo, cfg, "fail_safe", s_limit=self.s_hold_ref)
             return groups
         if lead is not None:
             groups += follow_options(x0, geo, *lead, t, cfg, to_stop=False, to_pga=False)
@@ -212,7 +223,7 @@ class Planner:
                 lim.v_negative_tolerance,
             ]
         )
-        s_stop, s_pga = self._stop_and_pga(ctx)
+        s_stop, s_pga = self._stop_and_pga(ctx, x0)
         stop = np.array(
             [
                 np.nan if s_stop is None else s_stop,
@@ -272,10 +283,15 @@ class Planner:
         v_lim = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
         return max(0.0, float(x0[1]) - v_lim - self.config.limits.v_tolerance)
 
-    def _stop_and_pga(self, ctx: SituationContext) -> tuple[float | None, float | None]:
+    def _stop_and_pga(
+        self, ctx: SituationContext, x0: np.ndarray
+    ) -> tuple[float | None, float | None]:
+        """The stop set's bound (the yield line plus the tolerance; for a CAV already past
+        it, the hold limit before the priority lane) and s_PGA [m], or (None, None)."""
         if ctx.constraints.s_stop is None:
             return None, None
-        return self.s_stop_ref + STOP_TOLERANCE, ctx.assumptions.s_pga
+        line = self.s_stop_ref + STOP_TOLERANCE
+        return (line if x0[0] <= line else self.s_hold_ref), ctx.assumptions.s_pga
 
     def reference_check(
         self,
@@ -303,7 +319,7 @@ class Planner:
                 traj.s, traj.v, rel.leaders, cfg.vehicle.length, self._lead_gap(), lim.v_tolerance
             )
             checks.append(("v_max_dynamic", bad))
-        s_stop, s_pga = self._stop_and_pga(ctx)
+        s_stop, s_pga = self._stop_and_pga(ctx, x0)
         passage = passageway(
             traj.s, traj.v, s_stop, s_pga, cfg.safety.ego_reaction_time, -lim.a_min
         )
@@ -423,9 +439,11 @@ class Planner:
         )  # fmt: skip
 
     def committed(self, x0: np.ndarray, ctx: SituationContext) -> bool:
-        """True once even the emergency brake would end past the yield line (beyond the stop
-        tolerance), before the PGA in the merge context: the CAV can no longer stop before the
-        conflict zone, so braking is no longer the safe reaction — clearing the zone is. If
+        """True once even the emergency brake would end with the front in a priority lane
+        (past ``s_hold_ref``), before the PGA in the merge context: the CAV can no longer stop
+        before the conflict zone, so braking is no longer the safe reaction — clearing the
+        zone is. (A CAV that overshot the yield line's tolerance but can still stop short of
+        the lane is offered stops to there, and holds.) If
         then no class of Algorithm 1 has a valid candidate (no merge within p_risk,max and no
         stop that passes S_C), the least risky merge that passes S_C is taken (ties by cost;
         the result says ``risk_relaxed=True``); the emergency brake remains only if none
@@ -435,7 +453,7 @@ class Planner:
             return False
         lim = self.config.limits
         s_brake = emergency_brake(x0, self.t, lim.a_min, lim.jerk_emergency)[0]
-        return float(s_brake[-1]) > self.s_stop_ref + STOP_TOLERANCE
+        return float(s_brake[-1]) > self.s_hold_ref
 
     def _risk(self, traj, passage, base, reason, rel, exhaustive):
         """p_risk per candidate (NaN where not evaluated) and the final status per candidate."""
@@ -498,7 +516,7 @@ class Planner:
             w = (cfg.cost.w_t + self.t) / (2 + 2 * self.t)
             cost = float(np.trapezoid(w * j * j, self.t))
             # its residual risk is reported, not used: nothing else was valid
-            s_stop, s_pga = self._stop_and_pga(ctx)
+            s_stop, s_pga = self._stop_and_pga(ctx, x0)
             passage = passageway(
                 s[None], v[None], s_stop, s_pga, cfg.safety.ego_reaction_time, -cfg.limits.a_min
             )

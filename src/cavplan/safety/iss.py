@@ -17,6 +17,10 @@ from cavplan.safety.safe_distance import stopping_distance
 STOP_TOLERANCE = (
     0.3  # [m] how far the front may stand past the painted yield line (stop set, stops)
 )
+STOP_MARGIN = 0.15  # [m] planned stops end this much short of the tolerance (tracking lag)
+# [m] how far a corner of a CAV that overshot the line may stand in a priority lane and still
+# hold there (a car passing at the lane centre keeps ~0.6 m): beyond it, it is committed
+HOLD_INTRUSION = 0.2
 
 
 @dataclass(frozen=True)

@@ -63,6 +63,7 @@ from cavplan.v2x.link import (
 
 LEAD_ID = 100  # id of the minor-road vehicle ahead of the CAV
 OTHER_WIDTH = 1.8  # [m] width of the main-road vehicles
+PASS_INTRUSION = 0.3  # [m] a corner this deep in their lane does not stop the drivers on it
 _NEAR = 9.0  # [m] centre distance below which boxes are tested for overlap
 
 
@@ -188,8 +189,9 @@ def _ego_obstacle(
 ) -> tuple[float, float] | None:  # fmt: skip
     """(centre s [m], v [m/s]) of the CAV as an obstacle for the vehicles on ``lane``, or None.
 
-    A driver on the lane brakes for the CAV once a corner of its box is on the lane (|d| <
-    width/2) while the CAV does not drive against the lane: the obstacle's rear is the most
+    A driver on the lane brakes for the CAV once a corner of its box is more than
+    ``PASS_INTRUSION`` on the lane (|d| < width/2 − PASS_INTRUSION; a corner at the edge is
+    passed) while the CAV does not drive against the lane: the obstacle's rear is the most
     upstream corner on the lane, its speed the CAV's speed along the lane (≥ 0). Nobody needs
     to brake (None) if no vehicle on the lane is behind the CAV. ``s_guess`` [m]: the CAV's
     approximate arc length on the lane (the projection searches ±30 m around it).
@@ -207,7 +209,7 @@ def _ego_obstacle(
         return s_c, float(x[3]) * along
     corners = box_corners(x[0], x[1], x[2], length, width)
     s_k, d_k = lane.centre.to_frenet(corners)
-    on = np.abs(d_k) < 0.5 * lane.width
+    on = np.abs(d_k) < 0.5 * lane.width - PASS_INTRUSION
     if not on.any():
         return None
     return float(np.min(s_k[on])) + 0.5 * length, float(x[3]) * along
