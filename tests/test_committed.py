@@ -1,7 +1,7 @@
 """Past the yield line the CAV is committed: clearing the conflict zone beats braking in it.
 
-Hand set-up: the CAV's centre 0.8 m or more past the yield-line reference (beyond the hold
-limit, where its box would stand 0.2 m in the target lane) at 1 m/s, a car on the target lane
+Hand set-up: the CAV's centre 0.5 m or more past the yield-line reference (beyond the hold
+limit, where its box would reach the target lane) at 1 m/s, a car on the target lane
 45 m before the merge point at v_sl — close enough that every merge exceeds p_risk,max.
 Before the line the same situation must give a stop.
 """
@@ -29,7 +29,7 @@ def _input(s_ego: float, v: float, car_x: float) -> PlanningInput:
                          0.0, 0.0)  # fmt: skip
 
 
-@pytest.mark.parametrize("past", [0.8, 1.0, 2.0, 4.0])
+@pytest.mark.parametrize("past", [0.5, 1.0, 2.0, 4.0])
 def test_committed_merge_takes_the_least_risky_feasible_candidate(past):
     s0 = PLANNER.s_stop_ref + past
     inp = _input(s0, 1.0, -45.0)
@@ -68,7 +68,7 @@ def test_committed_exactly_when_the_emergency_brake_ends_past_the_hold_limit(v0)
     """Hand kinematics: from (v0, a0 = 0) the brake ramps to a_min at jerk J, so it travels
     v0 τ − J τ³/6 during the ramp τ = |a_min|/J (if v0 lasts that long) and then
     v1²/(2|a_min|) with v1 = v0 − J τ²/2. Committed iff s0 + that distance > the hold limit
-    (where the box would stand HOLD_INTRUSION deep in the priority lane)."""
+    (where the box would reach the priority lane)."""
     lim = PLANNER.config.limits
     a, jk = -lim.a_min, lim.jerk_emergency
     tau = a / jk
@@ -83,13 +83,13 @@ def test_committed_exactly_when_the_emergency_brake_ends_past_the_hold_limit(v0)
 
 def test_past_the_pnr_a_valid_stop_still_beats_a_risky_merge():
     """Review case: 2.75 m before the line at 3.5 m/s, accelerating at 2 m/s², a car 60 m
-    away (every merge too risky). The jerk-bounded emergency brake would end past the line's
-    tolerance, but short of the hold limit, and a stop candidate still passes S_C: the CAV is
-    not committed, and Algorithm 1 must take the stop, not relax the risk of a merge."""
+    away (every merge too risky). The jerk-bounded emergency brake would end past the hold
+    limit (past the PNR), but a stop candidate still passes S_C: Algorithm 1 must take it,
+    not relax the risk of a merge."""
     lim = PLANNER.config.limits
     x0 = np.array([PLANNER.s_stop_ref - 2.75, 3.5, 2.0])
     s_brake = emergency_brake(x0, PLANNER.t, lim.a_min, lim.jerk_emergency)[0]
-    assert PLANNER.s_stop_ref + STOP_TOLERANCE < s_brake[-1] <= PLANNER.s_hold_ref
+    assert s_brake[-1] > PLANNER.s_hold_ref
     s0 = PLANNER.s_stop_ref - 2.75
     xy = J.ego_route.point_at(np.array([s0]))[0]
     yaw = float(J.ego_route.heading_at(np.array([s0]))[0])
@@ -97,6 +97,6 @@ def test_past_the_pnr_a_valid_stop_still_beats_a_risky_merge():
     inp = PlanningInput(EgoState(float(xy[0]), float(xy[1]), yaw, 3.5, 2.0, 0.0), (car,), 0.99,
                         0.0, 0.0)  # fmt: skip
     res = PLANNER.plan(inp)
-    assert not res.past_pnr
+    assert res.past_pnr
     assert res.behavior in ("gentle_stop", "fail_safe") and not res.risk_relaxed
     assert res.s[-1] <= PLANNER.s_stop_ref + STOP_TOLERANCE + 1e-6

@@ -129,16 +129,21 @@ def _geo(j, p):
 
 @pytest.mark.parametrize("d_line, v0, a0", [(3.0, 2.0, -0.5), (1.5, 1.2, -0.3), (0.8, 0.8, 0.0)])
 def test_stops_leave_the_tracker_its_margin(d_line, v0, a0):
-    """Approaching the line, every generated stop ends STOP_MARGIN short of the tolerance
-    (if any can), and at rest."""
+    """Approaching the line, the fixed-target stops end STOP_MARGIN short of the tolerance,
+    every stop ends at rest within it, and (near the line) free stops aim at the margin too."""
     p = Planner(J)
     s0 = p.s_stop_ref - d_line
     aim = p.s_stop_ref + STOP_TOLERANCE - STOP_MARGIN
     for kind in ("gentle_stop", "fail_safe"):
         groups = stop_options(np.array([s0, v0, a0]), _geo(J, p), CFG, kind)
+        fixed = groups[0].batch.states[:, -1, :]
+        assert np.all(fixed[:, 0] <= aim + 1e-9)
         ends = np.concatenate([g.batch.states[:, -1, :] for g in groups])
-        assert ends.shape[0] > 0
-        assert np.all(ends[:, 0] <= aim + 1e-9) and np.all(ends[:, 1] == 0.0)
+        assert np.all(ends[:, 0] <= p.s_stop_ref + STOP_TOLERANCE + 1e-9)
+        assert np.all(ends[:, 1] == 0.0)
+        if len(groups) > 1:  # free stops: two of them end just short of the aim
+            free = np.concatenate([g.batch.states[:, -1, 0] for g in groups[1:]])
+            assert np.any((free <= aim + 1e-9) & (free >= aim - 0.05 * (aim - s0) - 1e-9))
 
 
 def test_inside_the_margin_free_stops_use_the_tolerance():

@@ -206,9 +206,9 @@ def stop_options(
 
     ``s_limit`` [m]: the farthest stop position (default: the line plus ``STOP_TOLERANCE``);
     the planner passes its hold limit before the priority lane for a CAV that overshot the
-    line, which then stops where a gentle brake or its own motion gets it to. Stops aim
-    ``STOP_MARGIN`` short of the limit (not behind the line), so that the tracker's lag does
-    not carry the CAV past it; the free stops use the margin only if none ends before it."""
+    line, which then stops where a gentle brake or its own motion gets it to. The stop at a
+    fixed target and two free stops aim ``STOP_MARGIN`` short of the limit (not behind the
+    line), so that the tracker's lag does not carry the CAV past it."""
     sp = cfg.sampling
     s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
     limit = geo.s_stop + STOP_TOLERANCE if s_limit is None else s_limit
@@ -251,9 +251,9 @@ def _free_stops(
     v(t) = (T−t)² (v0 + (2v0/T + a0) t)/T², ≥ 0 for all T if a0 ≥ 0 and for T ≤ 3 v0/|a0| if
     a0 < 0, covering ds = v0 T/2 + a0 T²/12: no overshoot into v < 0. T is sampled from one
     grid step up to that bound (or 2 s), plus the two T whose stop ends just short of ``aim``
-    [m] (``limit`` once past it); stops beyond ``aim`` are dropped if any ends before it, all
-    beyond ``limit`` (the line + tolerance, or the hold limit) are, and so are those whose
-    acceleration leaves [a_min, a_max] between the grid points (short T from speed). (Nearly
+    [m] (``limit`` once past it); stops beyond ``limit`` (the line + tolerance, or the hold
+    limit) are dropped, and so are those whose acceleration leaves [a_min, a_max] between the
+    grid points (short T from speed). (Nearly
     at rest with a strong deceleration the bound is below one grid step; T = one step then
     overshoots by O(v0²).)
     """
@@ -276,9 +276,7 @@ def _free_stops(
     t_stop = np.maximum(t_stop, t_min)
     ds = np.maximum(v0 * t_stop / 2.0 + (a0 if braking or a0 > 0 else 0.0) * t_stop**2 / 12.0, 0)
     s_f = s0 + ds
-    keep = s_f <= aim
-    if not keep.any():
-        keep = s_f <= limit
+    keep = s_f <= limit
     if not keep.any():
         return []
     t_stop, s_f = t_stop[keep], s_f[keep]

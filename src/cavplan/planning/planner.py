@@ -96,8 +96,8 @@ class Planner:
             ego_length=c.vehicle.length,
         )
         self.s_stop_ref = junction.s_stop - 0.5 * c.vehicle.length
-        # the CAV's reference where its box would stand HOLD_INTRUSION deep in a priority
-        # lane: up to here a CAV that overshot the line (tracking) can still hold
+        # the CAV's reference where its box would reach a priority lane (HOLD_INTRUSION deep):
+        # up to here a CAV that overshot the line (tracking) can still hold
         self.s_hold_ref = max(
             self.s_stop_ref + STOP_TOLERANCE,
             box_entry(junction, self.s_stop_ref, c.vehicle.length, c.vehicle.width,

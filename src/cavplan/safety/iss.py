@@ -19,8 +19,8 @@ STOP_TOLERANCE = (
 )
 STOP_MARGIN = 0.15  # [m] planned stops end this much short of the tolerance (tracking lag)
 # [m] how far a corner of a CAV that overshot the line may stand in a priority lane and still
-# hold there (a car passing at the lane centre keeps ~0.6 m): beyond it, it is committed
-HOLD_INTRUSION = 0.2
+# hold there; beyond it, it is committed (0: the box must stay outside the lane)
+HOLD_INTRUSION = 0.0
 
 
 @dataclass(frozen=True)
