@@ -4,6 +4,7 @@ hand-computed rows, and a small campaign on a local Dask cluster that resumes.""
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -126,3 +127,50 @@ def test_rows_of_other_code_are_neither_resumed_nor_aggregated(tmp_path):
     assert len(cm.load_results(tmp_path / "results.jsonl")) == 3
     with pytest.raises(RuntimeError, match="differs"):
         cm.run_job((0, 0, "full", "000000000000"))
+
+
+def test_campaign_keeps_few_jobs_in_flight_and_releases_them(tmp_path):
+    """6 jobs on a 1-worker cluster (loopback): whenever a row is recorded at most 2·1 + 1
+    futures exist (all 6 would, if every job were submitted at once and kept), none after."""
+    from distributed import Client, LocalCluster
+
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                     dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):  # fmt: skip
+        seen: list[int] = []
+        rows, ran = cm.run_campaign(
+            tmp_path, 3, 0, ("ego_only", "creeper"), client,
+            progress=lambda r: seen.append(len(client.futures)),
+        )  # fmt: skip
+        for _ in range(50):  # a release reaches the client's event loop asynchronously
+            if not client.futures:
+                break
+            time.sleep(0.05)
+        left = len(client.futures)
+    assert ran == 6 and len(rows) == 6 and len(seen) == 6
+    assert max(seen) <= 3 and left == 0
+    assert sorted((r["index"], r["planner"]) for r in rows) == sorted(
+        (i, p) for i in range(3) for p in ("ego_only", "creeper")
+    )
+
+
+def test_local_cluster_workers_run_without_the_profiler(tmp_path, monkeypatch, capsys):
+    """The CLI builds its LocalCluster with the workers' statistical profiler off."""
+    import dask
+    import distributed
+
+    real, seen = distributed.LocalCluster, []
+
+    def spy(*args, **kwargs):
+        seen.append(dask.config.get("distributed.worker.profile.enabled"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(distributed, "LocalCluster", spy)
+    argv = ["campaign", "--episodes", "1", "--workers", "1", "--out", str(tmp_path),
+            "--planners", "ego_only", "--json"]  # fmt: skip
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 0 and seen == [False]
+    assert json.loads(capsys.readouterr().out)["ran_now"] == 1

@@ -1,6 +1,7 @@
 """`cavplan campaign`: randomized closed-loop episodes on Dask (:mod:`cavplan.campaign`).
 
-A LocalCluster of ``--workers`` processes on loopback (dashboard off) by default, or an
+A LocalCluster of ``--workers`` processes on loopback (dashboard and the workers' profiler off;
+the scheduler's HTTP health endpoint listens on 127.0.0.1) by default, or an
 existing scheduler (``--scheduler tcp://HOST:PORT``). Results are appended to
 OUT/results.jsonl; a rerun with the same OUT and seed runs only what is missing. Writes
 OUT/summary.json (per planner and per fault class; ``wall_s`` with the cluster's start,
