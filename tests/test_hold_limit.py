@@ -165,7 +165,7 @@ def _box_at_intrusion(depth: float) -> np.ndarray:
     return np.array([p[0], p[1], h, 0.0])
 
 
-@pytest.mark.parametrize("depth, brakes", [(0.1, False), (0.25, False), (0.45, True)])
+@pytest.mark.parametrize("depth, brakes", [(0.02, False), (0.1, True), (0.45, True)])
 def test_drivers_pass_a_corner_at_the_lane_edge_but_brake_for_one_in_the_lane(depth, brakes):
     from cavplan.sim import traffic as tr
     from cavplan.sim.episode import PASS_INTRUSION, _ego_obstacle

@@ -63,7 +63,7 @@ from cavplan.v2x.link import (
 
 LEAD_ID = 100  # id of the minor-road vehicle ahead of the CAV
 OTHER_WIDTH = 1.8  # [m] width of the main-road vehicles
-PASS_INTRUSION = 0.3  # [m] a corner this deep in their lane does not stop the drivers on it
+PASS_INTRUSION = 0.05  # [m] a corner this deep in their lane does not stop the drivers on it
 _NEAR = 9.0  # [m] centre distance below which boxes are tested for overlap
 
 
