@@ -253,9 +253,8 @@ def _free_stops(
     grid step up to that bound (or 2 s), plus the two T whose stop ends just short of ``aim``
     [m] (``limit`` once past it); stops beyond ``limit`` (the line + tolerance, or the hold
     limit) are dropped, and so are those whose acceleration leaves [a_min, a_max] between the
-    grid points (short T from speed). (Nearly
-    at rest with a strong deceleration the bound is below one grid step; T = one step then
-    overshoots by O(v0²).)
+    grid points (short T from speed). (Nearly at rest with a strong deceleration the bound is
+    below one grid step; T = one step then overshoots by O(v0²).)
     """
     sp = cfg.sampling
     if s0 < geo.s_stop - FREE_STOP_WINDOW or not (v0 > 0.0 or a0 > 0.0):

@@ -439,8 +439,8 @@ class Planner:
         )  # fmt: skip
 
     def committed(self, x0: np.ndarray, ctx: SituationContext) -> bool:
-        """True once even the emergency brake would end with the front in a priority lane
-        (past ``s_hold_ref``), before the PGA in the merge context: the CAV can no longer stop
+        """True once even the emergency brake would end with the box on a priority lane (past
+        ``s_hold_ref``), before the PGA in the merge context: the CAV can no longer stop
         before the conflict zone, so braking is no longer the safe reaction — clearing the
         zone is. (A CAV that overshot the yield line's tolerance but can still stop short of
         the lane is offered stops to there, and holds.) If

@@ -1,11 +1,12 @@
 """Where the CAV's box would first reach a priority lane along its route (the conflict zone).
 
 The yield line lies before the priority road, but on a turning route the front corner nearer
-the road reaches the priority lane sooner than the front centre reaches the line (on the
-built-in junction some 0.3 m past it). :func:`box_entry` finds the route arc length [m] of the
-box centre at which a box of length × width [m], centred on the route and aligned with its
-heading, first comes within ``clearance`` [m] of a priority-lane polygon (a negative clearance:
-first reaches that deep into it).
+the road reaches the priority lane soon after the front centre reaches the line (on the
+built-in junction with the box centre 0.34 m past the yield-line reference).
+:func:`box_entry` finds the route arc length [m] of the box centre at which a box of length ×
+width [m], centred on the route and aligned with its heading, first comes within
+``clearance`` [m] of a priority-lane polygon (a negative clearance: first reaches that deep
+into it).
 """
 
 from __future__ import annotations
