@@ -15,6 +15,7 @@ import numpy as np
 import shapely
 from shapely.ops import unary_union
 
+from cavplan.metrics.lane_keeping import box_corners
 from cavplan.road.junction import Junction
 
 ENTRY_STEP = 0.01  # [m] sampling of the search along the route
@@ -36,11 +37,7 @@ def box_entry(
             return float(j.s_exit)
     s = np.arange(s_from, j.s_exit + ENTRY_STEP, ENTRY_STEP)
     centre = j.ego_route.point_at(s)
-    h = j.ego_route.heading_at(s)
-    along = 0.5 * length * np.column_stack([np.cos(h), np.sin(h)])
-    left = 0.5 * width * np.column_stack([-np.sin(h), np.cos(h)])
-    ring = [centre + along + left, centre + along - left, centre - along - left,
-            centre - along + left, centre + along + left]  # fmt: skip
-    boxes = shapely.polygons(np.stack(ring, axis=1))
+    corners = box_corners(centre[:, 0], centre[:, 1], j.ego_route.heading_at(s), length, width)
+    boxes = shapely.polygons(corners)
     near = shapely.distance(boxes, zone) <= clearance
     return float(s[np.argmax(near)]) if near.any() else float(j.s_exit)
