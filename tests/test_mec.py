@@ -275,3 +275,35 @@ def test_latency_compensation_in_relevance():
     mu_lane = rel.risk_objects.mu[row] + J.target_offset
     err = np.abs(mu_lane - _s_true(t_now + grid))
     assert np.all(err <= 3.0 * rel.risk_objects.sigma[row]), err
+
+
+def test_a_track_without_detections_is_published_only_within_publish_coast():
+    """The car vanishes (it turned off the road) at t = 2 s: the MEC keeps publishing it while
+    its last detection is at most ``publish_coast`` old (its ``coast`` field says how old),
+    then no more; the tracker keeps it, so detections that resume within ``max_coast`` carry on
+    with the same id."""
+    p = MecParams()
+    rng = _rng(5)
+    server = MecServer(LANES, p)
+    seen: dict[float, tuple] = {}
+    for k in range(41):
+        t = round(0.1 * k, 10)
+        gone = 2.0 < t < 2.65
+        n = 0 if gone else 2
+        s = _s_true(np.full(n, t)) + rng.normal(0.0, SIGMA, n)
+        msg = server.process(t, np.array(["infra_a", "infra_b"][:n]), np.array(["target"] * n),
+                             s, np.full(n, V_TRUE), np.full(n, SIGMA))  # fmt: skip
+        seen[t] = msg.objects
+    last = 2.0  # the last cycle with detections before the gap
+    for t, objs in seen.items():
+        if 0.5 <= t <= last:
+            assert len(objs) == 1 and objs[0].coast == pytest.approx(0.0, abs=1e-9)
+        elif last < t < 2.65:
+            age = t - last
+            if age <= p.publish_coast + 1e-9:
+                assert len(objs) == 1 and objs[0].coast == pytest.approx(age, abs=1e-9), t
+            else:
+                assert objs == (), t
+    ids = {o.id for t, objs in seen.items() for o in objs if t >= 1.0}
+    assert len(ids) == 1  # re-associated after the gap: one track all along
+    assert len(seen[4.0]) == 1 and seen[4.0][0].coast == pytest.approx(0.0, abs=1e-9)

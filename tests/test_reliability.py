@@ -4,6 +4,8 @@ stale messages, no view), then in the closed loop with a faulty or dead MEC."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.integrate import quad
@@ -132,3 +134,71 @@ def test_split_tracks_and_partly_hidden_objects_are_not_evidence_against_the_sou
         est = ReliabilityEstimator(J)
         _run(est, P.confirm_cycles, ego_xy, lambda t: (), lambda t, x=x: (_car("m", x, t, v=0),))
         assert (est.last.ghosts == 1) == ghost, x
+
+
+def test_a_car_entering_the_mec_fov_is_a_miss_only_once_the_mec_could_have_published_it():
+    """An oncoming car (opposite lane, 8 m/s) enters the infrastructure FOV at its east edge
+    x = 10 m; L_ext (stamped 0.02 s before each cycle) never has it. Traced back by
+    0.02 + ext_init_time = 0.32 s it is inside from x < 10 − 8·0.32 = 7.44 m on, i.e. from the
+    cycle at t = 0.6 s (x = 7.2 m); the miss is counted at the confirm_cycles-th such cycle,
+    t = 0.8 s, and not before (the FOV test alone would count it at t = 0.5 s)."""
+    x_east = float(J.infra_fov.bounds[2])
+    assert x_east == pytest.approx(10.0)
+    y = float(J.opposite_lane.centre.xy[0, 1])
+
+    def ego(t):
+        return (ObjectState("ego1", 12.0 - 8.0 * t, y, np.pi, 8.0, "ego", t, sigma_pos=0.3),)
+
+    est = ReliabilityEstimator(J)
+    missed = []
+    for k in range(12):
+        t = 0.1 * k
+        est.update(t, EGO_AT_STOP, ego(t), (), t - 0.02)
+        missed.append(est.last.missed)
+    first_inside = int(np.ceil((12.0 - (x_east - 8.0 * (0.02 + P.ext_init_time))) / 0.8))
+    assert first_inside == 6
+    k_count = first_inside + P.confirm_cycles - 1
+    assert missed[:k_count] == [0] * k_count
+    assert missed[k_count] == 1
+
+
+def test_a_coasting_ego_track_is_no_evidence_that_the_mec_missed_a_car():
+    """The ego's track of a car that turned off coasts on (no measurement for 0.5 s, more than
+    ext_init_time) while L_ext, rightly, lacks it: no miss. The same track measured now is a
+    miss after confirm_cycles cycles."""
+    for coast, miss in ((0.5, 0), (0.0, 1)):
+        est = ReliabilityEstimator(J)
+        _run(est, P.confirm_cycles, EGO_AT_STOP,
+             lambda t, c=coast: (replace(_car("ego1", -20.0, t, "ego", 3.0), coast=c),),
+             lambda t: ())  # fmt: skip
+        assert est.last.missed == miss, coast
+
+
+def test_cars_going_opposite_ways_are_not_paired_into_an_offset():
+    """L_ego has an oncoming car on the opposite lane, L_ext a car 4 m away on the target lane
+    going the other way (and nothing else): within the association gate, but not one car, so
+    no offset. The same two with equal headings are an offset at once."""
+    y_opp = float(J.opposite_lane.centre.xy[0, 1])
+    for yaw_ego, offset in ((np.pi, 0), (0.0, 1)):
+        est = ReliabilityEstimator(J)
+        ego = (ObjectState("ego1", -10.0, y_opp, yaw_ego, 0.0, "ego", 0.0, sigma_pos=0.3),)
+        est.update(0.0, EGO_AT_STOP, ego, (_car("mec1", -8.0, 0.0, v=0.0),), 0.0)
+        assert np.hypot(2.0, y_opp + 1.75) < P.assoc_gate
+        assert est.last.offset == offset, yaw_ego
+
+
+@pytest.mark.parametrize(
+    "index,cause",
+    [(111, "entering the FOV"), (157, "MEC coasting a car that turned off"),
+     (292, "ego coasting a car that turned off"), (525, "oncoming car paired across lanes")],
+)  # fmt: skip
+def test_fault_free_campaign_episodes_keep_trust_in_the_mec(index, cause):
+    """Campaign episodes (seed 0) without a fault in which p_rel used to crash below p_rel_min
+    (to 0.48, 0.00, 0.00 and 0.33) on false evidence: now it never falls below p_rel_min, and
+    the CAV merges without a collision."""
+    from cavplan.campaign import run_job
+
+    row = run_job((0, index, "full"))
+    assert row["fault"] == "none"
+    assert row["p_rel_min"] >= P_MIN, cause
+    assert row["outcome"] == "merged" and not row["collision"]

@@ -72,7 +72,7 @@ def _msg(n: int, seed: int = 0, pred: bool = True, stamp: float = 12.345) -> Ext
                 yaw=rng.uniform(-np.pi, np.pi), v=rng.uniform(-5, 40), source="external",
                 timestamp=stamp - rng.uniform(-0.5, 2.0), cls=classes[i % len(classes)],
                 length=rng.uniform(0.5, 18), width=rng.uniform(0.4, 3), sigma_pos=rng.uniform(0, 3),
-                sigma_v=rng.uniform(0, 1.2), prediction=p,
+                sigma_v=rng.uniform(0, 1.2), prediction=p, coast=rng.uniform(0.0, 1.0),
             )
         )  # fmt: skip
     return ExternalMessage(stamp=stamp, seq=41 + n, objects=tuple(objs))
@@ -95,6 +95,7 @@ def native_messages(draw):
             ObjectState(
                 draw(st.text(max_size=8)), *vals[:4], draw(st.sampled_from(["ego", "external"])),
                 vals[4], draw(st.text(max_size=8)), *vals[5:], prediction=pred,
+                coast=draw(_f()),
             )
         )  # fmt: skip
     seq = draw(st.integers(-(2**63), 2**63 - 1))
@@ -136,6 +137,18 @@ def test_native_round_trip_60_objects_with_and_without_predictions():
     for pred in (True, False):
         msg = _msg(60, seed=3, pred=pred)
         assert_exact(msg, c.decode(c.encode(msg)))
+
+
+def test_native_lists_without_coast_decode_with_coast_zero():
+    """An object array of the 13 fields before ``coast`` was added (cavplan-lext/1 as first
+    written) decodes, with coast 0; the 14th element carries it."""
+    raw = _native_raw(_msg(2))
+    assert len(raw["objects"][0]) == 14 and raw["objects"][0][13] == _msg(2).objects[0].coast
+    for o in raw["objects"]:
+        del o[13]
+    back = NativeCodec().decode(msgspec.msgpack.encode(raw))
+    assert [o.coast for o in back.objects] == [0.0, 0.0]
+    assert back.objects[0].x == _msg(2).objects[0].x
 
 
 def _native_raw(msg: ExternalMessage) -> dict:

@@ -61,15 +61,22 @@ def track_objects(
     length: float = 4.5,
     width: float = 1.8,
     min_hits: int = 1,
+    max_coast: float | None = None,
 ) -> tuple[ObjectState, ...]:
-    """Objects of the tracks with at least ``min_hits`` updates, stamped ``t_now`` [s].
+    """Objects of the tracks with at least ``min_hits`` updates, stamped ``t_now`` [s] (and,
+    with ``max_coast`` [s], only those updated within max_coast before t_now: a track that has
+    coasted longer is kept for re-association but not reported).
 
     Each track is predicted from its last update to t_now (the pose reported) and on to
     ``horizon`` [s] along its lane (σ growing with the track covariance). Speeds are clipped
     to ≥ 0 (the lanes are one-way); sigma_pos and sigma_v are the predicted standard deviations.
     """
     out = []
-    tracks = [tr for tr in tracker.tracks if tr.hits >= min_hits and tr.lane in lanes]
+    tracks = [
+        tr for tr in tracker.tracks
+        if tr.hits >= min_hits and tr.lane in lanes
+        and (max_coast is None or t_now - tr.t_last_update <= max_coast)
+    ]  # fmt: skip
     tau, mu, sigma, x0 = lane_predictions(tracks, t_now, horizon, dt, p)
     for k, tr in enumerate(tracks):
         lane = lanes[tr.lane]
@@ -94,6 +101,7 @@ def track_objects(
                 sigma_pos=float(sigma[k, 0]),
                 sigma_v=float(np.sqrt(var_v)),
                 prediction=LanePrediction(tr.lane, tau, mu[k], sigma[k]),
+                coast=max(float(t_now - tr.t_last_update), 0.0),
             )
         )
     return tuple(out)

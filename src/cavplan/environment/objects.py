@@ -43,12 +43,14 @@ class ObjectState:
     sigma_pos: float = 0.5  # standard deviation of the position along the lane [m]
     sigma_v: float = 0.5  # standard deviation of the speed [m/s]
     prediction: LanePrediction | None = None
+    coast: float = 0.0  # time from the track's last measurement to ``timestamp`` [s]
 
     def is_finite(self) -> bool:
         vals = [self.x, self.y, self.yaw, self.v, self.timestamp, self.length, self.width]
         vals += [self.sigma_pos, self.sigma_v]
         ok = bool(np.all(np.isfinite(vals))) and self.length > 0 and self.width > 0
         ok = ok and self.sigma_pos >= 0 and self.sigma_v >= 0
+        ok = ok and bool(np.isfinite(self.coast)) and self.coast >= 0
         if self.prediction is not None:
             p = self.prediction
             ok = ok and bool(

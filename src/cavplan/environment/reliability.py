@@ -21,8 +21,15 @@ Negative evidence (discrepancy, plausibility):
 - ``w_miss`` per L_ext object in the mutual FOV without an L_ego partner (a ghost, or an ego
   miss), and per L_ego object there without an L_ext partner (a missed object), once the same
   object has been unmatched for ``confirm_cycles`` cycles (tracks need a few cycles to start);
-- ``w_miss`` per pair within the association gate ``assoc_gate`` [m] but outside the
-  consistency gate (an offset position), counted at once;
+  an L_ego object counts only if it was in the region already ``ext_init_time`` before the
+  L_ext list's stamp (traced back along its heading): the MEC needs a few frames to publish a
+  road user that has just entered its FOV, at either end; and only if the ego's own track of
+  it had a measurement within ``ext_init_time`` (``ObjectState.coast``): a track coasting on
+  after its car turned off the road is no evidence that the MEC missed one; likewise an L_ext
+  object is a ghost only while the MEC measured it within ``ghost_coast`` (its coasting
+  tracks, published up to ``MecParams.publish_coast``, are its own doubt, not a ghost);
+- ``w_miss`` per pair within the association gate ``assoc_gate`` [m] (and headings within
+  ``assoc_heading``) but outside the consistency gate (an offset position), counted at once;
 - ``w_implausible`` per L_ext object that is non-finite, off every lane the MEC tracks, or
   faster than ``v_plausible`` [m/s];
 - ``w_stale`` per cycle in which the newest L_ext message is older than ``max_age`` [s] (or
@@ -69,12 +76,24 @@ class ReliabilityParams(BaseModel):
     w_implausible: float = Field(5.0, ge=0, description="evidence per implausible object")
     w_stale: float = Field(2.0, ge=0, description="evidence per cycle without a fresh message")
     assoc_gate: float = Field(8.0, gt=0, description="nearest-neighbour association gate [m]")
+    assoc_heading: float = Field(
+        np.pi / 4, gt=0, le=np.pi, description="largest heading difference of a pair [rad] "
+        "(an oncoming car is never paired with one going the other way)",
+    )  # fmt: skip
     gate_sigmas: float = Field(3.0, gt=0, description="consistency gate in σ")
     gate_margin: float = Field(1.5, ge=0, description="consistency gate margin [m]")
     confirm_cycles: int = Field(3, ge=1, description="cycles unmatched before a miss counts")
     min_free_length: float = Field(10.0, ge=0, description="lane for free-space evidence [m]")
     v_plausible: float = Field(25.0, gt=0, description="highest plausible speed [m/s]")
     max_age: float = Field(2.0, gt=0, description="older L_ext messages are stale [s]")
+    ghost_coast: float = Field(
+        0.05, ge=0, description="an L_ext object not seen by the ego counts as a ghost only "
+        "while the MEC measured it within this (ObjectState.coast) [s]",
+    )  # fmt: skip
+    ext_init_time: float = Field(
+        0.3, ge=0, description="time the MEC may take to publish an object that entered its "
+        "FOV (track confirmation, a missed frame) [s]",
+    )  # fmt: skip
     ego_range: float = Field(80.0, gt=0, description="range of the ego's line of sight [m]")
     sample_step: float = Field(2.0, gt=0, description="lane sampling for the mutual FOV [m]")
 
@@ -215,6 +234,9 @@ class ReliabilityEstimator:
         if len(ext_ok) and g_in.any():
             d = np.hypot(exy[:, None, 0] - gxy[None, :, 0], exy[:, None, 1] - gxy[None, :, 1])
             d[:, ~g_in] = np.inf
+            yaw_e, yaw_g = (np.array([o.yaw for o in objs]) for objs in (ext_ok, ego_ok))
+            dyaw = np.angle(np.exp(1j * (yaw_e[:, None] - yaw_g[None, :])))
+            d[np.abs(dyaw) > p.assoc_heading] = np.inf
             for flat in np.argsort(d, axis=None):
                 i, jj = divmod(int(flat), d.shape[1])
                 if d[i, jj] > p.assoc_gate:
@@ -238,15 +260,25 @@ class ReliabilityEstimator:
         lone = [
             i for i in range(len(ext_ok))
             if i not in paired_e and not np.any(near[i] <= p.assoc_gate)
+            and ext_ok[i].coast <= p.ghost_coast
         ]  # fmt: skip
         if lone:  # an L_ext object the ego should see in full but does not
             seen = self._seen_whole(ego_xy, [ext_ok[i] for i in lone], exy[lone])
             seen &= self._unblocked(ego_xy, lone, ext_ok, exy, ego_ok, gxy, paired_e)
             unmatched_now |= {"ext:" + ext_ok[i].id for i, v in zip(lone, seen, strict=True) if v}
         if not stale:  # an L_ego object in the region that L_ext lacks
+            # ... and had been in it ext_init_time before the list's stamp: the MEC cannot
+            # have published an object that had only just entered its FOV
+            t_in = (ext_stamp if ext_stamp is not None else t_now) - p.ext_init_time
+            old = _positions(ego_ok, t_now, t_in)
+            g_old = np.asarray(
+                shapely.intersects_xy(self._region, old[:, 0], old[:, 1]) if len(ego_ok) else [],
+                dtype=bool,
+            )
             unmatched_now |= {
                 "ego:" + o.id for jj, o in enumerate(ego_ok)
-                if g_in[jj] and jj not in paired_g and not np.any(near[:, jj] <= p.assoc_gate)
+                if g_in[jj] and g_old[jj] and o.coast <= p.ext_init_time and jj not in paired_g
+                and not np.any(near[:, jj] <= p.assoc_gate)
             }  # fmt: skip
         for key in unmatched_now:
             n = self._unmatched.get(key, 0) + 1
@@ -277,12 +309,13 @@ def _box(o: ObjectState, xy: np.ndarray):
     return shapely.Polygon([(xy[0] + c * a - sn * b, xy[1] + sn * a + c * b) for a, b in corners])
 
 
-def _positions(objs: Sequence[ObjectState], t_now: float) -> np.ndarray:
-    """(N, 2) positions [m] predicted to t_now along each object's heading."""
+def _positions(objs: Sequence[ObjectState], t_now: float, t_at: float | None = None):
+    """(N, 2) positions [m] predicted to t_now along each object's heading (its age
+    max(t_now − stamp, 0)), or from there back to an earlier time ``t_at`` [s]."""
     if not objs:
         return np.zeros((0, 2))
     out = np.empty((len(objs), 2))
     for i, o in enumerate(objs):
-        age = max(t_now - o.timestamp, 0.0)
-        out[i] = o.x + o.v * age * np.cos(o.yaw), o.y + o.v * age * np.sin(o.yaw)
+        dt = max(t_now - o.timestamp, 0.0) - (0.0 if t_at is None else t_now - t_at)
+        out[i] = o.x + o.v * dt * np.cos(o.yaw), o.y + o.v * dt * np.sin(o.yaw)
     return out

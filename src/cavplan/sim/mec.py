@@ -3,7 +3,9 @@
 The MEC server receives the detections of the fixed infrastructure sensors, associates the
 detections of several sensors of the same object, tracks the objects along the main-road lanes
 (Kalman filter, :mod:`cavplan.environment.tracking`) and publishes the environment model L_ext:
-each object with its state at the publication time and a Gaussian prediction to T_pred.
+each object with its state at the publication time and a Gaussian prediction to T_pred. A
+track that has had no detection for ``publish_coast`` [s] (a car that turned off the road, or
+left the FOV) is no longer published; the tracker keeps it to ``max_coast`` for re-association.
 
 Multi-sensor association (one time stamp, one lane): detections sorted by s are grouped while
 the next one lies within ``fusion_gate`` [m] of the group's first and comes from a sensor not yet
@@ -152,6 +154,10 @@ class MecParams(BaseModel):
     horizon: float = Field(10.0, gt=0, description="prediction horizon T_pred [s]")
     dt: float = Field(0.1, gt=0, description="prediction step [s]")
     min_hits: int = Field(2, ge=1, description="updates before a track is published")
+    publish_coast: float = Field(
+        0.3, ge=0, description="a track not updated for longer is not published (it coasts "
+        "on in the tracker, up to tracker.max_coast, for re-association) [s]",
+    )  # fmt: skip
 
 
 @dataclass
@@ -173,7 +179,7 @@ class MecServer:
         self.tracker = self.tracker.step(Detections(fl, fs, t, fv), t, p.tracker)
         objs = track_objects(
             self.tracker, self.lanes, t, "external", "mec", p.tracker, p.horizon, p.dt,
-            min_hits=p.min_hits,
+            min_hits=p.min_hits, max_coast=p.publish_coast,
         )  # fmt: skip
         self.seq += 1
         return ExternalMessage(stamp=float(t), seq=self.seq, objects=objs)

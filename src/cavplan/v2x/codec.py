@@ -6,7 +6,8 @@ Two codecs share one small interface (:class:`Codec`: ``name``, ``encode``, ``de
   field round-trips exactly: floats as IEEE float64, predictions as little-endian float64 byte
   strings. Layout: a map ``{"fmt": "cavplan-lext/1", "stamp": float [s], "seq": int,
   "objects": [...]}``; each object is an array ``[id, x, y, yaw, v, source, timestamp, cls,
-  length, width, sigma_pos, sigma_v, prediction]`` in the units of
+  length, width, sigma_pos, sigma_v, prediction, coast]`` (coast [s] since the track's last
+  measurement; optional on decode, default 0) in the units of
   :class:`~cavplan.environment.objects.ObjectState` (map frame [m], yaw [rad] CCW from east,
   v [m/s] along the heading, timestamp [s] on the planner clock, length/width [m], σ [m], [m/s]);
   ``prediction`` is ``None`` or ``[lane, t, mu, sigma]`` with t [s from the object's timestamp],
@@ -120,6 +121,7 @@ class _NativeObject(msgspec.Struct, array_like=True):
     sigma_pos: float
     sigma_v: float
     prediction: _NativePrediction | None
+    coast: float = 0.0  # trailing and optional: lists of cavplan-lext/1 without it decode
 
 
 class _NativeMessage(msgspec.Struct):
@@ -129,7 +131,9 @@ class _NativeMessage(msgspec.Struct):
     objects: list[_NativeObject]
 
 
-_NATIVE_FLOATS = ("x", "y", "yaw", "v", "timestamp", "length", "width", "sigma_pos", "sigma_v")
+_NATIVE_FLOATS = (
+    "x", "y", "yaw", "v", "timestamp", "length", "width", "sigma_pos", "sigma_v", "coast"
+)  # fmt: skip
 _F8 = np.dtype("<f8")
 
 
@@ -150,7 +154,7 @@ def _native_object(o: ObjectState, p: NativeParams) -> _NativeObject:
         if arr.shape[1] > p.max_prediction_points:
             raise CodecError(f"{where}: more than {p.max_prediction_points} prediction points")
         pred = _NativePrediction(o.prediction.lane, *(row.tobytes() for row in arr))
-    return _NativeObject(o.id, *vals[:4], o.source, vals[4], o.cls, *vals[5:], pred)
+    return _NativeObject(o.id, *vals[:4], o.source, vals[4], o.cls, *vals[5:9], pred, vals[9])
 
 
 def _state_from_native(o: _NativeObject, where: str, p: NativeParams) -> ObjectState:
@@ -174,7 +178,7 @@ def _state_from_native(o: _NativeObject, where: str, p: NativeParams) -> ObjectS
     return ObjectState(
         id=o.id, x=o.x, y=o.y, yaw=o.yaw, v=o.v, source=o.source, timestamp=o.timestamp,
         cls=o.cls, length=o.length, width=o.width, sigma_pos=o.sigma_pos, sigma_v=o.sigma_v,
-        prediction=pred,
+        prediction=pred, coast=o.coast,
     )  # fmt: skip
 
 

@@ -37,6 +37,9 @@ the CPM reference position; the CPM's local frame of an RSU is taken as that ENU
   is sent, decoded as ``sigma_pos_unknown`` / ``sigma_v_unknown`` (conservative). Decoded
   sigma_pos is the larger of the x and y confidences.
 
+``ObjectState.coast`` (time since the track's last measurement) has no CPM field and is not
+sent: a decoded object has coast 0 (reliability then treats a coasting MEC track as measured).
+
 Values outside a field's range raise :class:`CodecError` on encode (no silent clipping).
 Round trip is approximate within the quanta: 0.005 m, ≈0.0075 m/s, 0.05 deg, 0.5 ms, 0.05 m.
 
