@@ -13,7 +13,7 @@ import pytest
 
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.longitudinal.candidates import emergency_brake
-from cavplan.planning.planner import Planner
+from cavplan.planning.planner import RISK_TIE, Planner
 from cavplan.road.junction import load_builtin
 from cavplan.safety.iss import STOP_TOLERANCE
 
@@ -30,7 +30,7 @@ def _input(s_ego: float, v: float, car_x: float) -> PlanningInput:
 
 
 @pytest.mark.parametrize("past", [0.5, 1.0, 2.0, 4.0])
-def test_committed_merge_takes_the_least_risky_feasible_candidate(past):
+def test_committed_merge_takes_the_least_risky_candidate_that_clears_first(past):
     s0 = PLANNER.s_stop_ref + past
     inp = _input(s0, 1.0, -45.0)
     res = PLANNER.plan(inp, exhaustive=True, keep_candidates=True)
@@ -39,9 +39,21 @@ def test_committed_merge_takes_the_least_risky_feasible_candidate(past):
     (merges,) = [c for c in res.candidates if c.relaxed == "risk"]  # the least-risk pass
     ok = merges.status == "feasible"
     assert ok.any()
-    assert res.p_risk == pytest.approx(float(np.nanmin(merges.p_risk[ok])), abs=1e-12)
+    p_min = float(np.nanmin(merges.p_risk[ok]))
+    assert p_min <= res.p_risk <= p_min + RISK_TIE + 1e-12
     assert res.p_risk > PLANNER.config.risk.p_risk_max  # the situation is really a risky one
+    # of the equally risky merges (the comfortable ones, |j| within the bound, if any) the one
+    # that reaches the PGA first (from the grid: the first time its s reaches s_PGA), which
+    # clears the conflict zone soonest
+    tied = ok & (merges.p_risk <= p_min + RISK_TIE)
+    comfy = np.max(np.abs(merges.trajectories.j), axis=1) <= PLANNER.config.limits.jerk_max
+    if (tied & comfy).any():
+        tied &= comfy
+    s = merges.trajectories.s[tied]
+    reach = s >= J.s_pga
+    t_reach = np.where(reach.any(axis=1), PLANNER.t[np.argmax(reach, axis=1)], np.inf)
     assert res.t_pga is not None
+    assert res.t_pga == pytest.approx(float(t_reach.min()), abs=1e-9)
 
 
 def res_ctx(s0):

@@ -10,7 +10,8 @@
 Beyond the paper, the classes with I ≥ 1 obey a comfort bound |j| ≤ ``LimitParams.jerk_max``
 (the fail-safe stops, I = 0, do not). If no class has a valid candidate, the classes with I ≥ 1
 are searched again without the comfort bound (``jerk_relaxed``); past the PNR, if still none,
-the least risky merge that passes S_C (without the bound) is taken (``risk_relaxed``); only
+the least risky merge that passes S_C (without the bound; of equally risky ones a comfortable
+one first, then the first to clear the conflict zone) is taken (``risk_relaxed``); only
 then the emergency brake. Comfort gives way before risk does.
 
 The candidates of one class are evaluated together; within a class the risk model runs in order
@@ -58,6 +59,9 @@ from cavplan.road.visibility import end_of_sight_upstream
 from cavplan.safety.iss import HOLD_INTRUSION, STOP_TOLERANCE, Passageway, passageway
 
 RISK_CHUNK = 64
+# [-]: committed merges within this of the least p_risk count as equally risky; among them the
+# one that clears the conflict zone first is taken (a crawl into the lane only prolongs it)
+RISK_TIE = 0.02
 STANDSTILL_SPEED = 1e-3  # [m/s] at or below it a negative initial acceleration is taken as 0
 
 
@@ -72,6 +76,18 @@ def _next_lower_limit(v_max, s0: float, v_now: float) -> tuple[float, float] | N
 
 class InvalidPlanningInput(ValueError):
     """The ego state cannot be planned from (non-finite, negative speed, off the map)."""
+
+
+def _clear_first(p_risk, passage: Passageway, idx: np.ndarray, cost, comfy, n_grid: int) -> int:
+    """Position in ``idx`` of the committed merge to drive: among those within ``RISK_TIE`` of
+    the least p_risk, those within the comfort bound on jerk (``comfy``) first, then the first
+    to reach the PGA (one that never does counts as reaching it after the horizon), ties by
+    cost."""
+    p = np.nan_to_num(p_risk, nan=0.0)
+    tied = p <= np.min(p) + RISK_TIE
+    i_pga = np.where(passage.reaches_pga[idx], passage.i_pga[idx], n_grid)
+    order = np.lexsort((cost, i_pga, ~comfy, ~tied))
+    return int(order[0])
 
 
 def _subset(p: Passageway, idx: np.ndarray) -> Passageway:
@@ -418,8 +434,14 @@ class Planner:
                 )
             if ok.any():
                 idx = np.flatnonzero(ok)
-                if relax:  # least risk first, ties by cost
-                    k = int(idx[np.lexsort((cost[idx], np.nan_to_num(p_risk[idx], nan=0.0)))[0]])
+                if relax:
+                    jm = cfg.limits.jerk_max
+                    comfy = (
+                        np.max(np.abs(traj.j[idx]), axis=1) <= jm
+                        if jm is not None else np.ones(idx.size, dtype=bool)
+                    )  # fmt: skip
+                    n_grid = traj.s.shape[1]
+                    k = int(idx[_clear_first(p_risk[idx], passage, idx, cost[idx], comfy, n_grid)])
                     risk_relaxed = True
                 else:
                     k = int(idx[np.argmin(cost[idx])])
@@ -445,8 +467,10 @@ class Planner:
         zone is. (A CAV that overshot the yield line's tolerance but can still stop short of
         the lane is offered stops to there, and holds.) If
         then no class of Algorithm 1 has a valid candidate (no merge within p_risk,max and no
-        stop that passes S_C), the least risky merge that passes S_C is taken (ties by cost;
-        the result says ``risk_relaxed=True``); the emergency brake remains only if none
+        stop that passes S_C), the least risky merge that passes S_C is taken (within
+        ``RISK_TIE`` of the least p_risk one within the comfort bound on jerk, then the first to
+        reach the PGA, then the cheapest; the
+        result says ``risk_relaxed=True``); the emergency brake remains only if none
         passes S_C. Otherwise Algorithm 1 chooses as usual. (The emergency brake's jerk is
         bounded, the stop candidates' is not, so a stop can exist past this point.)"""
         if ctx.kind != "merge" or float(x0[0]) >= self.junction.s_pga:
