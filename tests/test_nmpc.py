@@ -217,3 +217,52 @@ def test_straight_reference_path_has_no_curvature_terms():
     ref = nmpc.reference(path, 10.0, 0.0, t2, s2, v2, np.zeros(2), grid)
     assert np.all(ref.kappa == 0.0) and np.all(ref.dkappa == 0.0)
     np.testing.assert_allclose(ref.s_bar, 10.0 + 5.0 * P.dt * np.arange(P.steps + 1))
+
+
+def test_a_braking_plan_is_executed_through_the_actuator_lag(route):
+    """A fixed stop plan on the straight minor road, run in closed loop with the lagging
+    vehicle model (τ_a = 0.25 s; no re-planning): from 4 m/s the plan ramps to −2.5 m/s² at
+    −4 m/s³ and holds it to standstill. By hand: the ramp ends at 0.625 s and 3.21875 m/s after
+    2.3372 m; the stop at t = 0.625 + 3.21875/2.5 = 1.9125 s after 2.3372 + 2.0721 = 4.4093 m.
+    The executed speed stays within 0.1 m/s of the plan's up to 0.5 s before the planned stop
+    (then the NMPC rounds off the plan's step to a = 0 at the stop), and the
+    vehicle stops less than 0.2 m past the planned point. (With the former read-ahead
+    a*(t + τ_a) and w_j = 0.5 it lagged by up to 0.5 m/s² and 0.35 m/s and overshot by
+    0.55 m.)"""
+    from cavplan.sim.vehicle import VehicleModel, param_vector, step_fast
+
+    j, a_hold, v0, s0 = 4.0, -2.5, 4.0, 40.0
+    t_r = -a_hold / j
+    v_r = v0 - 0.5 * j * t_r**2
+    t_stop = t_r + v_r / -a_hold
+    d_stop = v0 * t_r - j * t_r**3 / 6 + v_r**2 / (2 * -a_hold)
+    assert t_stop == pytest.approx(1.9125, abs=1e-4) and d_stop == pytest.approx(4.4093, abs=1e-4)
+    tp = np.arange(0.0, 10.0 + 1e-9, 0.01)
+    ramp = tp < t_r
+    a_p = np.where(ramp, -j * tp, np.where(tp < t_stop, a_hold, 0.0))
+    v_p = np.where(ramp, v0 - 0.5 * j * tp**2, np.maximum(v_r + a_hold * (tp - t_r), 0.0))
+    s_p = s0 + np.where(
+        ramp, v0 * tp - j * tp**3 / 6,
+        v0 * t_r - j * t_r**3 / 6 + v_r * np.minimum(tp - t_r, t_stop - t_r)
+        + 0.5 * a_hold * np.minimum(tp - t_r, t_stop - t_r) ** 2,
+    )  # fmt: skip
+    assert s_p[-1] - s0 == pytest.approx(d_stop, abs=1e-9)
+    model = VehicleModel()
+    params = param_vector(model)
+    tracker = NmpcTracker(route, P, rate=20.0)
+    xy = route.point_at([s0])[0]
+    x = np.array([xy[0], xy[1], float(route.heading_at([s0])[0]), v0, 0.0, 0.0])
+    s = s0
+    err = []
+    for k in range(400):
+        t = 0.01 * k
+        s, d = route.to_frenet_near(x[:2], s)
+        dpsi = float(np.angle(np.exp(1j * (x[2] - np.interp(s, route.s, route.heading)))))
+        delta, a_cmd = tracker.command(t, x, s, d, dpsi, tp, s_p, v_p, a_p, 0.0)
+        if t <= t_stop - 0.5:
+            err.append(x[3] - np.interp(t, tp, v_p))
+        x = step_fast(x, np.array([delta, a_cmd]), 0.01, params)
+    s_end, _ = route.to_frenet_near(x[:2], s)
+    assert x[3] <= 0.01  # (nearly) at rest
+    assert np.max(np.abs(err)) <= 0.1, np.max(np.abs(err))
+    assert s_end - s_p[-1] <= 0.2, s_end - s_p[-1]

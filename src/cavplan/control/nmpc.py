@@ -11,7 +11,10 @@ Cost (paper eq. 12) on a grid of N steps of Δt (default 60 × 50 ms = 3 s):
         + w_T [w_v (v_N − v∥)² + w_d d_N² + w_φ Δψ_N²],
 
 where the small jerk weight w_j only regularises the otherwise free u_a (the paper's cost has
-no term for it). The reference heading is the path's, so φ − φ_ref = Δψ, and d_ref = 0.
+no term for it; at 0.5 s⁶/m² it outweighed w_a so that a stop plan's deceleration was reached
+late: ``test_nmpc``. Below 0.2 the augmented Lagrangian stalls infeasible on some cold starts
+in the curve where a⊥,max binds). The reference heading is the path's, so φ − φ_ref = Δψ,
+and d_ref = 0.
 
 Constraints at every node after the first (the first is the measured state): the lateral
 acceleration a⊥² ≤ a⊥,max² (eq. 13), stated to the solvers in the equivalent form
@@ -83,7 +86,7 @@ class NmpcParams(BaseModel):
     w_ddelta: float = Field(1.0, gt=0, description="steering rate weight [s²/rad²]")
     w_d: float = Field(10.0, ge=0, description="lateral offset weight [1/m²]")
     w_phi: float = Field(20.0, ge=0, description="heading error weight [1/rad²]")
-    w_jerk: float = Field(0.5, gt=0, description="jerk regularisation [s⁶/m²]")
+    w_jerk: float = Field(0.2, gt=0, description="jerk regularisation [s⁶/m²]")
     w_terminal: float = Field(1.0, ge=0, description="terminal weight factor w_T [s]")
     solver: Literal["al-gn", "sqpmethod", "fatrop", "ipopt"] = Field(
         "al-gn", description="solver (module docstring)"

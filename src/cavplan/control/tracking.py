@@ -5,9 +5,11 @@ at ``t_plan``) and the vehicle state into the actuator commands (δ_cmd [rad], a
 at every physics step.
 
 :class:`NmpcTracker` re-solves the NMPC (:mod:`cavplan.control.nmpc`) at ``rate`` [Hz] from the
-measured state and, between solves, plays the solution out: δ_cmd = δ*(t + t_δ) and
-a_cmd = a*(t + t_a), read ahead by the actuator lead times (the NMPC's model has no actuator
-lag; the lead covers it). A solve that fails (``ok`` False) is replaced by the previous solution
+measured state and, between solves, plays the solution out: δ_cmd = δ*(t + t_δ), read ahead
+by the steering lead time, and a_cmd = a*(t) + t_a ȧ*(t), the exact inverse of a first-order
+drive/brake lag with time constant t_a (the NMPC's model has no actuator lag; a read-ahead
+a*(t + t_a) instead lagged a stop plan by up to 0.5 m/s² near its end and overshot it).
+A solve that fails (``ok`` False) is replaced by the previous solution
 shifted to now while it still covers ``fallback_horizon``, and after that by the fail-safe
 (brake with the steering held). Every solve is logged in :attr:`NmpcTracker.log`.
 """
@@ -112,7 +114,9 @@ class NmpcTracker:
                                         sol.status, sol.max_a_perp))  # fmt: skip
         tau = t - sol.t0
         delta = float(np.interp(tau + self.steer_lead, sol.t, sol.X[:, 5]))
-        a = float(np.interp(tau + self.accel_lead, sol.t, sol.X[:, 4]))
+        # the inverse of the drive's first-order lag: a_cmd = a* + τ_a ȧ* (u_a is held per step)
+        k = min(int(np.floor(tau / (sol.t[1] - sol.t[0]) + 1e-9)), sol.U.shape[0] - 1)
+        a = float(np.interp(tau, sol.t, sol.X[:, 4])) + self.accel_lead * float(sol.U[k, 1])
         return delta, a
 
     def trajectory(self) -> np.ndarray | None:
