@@ -455,7 +455,9 @@ def test_sample_scenario_draws_every_fault_class_on_a_secured_link():
 
 FAULT_START = 14.0  # [s]: the CAV is about 9 m before the stop line, its view opening
 PLANNER = Planner(load_builtin("occluded_yield_junction"))
-BASE = BUILTIN["gap"].model_copy(update={"link_security": True, "duration": 35.0})
+# 40 s: under sensor noise ×5 the CAV, trusting only itself, waits at the line to 25 s and
+# passes the PGA at 32.2 s; "merged" needs its centre 15 m past it (35 s was 1 m short)
+BASE = BUILTIN["gap"].model_copy(update={"link_security": True, "duration": 40.0})
 # L_ext messages published before the fault: infrastructure ticks at infra_phase + k/infra_rate
 N_BEFORE = int(np.ceil((FAULT_START - BASE.infra_phase) * BASE.infra_rate - 1e-9))
 CUT_OR_CORRUPT = ("outage", "missing", "nan", "stale", "garbage", "offset", "ghost")

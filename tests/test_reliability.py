@@ -112,10 +112,11 @@ def test_implausible_external_objects_are_negative_evidence():
         ObjectState("mec1", -20.0, -1.75, 0.0, 60.0, "external", 0.0),  # 60 m/s
         ObjectState("mec2", -30.0, 40.0, 0.0, 5.0, "external", 0.0),  # off every lane
         ObjectState("mec3", float("nan"), -1.75, 0.0, 5.0, "external", 0.0),
+        ObjectState("mec4", -25.0, -1.75, 0.0, 5.0, "external", 0.0, coast=float("nan")),
     )
     est.update(0.0, EGO_AT_STOP, (), bad, 0.0)
-    assert est.last.implausible == 3
-    assert est.last.negative == pytest.approx(3 * P.w_implausible)
+    assert est.last.implausible == 4
+    assert est.last.negative == pytest.approx(4 * P.w_implausible)
     assert est.p_rel < P_MIN
 
 
