@@ -269,7 +269,8 @@ class ReliabilityEstimator:
         if not stale:  # an L_ego object in the region that L_ext lacks
             # ... and had been in it ext_init_time before the list's stamp: the MEC cannot
             # have published an object that had only just entered its FOV
-            t_in = (ext_stamp if ext_stamp is not None else t_now) - p.ext_init_time
+            fresh = ext_stamp is not None and np.isfinite(ext_stamp)
+            t_in = (ext_stamp if fresh else t_now) - p.ext_init_time
             old = _positions(ego_ok, t_now, t_in)
             g_old = np.asarray(
                 shapely.intersects_xy(self._region, old[:, 0], old[:, 1]) if len(ego_ok) else [],
