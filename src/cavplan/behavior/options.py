@@ -238,6 +238,9 @@ def stop_options(
 
 
 FREE_STOP_WINDOW = 2.0  # [m] before the yield line where the free stops are added
+# [m]: gentle free stops end at most this short of the aim; the fixed-target stop covers the
+# rest (a motion that ends well short of the aim cannot overshoot it into v < 0)
+FREE_STOP_SHORT = 0.3
 
 
 def _free_stops(
@@ -252,9 +255,11 @@ def _free_stops(
     a0 < 0, covering ds = v0 T/2 + a0 T²/12: no overshoot into v < 0. T is sampled from one
     grid step up to that bound (or 2 s), plus the two T whose stop ends just short of ``aim``
     [m] (``limit`` once past it); stops beyond ``limit`` (the line + tolerance, or the hold
-    limit) are dropped, and so are those whose acceleration leaves [a_min, a_max] between the
-    grid points (short T from speed). (Nearly at rest with a strong deceleration the bound is
-    below one grid step; T = one step then overshoots by O(v0²).)
+    limit) are dropped, gentle ones more than ``FREE_STOP_SHORT`` short of the aim too (the
+    cheapest option from a creep-off would otherwise be to stop again where the CAV stands,
+    short of the line, for good), and so are those whose acceleration leaves [a_min, a_max]
+    between the grid points (short T from speed). (Nearly at rest with a strong deceleration
+    the bound is below one grid step; T = one step then overshoots by O(v0²).)
     """
     sp = cfg.sampling
     if s0 < geo.s_stop - FREE_STOP_WINDOW or not (v0 > 0.0 or a0 > 0.0):
@@ -276,6 +281,8 @@ def _free_stops(
     ds = np.maximum(v0 * t_stop / 2.0 + (a0 if braking or a0 > 0 else 0.0) * t_stop**2 / 12.0, 0)
     s_f = s0 + ds
     keep = s_f <= limit
+    if kind == "gentle_stop":  # a gentle stop short of the aim would hold the CAV there for good
+        keep &= s_f >= min(aim, limit) - FREE_STOP_SHORT
     if not keep.any():
         return []
     t_stop, s_f = t_stop[keep], s_f[keep]
