@@ -127,8 +127,7 @@ def test_creeper_phases_along_the_approach(junction):
 
 def test_creeper_creeps_then_merges_and_is_slower(junction):
     """Empty road, no MEC: inside the creep zone, until it may go, the CAV never exceeds
-    v_creep (+ tolerance); it merges, later than the paper's planner on its own sensors
-    (t_PGA measured at 745fde9+: 25.67 s against 24.30 s)."""
+    v_creep (+ tolerance); it merges, later than the paper's planner on its own sensors."""
     scn = BUILTIN["no_traffic"].model_copy(update={"external": False})
     c = CreepPlanner(junction)
     ep = run_episode(scn, 0, c, record_frames=False)
@@ -141,7 +140,7 @@ def test_creeper_creeps_then_merges_and_is_slower(junction):
     paper = Planner(junction)
     t_paper = episode_metrics(run_episode(scn, 0, paper, record_frames=False), paper)["t_pga"]
     t_creep = episode_metrics(ep, c)["t_pga"]
-    assert t_creep > t_paper + 1.0
+    assert t_creep > t_paper + 2.0
 
 
 def test_oracle_objects_are_the_ground_truth():

@@ -16,9 +16,8 @@ visible and clear); the implementation is ours, the default parameters are Autow
    - *creep* — from there on: creep at ``v_creep`` and stop at the yield line, at no more
      than ``v_creep`` (the speed limit of the creep zone while creeping);
    behind a vehicle ahead on the minor road the follow-and-stop options are added;
-3. once the view suffices (*go*), or within 0.5 m of the yield line, or below v_creep/2
-   past where the creep's final stop begins (it has peeked as far as it may), Algorithm 1
-   runs as usual on what the ego itself sees (its risk model with the
+3. once the view suffices (*go*), or within 0.5 m of the yield line (it has peeked as far as
+   it may), Algorithm 1 runs as usual on what the ego itself sees (its risk model with the
    virtual vehicle at the end of sight): it merges when its own perception allows.
 
 d_req = v_sl · speeding_tolerance · (t_clear + ``margin``): the distance a rational driver
@@ -83,11 +82,6 @@ class CreepPlanner(Planner):
         return self.s_stop_ref - self.creep.creep_distance
 
     @property
-    def s_creep_end(self) -> float:
-        """Route position [m] where the creep's final stop to the yield line begins."""
-        return self.s_stop_ref - self.creep_stop_distance()
-
-    @property
     def v_go(self) -> float:
         """Speed assumed through the junction [m/s]: ``v_pass``, at most the curve speed of
         the merge context."""
@@ -125,8 +119,6 @@ class CreepPlanner(Planner):
             return "go"
         if s0 >= self.s_stop_ref - NEAR_LINE:
             return "go"  # peeked as far as it may: decide on what it sees (no stop-and-go)
-        if v0 <= 0.5 * self.creep.v_creep and s0 >= self.s_creep_end - 0.1:
-            return "go"  # slow where the creep's final stop begins: it has peeked, too
         return "approach" if s0 < self.s_creep - NEAR_LINE else "creep"
 
     def _options(
@@ -160,35 +152,25 @@ class CreepPlanner(Planner):
     def creep_options(self, x0: np.ndarray, phase: str) -> list[OptionGroup]:
         """I = 2 "creep" (preferred over the stops): to ``v_creep`` at the creep line (approach
         only), on at v_creep to `creep_stop_distance` before the yield line, and stop at it;
-        the first arrival time sampled around the constant-acceleration one. The approach
-        also gets the creep's own options (v_creep only where the creep ends): a CAV that
-        came to rest just short of the creep line, or is too slow to reach v_creep there
-        within the comfort bound, creeps on instead of stopping for good."""
-        c = self.creep
-        s0 = float(x0[0])
-        d_last = self.creep_stop_distance()
-        s_hold = self.s_creep_end
-        t_last = 2.0 * d_last / c.v_creep  # creep speed to rest over d_last
-        out = []
-        if phase == "approach":
-            pts = [(self.s_creep, c.v_creep), (s_hold, c.v_creep), (self.s_stop_ref, 0.0)]
-            out += self._creep_group(x0, pts, [(s_hold - self.s_creep) / c.v_creep, t_last],
-                                     True)  # fmt: skip
-        if s0 < s_hold - 0.1:
-            out += self._creep_group(x0, [(s_hold, c.v_creep), (self.s_stop_ref, 0.0)],
-                                     [t_last], phase == "approach")  # fmt: skip
-        return out
-
-    def _creep_group(self, x0, pts, dts, approach: bool) -> list[OptionGroup]:
-        """The creep option group through the points (s [m], v [m/s]) with the later segments'
-        durations ``dts`` [s]; the first arrival time sampled (empty if none is long enough)."""
+        the first arrival time sampled around the constant-acceleration one."""
         c, sp = self.creep, self.config.sampling
         s0, v0 = float(x0[0]), max(float(x0[1]), 0.0)
+        d_last = self.creep_stop_distance()
+        s_hold = self.s_stop_ref - d_last
+        t_last = 2.0 * d_last / c.v_creep  # creep speed to rest over d_last
+        if phase == "approach":
+            pts = [(self.s_creep, c.v_creep), (s_hold, c.v_creep), (self.s_stop_ref, 0.0)]
+            dts = [(s_hold - self.s_creep) / c.v_creep, t_last]
+        elif s0 < s_hold - 0.1:
+            pts = [(s_hold, c.v_creep), (self.s_stop_ref, 0.0)]
+            dts = [t_last]
+        else:
+            return []
         d1 = pts[0][0] - s0
         # from rest (after a stop) the approach may speed up first: at least √(a_go·d1) on
         # average, not the crawl of v_creep/2
         v_mean = max(0.5 * (v0 + c.v_creep), min(np.sqrt(c.a_go * d1), self.v_go) if
-                     approach else 0.0, 0.1)  # fmt: skip
+                     phase == "approach" else 0.0, 0.1)  # fmt: skip
         t1 = d1 / v_mean * np.array([0.9, 1.0, 1.2, 1.5])
         t1 = t1[t1 >= sp.min_segment_time]
         if t1.size == 0:
