@@ -10,7 +10,7 @@ from cavplan.control import frenet_model as fm
 from cavplan.control import nmpc
 from cavplan.control.tracking import NmpcTracker
 from cavplan.road.junction import load_builtin
-from cavplan.road.path import ReferencePath
+from cavplan.road.path import ReferencePath, wrap_angle
 
 P = nmpc.NmpcParams()
 
@@ -257,7 +257,7 @@ def test_a_braking_plan_is_executed_through_the_actuator_lag(route):
     for k in range(400):
         t = 0.01 * k
         s, d = route.to_frenet_near(x[:2], s)
-        dpsi = float(np.angle(np.exp(1j * (x[2] - np.interp(s, route.s, route.heading)))))
+        dpsi = float(wrap_angle(x[2] - np.interp(s, route.s, route.heading)))
         delta, a_cmd = tracker.command(t, x, s, d, dpsi, tp, s_p, v_p, a_p, 0.0)
         if t <= t_stop - 0.5:
             err.append(x[3] - np.interp(t, tp, v_p))

@@ -57,6 +57,7 @@ from scipy.stats import beta
 
 from cavplan.environment.objects import ObjectState
 from cavplan.road.junction import Junction, Lane
+from cavplan.road.path import wrap_angle
 from cavplan.road.visibility import visible
 
 
@@ -235,7 +236,7 @@ class ReliabilityEstimator:
             d = np.hypot(exy[:, None, 0] - gxy[None, :, 0], exy[:, None, 1] - gxy[None, :, 1])
             d[:, ~g_in] = np.inf
             yaw_e, yaw_g = (np.array([o.yaw for o in objs]) for objs in (ext_ok, ego_ok))
-            dyaw = np.angle(np.exp(1j * (yaw_e[:, None] - yaw_g[None, :])))
+            dyaw = wrap_angle(yaw_e[:, None] - yaw_g[None, :])
             d[np.abs(dyaw) > p.assoc_heading] = np.inf
             for flat in np.argsort(d, axis=None):
                 i, jj = divmod(int(flat), d.shape[1])
