@@ -234,14 +234,14 @@ def test_mec_server_tracks_one_car_consistently():
     assert np.sqrt(np.mean(err**2)) <= 0.5, err
     assert abs(err.mean()) <= 0.5, err
     assert np.all(np.abs(err) <= 3.0 * np.array(sigma_v[-50:])), err
-    # published σ equal the steady-state posterior of the CV Kalman filter (scipy DARE)
+    # published σ equal the steady-state posterior of the CV Kalman filter measuring position
+    # and speed (scipy DARE with H = I, R = diag(σ_s², σ_vm²))
     tp = MecParams().tracker
     F = np.array([[1.0, 0.1], [0.0, 1.0]])
     Q = tp.q * np.array([[0.1**3 / 3, 0.1**2 / 2], [0.1**2 / 2, 0.1]])
-    H = np.array([[1.0, 0.0]])
-    P = solve_discrete_are(F.T, H.T, Q, np.array([[tp.sigma_s**2]]))
-    K = P[:, 0] / (P[0, 0] + tp.sigma_s**2)
-    P_post = P - np.outer(K, K) * (P[0, 0] + tp.sigma_s**2)
+    H, R = np.eye(2), np.diag([tp.sigma_s**2, tp.sigma_vm**2])
+    P = solve_discrete_are(F.T, H.T, Q, R)
+    P_post = P - P @ np.linalg.inv(P + R) @ P
     assert obj.sigma_pos == pytest.approx(np.sqrt(P_post[0, 0]), rel=1e-3)
     assert obj.sigma_v == pytest.approx(np.sqrt(P_post[1, 1]), rel=1e-3)
 

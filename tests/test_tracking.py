@@ -19,6 +19,7 @@ from cavplan.environment.tracking import (
     predict,
     track_step,
     update,
+    update_speed,
 )
 
 
@@ -221,3 +222,81 @@ def test_manoeuvring_object_is_reacquired_not_duplicated():
     assert max(counts) == 1 and len(ids) == 1
     counts0, ids0 = run(0.0)
     assert max(counts0) > 1 or len(ids0) > 1
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    s=st.floats(-100, 100),
+    v=st.floats(-30, 30),
+    z=st.floats(-100, 100),
+    zv=st.floats(-30, 30),
+    dt=st.floats(0.0, 2.0),
+)
+def test_position_then_speed_update_equals_joint_update(s, v, z, zv, dt):
+    """The two scalar updates give the textbook joint update with H = I, R = diag(σ_s², σ_vm²):
+    K = P⁻ (P⁻ + R)⁻¹, x⁺ = x⁻ + K (z − x⁻), P⁺ = (I − K) P⁻."""
+    p = TrackerParams(sigma_vm=0.4)
+    x, P = predict(np.array([[s, v]]), np.array([[[0.5, 0.3], [0.3, 4.0]]]), dt, p)
+    xu, Pu, _ = update(x, P, np.array([z]), p)
+    xu, Pu = update_speed(xu, Pu, np.array([zv]), p.sigma_vm)
+    R = np.diag([p.sigma_s**2, p.sigma_vm**2])
+    K = P[0] @ np.linalg.inv(P[0] + R)
+    np.testing.assert_allclose(xu[0], x[0] + K @ (np.array([z, zv]) - x[0]), atol=1e-9)
+    np.testing.assert_allclose(Pu[0], (np.eye(2) - K) @ P[0], atol=1e-9)
+
+
+def test_speed_update_skips_missing_speeds():
+    """A NaN speed leaves that row as the position update left it; the others are updated."""
+    x = np.array([[0.0, 10.0], [5.0, 8.0]])
+    P = np.array([[[0.2, 0.1], [0.1, 1.0]]] * 2)
+    xu, Pu = update_speed(x, P, np.array([np.nan, 9.0]), 0.3)
+    np.testing.assert_array_equal(xu[0], x[0])
+    np.testing.assert_array_equal(Pu[0], P[0])
+    assert xu[1, 1] < 8.0 + 1.0 and xu[1, 1] > 8.0 and Pu[1, 1, 1] < P[1, 1, 1]
+
+
+def test_nees_consistent_with_speed_measurements():
+    """With speeds measured (σ_vm), mean NEES over 200 simulated CV runs stays in the 95 % χ²
+    interval, and the speed σ settles well below the position-only filter's."""
+    rng = np.random.default_rng(2)
+    p, n_mc, dt, steps = TrackerParams(sigma_vm=0.3), 200, 0.1, 60
+    F, Q = _model(dt, p.q)
+    LQ = np.linalg.cholesky(Q)
+    P0 = np.diag([p.sigma_s**2, p.sigma_vm**2])
+    xh = np.tile([0.0, 10.0], (n_mc, 1))
+    P = np.broadcast_to(P0, (n_mc, 2, 2)).copy()
+    xt = xh + rng.standard_normal((n_mc, 2)) @ np.linalg.cholesky(P0).T
+    lo2, hi2 = chi2.ppf([0.025, 0.975], 2 * n_mc) / n_mc
+    P_pos = np.broadcast_to(np.diag([p.sigma_s**2, 3.0**2]), (1, 2, 2)).copy()
+    x_pos = np.zeros((1, 2))
+    for k in range(steps):
+        xt = xt @ F.T + rng.standard_normal((n_mc, 2)) @ LQ.T
+        z = xt[:, 0] + p.sigma_s * rng.standard_normal(n_mc)
+        zv = xt[:, 1] + p.sigma_vm * rng.standard_normal(n_mc)
+        xh, P = predict(xh, P, dt, p)
+        xh, P, _ = update(xh, P, z, p)
+        xh, P = update_speed(xh, P, zv, p.sigma_vm)
+        x_pos, P_pos = predict(x_pos, P_pos, dt, p)
+        x_pos, P_pos, _ = update(x_pos, P_pos, 0.0, p)
+        e = xt - xh
+        nees = np.einsum("ni,nij,nj->n", e, np.linalg.inv(P), e)
+        if k in (9, 29, steps - 1):
+            assert lo2 <= nees.mean() <= hi2, (k, nees.mean())
+    assert np.sqrt(P[0, 1, 1]) < 0.7 * np.sqrt(P_pos[0, 1, 1])
+
+
+def test_track_started_from_a_measured_speed_has_sigma_vm():
+    """A new track gets σ_v = σ_vm from a measured speed, σ_v0 without one; its next update
+    uses the speed (the estimate moves towards the measurement)."""
+    p = TrackerParams(sigma_vm=0.3, sigma_v0=1.5)
+    tr = track_step(MultiTracker(), Detections(["a", "b"], [0.0, 0.0], 0.0, [8.0, np.nan]), 0.0, p)
+    by = {t.lane: t for t in tr}
+    assert np.isclose(by["a"].P[1, 1], 0.09) and np.isclose(by["b"].P[1, 1], 1.5**2)
+    tr = track_step(tr, Detections(["a"], [0.8], 0.1, [9.0]), 0.1, p)
+    a = next(t for t in tr if t.lane == "a")
+    assert 8.0 < a.x[1] < 9.0 and a.P[1, 1] < 0.09
+    position_only = track_step(
+        track_step(MultiTracker(), Detections(["a"], [0.0], 0.0, [8.0]), 0.0, p),
+        Detections(["a"], [0.8], 0.1, [8.0]), 0.1, p.model_copy(update={"sigma_vm": None}),
+    )  # fmt: skip
+    assert next(iter(position_only)).x[1] == pytest.approx(8.0)

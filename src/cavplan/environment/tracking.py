@@ -6,10 +6,16 @@ continuous white-noise acceleration of spectral density q [m²/s³]; over a step
     F(dt) = [[1, dt], [0, 1]],   Q(dt) = q [[dt³/3, dt²/2], [dt²/2, dt]],
     x⁻ = F x,   P⁻ = F P Fᵀ + Q.
 
-Only positions are measured, z = H x + r with H = [1, 0], r ~ N(0, σ_s²):
+Positions are measured, z = H x + r with H = [1, 0], r ~ N(0, σ_s²):
 
     S = H P⁻ Hᵀ + σ_s²,   K = P⁻ Hᵀ / S,   x⁺ = x⁻ + K (z − H x⁻),
     P⁺ = (I − K H) P⁻ (I − K H)ᵀ + σ_s² K Kᵀ   (Joseph form),   NIS = (z − H x⁻)² / S.
+
+With ``sigma_vm`` set, a detection's measured speed (radar Doppler) z_v is used as well: a
+second scalar update with H = [0, 1] and r ~ N(0, σ_vm²) after the position one (the same
+posterior as the joint update with R = diag(σ_s², σ_vm²), the noises being independent); a
+track started from a measured speed then has σ_v = σ_vm instead of σ_v0. Detections without a
+speed (NaN) get the position update only. Gating uses the position alone.
 
 Association is global nearest neighbour (linear_sum_assignment) on the squared Mahalanobis
 distance d² = (z − H x⁻)² / S of same-lane pairs with d² ≤ gate (χ²₁ 99 % = 6.63).
@@ -48,6 +54,10 @@ class TrackerParams(BaseModel):
         3.0, ge=0, description="an unassociated detection this close to a track resets it [m]"
     )
     v0: float = Field(0.0, description="initial speed mean of a new track [m/s]")
+    sigma_vm: float | None = Field(
+        None, gt=0,
+        description="speed measurement std σ_vm [m/s] (None: speeds only start tracks)",
+    )  # fmt: skip
 
 
 DEFAULT_PARAMS = TrackerParams()
@@ -96,6 +106,24 @@ def update(x: np.ndarray, P: np.ndarray, z, p: TrackerParams = DEFAULT_PARAMS):
     return xu, 0.5 * (Pu + np.swapaxes(Pu, -1, -2)), nu**2 / S
 
 
+def update_speed(x: np.ndarray, P: np.ndarray, zv, sigma_vm: float):
+    """Speed update of N tracks with measured speeds zv [m/s] (N,) of std σ_vm [m/s]; returns
+    x⁺ (N, 2), P⁺ (N, 2, 2). H = [0, 1]: S = P₁₁ + σ_vm², K = P[:, 1] / S, Joseph form as
+    :func:`update`. Rows with a non-finite zv are returned unchanged."""
+    x, P = np.asarray(x, dtype=float), np.asarray(P, dtype=float)
+    zv = np.broadcast_to(np.asarray(zv, dtype=float), x.shape[:-1])
+    ok = np.isfinite(zv)
+    r = sigma_vm**2
+    S = P[..., 1, 1] + r
+    K = P[..., :, 1] / S[..., None]
+    nu = np.where(ok, zv - x[..., 1], 0.0)
+    xu = x + K * nu[..., None]
+    A = np.eye(2) - K[..., :, None] * np.array([0.0, 1.0])
+    Pu = A @ P @ np.swapaxes(A, -1, -2) + r * K[..., :, None] * K[..., None, :]
+    Pu = 0.5 * (Pu + np.swapaxes(Pu, -1, -2))
+    return np.where(ok[..., None], xu, x), np.where(ok[..., None, None], Pu, P)
+
+
 @dataclass(frozen=True)
 class Track:
     """One lane track: state x = [s, v] (2,) [m, m/s] and P (2, 2) at t_last_update [s]."""
@@ -120,8 +148,9 @@ class Track:
 class Detections:
     """A batch of M position detections: lane names (M,), arc lengths s [m] (M,), times t [s].
 
-    v [m/s] (M,), optional: a measured speed along the lane, used only as the initial speed of a
-    track the detection starts (NaN or None: the tracker's prior v0).
+    v [m/s] (M,), optional: a measured speed along the lane: the initial speed of a track the
+    detection starts (NaN or None: the tracker's prior v0), and a measurement of the track's speed
+    if ``TrackerParams.sigma_vm`` is set.
     """
 
     lane: np.ndarray
@@ -175,6 +204,16 @@ class MultiTracker:
         return iter(self.tracks)
 
 
+def _initial_P(zv: np.ndarray, p: TrackerParams) -> np.ndarray:
+    """(k, 2, 2) covariances of tracks started from detections with speeds zv [m/s] (k,):
+    diag(σ_s², σ_vm²) where a speed was measured and σ_vm is set, else diag(σ_s², σ_v0²)."""
+    measured = np.isfinite(zv) & (p.sigma_vm is not None)
+    sv = np.where(measured, p.sigma_vm or p.sigma_v0, p.sigma_v0)
+    P = np.zeros((zv.size, 2, 2))
+    P[:, 0, 0], P[:, 1, 1] = p.sigma_s**2, sv**2
+    return P
+
+
 def track_step(
     tracks: MultiTracker | Sequence[Track],
     detections: Detections,
@@ -186,7 +225,7 @@ def track_step(
     Detections are processed in groups of equal timestamp, oldest first: every track is predicted
     from its last update to the group time, pairs on the same lane with d² ≤ gate are associated
     by global nearest neighbour and updated, unassociated detections start new tracks
-    (x = [z, v_meas or v0], P = diag(σ_s², σ_v0²)) — unless one lies within
+    (x = [z, v_meas or v0], P = diag(σ_s², σ_vm² or σ_v0²)) — unless one lies within
     ``reacquire_distance`` of the prediction of a track of its lane that was not updated in this
     group: that track is re-initialised there (same id; the object manoeuvred out of its gate).
     Tracks not updated for more than max_coast are dropped
@@ -216,7 +255,6 @@ def track_step(
     tlu = np.array([tr.t_last_update for tr in trk.tracks], dtype=float)
     hits = np.array([tr.hits for tr in trk.tracks], dtype=int)
     next_id = trk.next_id
-    P0 = np.diag([p.sigma_s**2, p.sigma_v0**2])
 
     for tg in np.unique(det.t):
         sel = det.t == tg
@@ -231,6 +269,8 @@ def track_step(
                 ok = feasible[r, c]
                 r, c = r[ok], c[ok]
                 x[r], P[r], _ = update(xp[r], Pp[r], z[c], p)
+                if p.sigma_vm is not None:
+                    x[r], P[r] = update_speed(x[r], P[r], zv[c], p.sigma_vm)
                 tlu[r], hits[r], used[c] = tg, hits[r] + 1, True
         if ids.size and (~used).any() and p.reacquire_distance > 0:
             # a detection outside every gate but right at a track of its lane (the object
@@ -244,7 +284,7 @@ def track_step(
                 r = int(np.argmin(dist))
                 if dist[r] <= p.reacquire_distance:
                     v_init = zv[c] if np.isfinite(zv[c]) else xp[r, 1]
-                    x[r], P[r] = np.array([z[c], v_init]), P0
+                    x[r], P[r] = np.array([z[c], v_init]), _initial_P(zv[c : c + 1], p)[0]
                     tlu[r], hits[r], used[c] = tg, hits[r] + 1, True
         k = int(np.count_nonzero(~used))
         if k:
@@ -253,7 +293,7 @@ def track_step(
             lanes = np.concatenate([lanes, zl[~used]])
             v_init = np.where(np.isfinite(zv[~used]), zv[~used], p.v0)
             x = np.concatenate([x, np.stack([z[~used], v_init], -1)])
-            P = np.concatenate([P, np.broadcast_to(P0, (k, 2, 2))])
+            P = np.concatenate([P, _initial_P(zv[~used], p)])
             tlu = np.concatenate([tlu, np.full(k, tg)])
             hits = np.concatenate([hits, np.ones(k, dtype=int)])
 
