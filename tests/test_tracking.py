@@ -14,6 +14,7 @@ from cavplan.environment.tracking import (
     MultiTracker,
     Track,
     TrackerParams,
+    censored_variance,
     cv_transition,
     lane_prediction,
     predict,
@@ -300,3 +301,100 @@ def test_track_started_from_a_measured_speed_has_sigma_vm():
         Detections(["a"], [0.8], 0.1, [8.0]), 0.1, p.model_copy(update={"sigma_vm": None}),
     )  # fmt: skip
     assert next(iter(position_only)).x[1] == pytest.approx(8.0)
+
+
+def test_censored_variance_recovers_the_generating_noise():
+    """Innovations ν ~ N(0, H P⁻ Hᵀ + R_true), kept only inside the gate of the filter's S (with
+    the nominal R, too small). For R_true 3 and 6 × nominal the censored ML estimates from 1000
+    kept ones are unbiased (mean over 30 draws within 6 % of R_true), where the plain mean of
+    the kept ν² − H P⁻ Hᵀ is well below R_true. At 25 × the kept ones are nearly uniform in the
+    gate, so one window only shows that R is larger (the tracker's gate then widens and the next
+    windows see more: test below)."""
+    nominal, hph, gate = 0.09, 0.03, 6.63
+    S = hph + nominal
+    for k in (3.0, 6.0, 25.0):
+        true, ests, plain = k * nominal, [], []
+        for seed in range(30):
+            nu = np.random.default_rng(seed).normal(0.0, np.sqrt(hph + true), 40000)
+            kept = nu[nu**2 <= gate * S][:1000]
+            rows = np.stack([kept**2, np.full(kept.size, S), np.full(kept.size, hph)], -1)
+            ests.append(censored_variance(rows, gate, nominal))
+            plain.append(np.mean(kept**2) - hph)
+        if k < 10:
+            assert np.mean(ests) == pytest.approx(true, rel=0.06), (true, np.mean(ests))
+            assert np.mean(plain) < 0.8 * true
+        else:
+            assert min(ests) > 2.0 * nominal and 0.5 * true < np.median(ests) < 2.0 * true, ests
+
+
+def _run_one_object(noise_k: float, steps: int, p: TrackerParams, seed: int = 5):
+    """One object in CV motion seen at 10 Hz with position and speed noise noise_k × 0.3
+    (m, m/s); returns the tracker and the true state at the end."""
+    rng = np.random.default_rng(seed)
+    F, Q = _model(0.1, p.q)
+    xt = np.array([0.0, 10.0])
+    tr = MultiTracker()
+    for k in range(steps):
+        xt = F @ xt + np.linalg.cholesky(Q) @ rng.standard_normal(2)
+        z = xt + noise_k * 0.3 * rng.standard_normal(2)
+        tr = track_step(tr, Detections(["a"], [z[0]], 0.1 * k, [z[1]]), 0.1 * k, p)
+    return tr, xt
+
+
+def _nees(tr: MultiTracker, xt: np.ndarray) -> float:
+    best = max(tr.tracks, key=lambda k: k.hits)
+    e = xt - best.x
+    return float(e @ np.linalg.solve(best.P, e))
+
+
+_ADAPTIVE = TrackerParams(
+    sigma_s=0.3, sigma_vm=0.3, sigma_v0=1.5, adapt_window=100, merge_distance=3.0
+)
+
+
+def test_noisier_sensor_is_found_and_tracked_consistently():
+    """Sensor noise 5 × nominal, one object, 30 s, 40 seeds: every run finds the sensor
+    noisier; the estimates' median is within 25 % of the true 25 × nominal variances; and the
+    track is as consistent as the same tracker told the true noise (median NEES within 20 % of
+    it; gating leaves both a few lost-track outliers), while the tracker at the nominal noise is
+    overconfident (median NEES > 10 × the informed one's)."""
+    informed = _ADAPTIVE.model_copy(update={"sigma_s": 1.5, "sigma_vm": 1.5, "adapt_window": None})
+    nominal = _ADAPTIVE.model_copy(update={"adapt_window": None})
+    est, nees = [], {"adaptive": [], "informed": [], "nominal": []}
+    for seed in range(40):
+        for name, p in (("adaptive", _ADAPTIVE), ("informed", informed), ("nominal", nominal)):
+            tr, xt = _run_one_object(5.0, 300, p, seed=seed)
+            nees[name].append(_nees(tr, xt))
+            if name == "adaptive":
+                est.append(tr.noise_variances(p))
+    assert np.min(est) > 4 * 0.09, np.min(est)
+    np.testing.assert_allclose(np.median(est, axis=0), [2.25, 2.25], rtol=0.25)
+    med = {k: float(np.median(v)) for k, v in nees.items()}
+    assert med["adaptive"] == pytest.approx(med["informed"], rel=0.2), med
+    assert med["nominal"] > 10 * med["informed"], med
+
+
+def test_nominal_sensor_keeps_the_nominal_noise():
+    """At the nominal noise the estimate never replaces σ_s, σ_vm over 60 s: the tracker works
+    exactly as without the estimate."""
+    tr, _ = _run_one_object(1.0, 600, _ADAPTIVE, seed=8)
+    assert tr.noise_variances(_ADAPTIVE) == (0.09, 0.09)
+    ref, _ = _run_one_object(1.0, 600, _ADAPTIVE.model_copy(update={"adapt_window": None}), 8)
+    np.testing.assert_array_equal(tr.tracks[0].x, ref.tracks[0].x)
+
+
+def test_duplicate_tracks_of_a_lane_are_merged():
+    """Two tracks of one lane closer than merge_distance: the one with fewer hits goes; tracks
+    on other lanes or farther apart stay; without merge_distance both stay."""
+    p = TrackerParams(merge_distance=3.0, max_coast=1.0)
+    tracks = (
+        Track(0, "a", np.array([10.0, 8.0]), np.diag([0.1, 0.1]), 0.0, 9),
+        Track(1, "a", np.array([12.0, 8.0]), np.diag([0.1, 0.1]), 0.0, 2),
+        Track(2, "b", np.array([11.0, 8.0]), np.diag([0.1, 0.1]), 0.0, 1),
+        Track(3, "a", np.array([20.0, 8.0]), np.diag([0.1, 0.1]), 0.0, 1),
+    )
+    tr = track_step(MultiTracker.from_tracks(tracks), Detections.empty(), 0.1, p)
+    assert sorted(k.id for k in tr) == [0, 2, 3]
+    off = track_step(MultiTracker.from_tracks(tracks), Detections.empty(), 0.1,
+                     p.model_copy(update={"merge_distance": 0.0}))  # fmt: skip
+    assert sorted(k.id for k in off) == [0, 1, 2, 3]

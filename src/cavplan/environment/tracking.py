@@ -18,22 +18,40 @@ track started from a measured speed then has σ_v = σ_vm instead of σ_v0. Dete
 speed (NaN) get the position update only. Gating uses the position alone.
 
 Association is global nearest neighbour (linear_sum_assignment) on the squared Mahalanobis
-distance d² = (z − H x⁻)² / S of same-lane pairs with d² ≤ gate (χ²₁ 99 % = 6.63).
+distance d² = (z − H x⁻)² / S of same-lane pairs with d² ≤ gate (χ²₁ 99 % = 6.63). With
+``merge_distance`` set, two tracks of a lane closer than it at the step time are one object
+(vehicles' centres are at least a length and a gap apart): the one with fewer hits is dropped.
 
 Time must move forward. A tracker remembers the time `t` [s] of its last step and the latest
 measurement time `t_meas` [s] it has processed; `track_step` raises ValueError("out-of-order ...")
 if the step time is before `t` or a detection is older than `t_meas` (retrodiction is not
 supported), and ValueError("future ...") if a detection is newer than the step time.
+
+Degraded sensors (``adapt_window`` set): the measurement noise is estimated online from the
+innovations. Every associated track gives ν² with its S = H P⁻ Hᵀ + R (position; speed alike
+against the prior, ν_v ~ N(0, P⁻_vv + σ_vm²), if within the gate g too); the tracker keeps
+the last ``adapt_window`` of them per channel. Only gated innovations are seen, so R̂ is the
+maximum-likelihood variance of a censored sample: with v_i = H P⁻_i Hᵀ + R,
+
+    log L(R) = Σ −½ log v_i − ν_i² / (2 v_i) − log F₁(g S_i / v_i)    (F₁: χ²₁ CDF),
+
+maximised on a grid of ``ADAPT_GRID`` × the nominal variance. Once at least ``adapt_window``/4
+innovations are in and R̂ exceeds ``adapt_ratio`` times the nominal σ_s² (σ_vm²), R̂ replaces it
+in the gate, the updates and new tracks' P: a sensor noisier than nominal (``noise_factor``)
+then gives wider, honest σ instead of overconfident tracks and duplicates. Below the ratio the
+nominal values are used unchanged. Gated innovations are bounded, so a manoeuvre or a wrong
+pairing cannot trip the estimate.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import linear_sum_assignment
+from scipy.special import erf
 
 from cavplan.environment.objects import LanePrediction
 
@@ -58,9 +76,32 @@ class TrackerParams(BaseModel):
         None, gt=0,
         description="speed measurement std σ_vm [m/s] (None: speeds only start tracks)",
     )  # fmt: skip
+    adapt_window: int | None = Field(
+        None, ge=8,
+        description="innovations averaged in the measurement-noise estimate (None: off)",
+    )  # fmt: skip
+    adapt_ratio: float = Field(
+        2.0, gt=1, description="the estimate replaces the nominal variance above this ratio [-]"
+    )
+    merge_distance: float = Field(
+        0.0, ge=0,
+        description="two tracks of a lane closer than this are one object: the one with fewer "
+        "hits is dropped [m] (0: off; real vehicles' centres are a length and a gap apart)",
+    )  # fmt: skip
 
 
 DEFAULT_PARAMS = TrackerParams()
+ADAPT_GRID = np.geomspace(0.5, 100.0, 64)  # [-] candidate R̂ / nominal variance
+
+
+def censored_variance(rows: np.ndarray, gate: float, nominal: float) -> float:
+    """Maximum-likelihood measurement variance R̂ (module docstring) from rows (k, 3) of
+    (ν², S used, H P⁻ Hᵀ) of innovations seen only if ν² ≤ gate S; on ADAPT_GRID × nominal."""
+    R = nominal * ADAPT_GRID[:, None]
+    nu2, S, hph = rows[None, :, 0], rows[None, :, 1], rows[None, :, 2]
+    v = hph + R
+    ll = -0.5 * np.log(v) - nu2 / (2.0 * v) - np.log(erf(np.sqrt(0.5 * gate * S / v)))
+    return float(R[int(np.argmax(ll.sum(axis=1))), 0])
 
 
 def cv_transition(dt: float | np.ndarray, q: float = DEFAULT_PARAMS.q):
@@ -186,6 +227,26 @@ class MultiTracker:
     t: float = -np.inf
     t_meas: float = -np.inf
     next_id: int = 0
+    # the last innovations of the measurement-noise estimate (module docstring; only with
+    # adapt_window): per channel (position, speed) rows (ν², S, H P⁻ Hᵀ)
+    noise: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))
+    variances: tuple[float, float] | None = None  # noise_variances, as the last step found them
+
+    def noise_variances(self, p: TrackerParams = DEFAULT_PARAMS) -> tuple[float, float]:
+        """The measurement variances (σ_s², σ_vm²) [m², m²/s²] the next step uses: the nominal
+        ones, or the estimate R̂ where it exceeds them ``adapt_ratio`` times (σ_vm² is NaN
+        without speed updates). Kept from the last step (computed with its ``p``)."""
+        nominal = (p.sigma_s**2, np.nan if p.sigma_vm is None else p.sigma_vm**2)
+        if p.adapt_window is None:
+            return nominal
+        if self.variances is not None:
+            return self.variances
+        out = []
+        for rows, nom in zip(self.noise, nominal, strict=True):
+            enough = rows.shape[0] >= p.adapt_window / 4 and np.isfinite(nom)
+            est = censored_variance(rows, p.gate, nom) if enough else 0.0
+            out.append(est if est > p.adapt_ratio * nom else nom)
+        return out[0], out[1]
 
     @staticmethod
     def from_tracks(tracks: Sequence[Track]) -> MultiTracker:
@@ -208,7 +269,7 @@ def _initial_P(zv: np.ndarray, p: TrackerParams) -> np.ndarray:
     """(k, 2, 2) covariances of tracks started from detections with speeds zv [m/s] (k,):
     diag(σ_s², σ_vm²) where a speed was measured and σ_vm is set, else diag(σ_s², σ_v0²)."""
     measured = np.isfinite(zv) & (p.sigma_vm is not None)
-    sv = np.where(measured, p.sigma_vm or p.sigma_v0, p.sigma_v0)
+    sv = np.where(measured, p.sigma_vm if p.sigma_vm is not None else p.sigma_v0, p.sigma_v0)
     P = np.zeros((zv.size, 2, 2))
     P[:, 0, 0], P[:, 1, 1] = p.sigma_s**2, sv**2
     return P
@@ -255,6 +316,12 @@ def track_step(
     tlu = np.array([tr.t_last_update for tr in trk.tracks], dtype=float)
     hits = np.array([tr.hits for tr in trk.tracks], dtype=int)
     next_id = trk.next_id
+    nominal_p = p
+    r_s, r_v = trk.noise_variances(p)
+    if r_s != p.sigma_s**2 or (p.sigma_vm is not None and r_v != p.sigma_vm**2):
+        sv = None if np.isnan(r_v) else float(np.sqrt(r_v))
+        p = p.model_copy(update={"sigma_s": float(np.sqrt(r_s)), "sigma_vm": sv})
+    samples: tuple[list, list] = ([], [])  # (ν², S, H P⁻ Hᵀ) rows per channel
 
     for tg in np.unique(det.t):
         sel = det.t == tg
@@ -268,8 +335,17 @@ def track_step(
                 r, c = linear_sum_assignment(np.where(feasible, d2, _INFEASIBLE))
                 ok = feasible[r, c]
                 r, c = r[ok], c[ok]
+                hph = Pp[r, 0, 0]
+                samples[0].append(np.stack([(z[c] - xp[r, 0]) ** 2, hph + p.sigma_s**2, hph], -1))
                 x[r], P[r], _ = update(xp[r], Pp[r], z[c], p)
                 if p.sigma_vm is not None:
+                    # the speed innovation against the prior: N(0, P⁻_vv + σ_vm²) whatever
+                    # the position noise is
+                    hph = Pp[r, 1, 1]
+                    S_v = hph + p.sigma_vm**2
+                    nu2 = (zv[c] - xp[r, 1]) ** 2
+                    inside = np.isfinite(nu2) & (nu2 <= p.gate * S_v)
+                    samples[1].append(np.stack([nu2, S_v, hph], -1)[inside])
                     x[r], P[r] = update_speed(x[r], P[r], zv[c], p.sigma_vm)
                 tlu[r], hits[r], used[c] = tg, hits[r] + 1, True
         if ids.size and (~used).any() and p.reacquire_distance > 0:
@@ -297,13 +373,33 @@ def track_step(
             tlu = np.concatenate([tlu, np.full(k, tg)])
             hits = np.concatenate([hits, np.ones(k, dtype=int)])
 
-    keep = np.flatnonzero(t - tlu <= p.max_coast)
+    alive = t - tlu <= p.max_coast
+    if p.merge_distance > 0 and ids.size > 1:
+        alive &= ~_duplicates(lanes, x[:, 0] + x[:, 1] * (t - tlu), hits, ids, p.merge_distance)
+    keep = np.flatnonzero(alive)
     new_tracks = tuple(
         Track(int(ids[i]), str(lanes[i]), x[i].copy(), P[i].copy(), float(tlu[i]), int(hits[i]))
         for i in keep
     )
     t_meas = max(trk.t_meas, float(det.t.max())) if det.t.size else trk.t_meas
-    return MultiTracker(new_tracks, t, t_meas, next_id)
+    if p.adapt_window is None:
+        return MultiTracker(new_tracks, t, t_meas, next_id, trk.noise)
+    noise = tuple(np.concatenate([trk.noise[k], *samples[k]])[-p.adapt_window :] for k in (0, 1))
+    out = MultiTracker(new_tracks, t, t_meas, next_id, noise)
+    return replace(out, variances=out.noise_variances(nominal_p))
+
+
+def _duplicates(lanes, s, hits, ids, distance: float) -> np.ndarray:
+    """Mask of the tracks to drop: of two on one lane with |Δs| < distance [m] (s at the step
+    time), the one with fewer hits (equal hits: the newer id); chains are resolved from the
+    best track down."""
+    drop = np.zeros(ids.size, dtype=bool)
+    for i in np.lexsort((ids, -hits)):  # best first: most hits, then oldest id
+        if not drop[i]:
+            near = (lanes == lanes[i]) & (np.abs(s - s[i]) < distance)
+            near[i] = False
+            drop |= near
+    return drop
 
 
 def lane_prediction(

@@ -10,7 +10,9 @@ left the FOV) is no longer published; the tracker keeps it to ``max_coast`` for 
 Multi-sensor association (one time stamp, one lane): detections sorted by s are grouped while
 the next one lies within ``fusion_gate`` [m] of the group's first and comes from a sensor not yet
 in the group; each group becomes one measurement, the inverse-variance weighted mean of its s
-(weights 1/σ_pos²) and the mean of its speeds.
+(weights 1/σ_pos²) and the mean of its speeds. When the tracker finds the sensors noisier than
+nominal (``TrackerParams.adapt_window``), the gate grows by the ratio of the estimated to the
+nominal position σ, so that noisy detections of one car are not split into two objects.
 
 The link (:class:`SimulatedLink`) delays each message by a latency drawn uniformly from
 [latency_min, latency_max] [s], drops it with probability ``loss`` and delivers messages in the
@@ -150,7 +152,9 @@ class MecParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     fusion_gate: float = Field(2.0, gt=0, description="multi-sensor association gate [m]")
-    tracker: TrackerParams = TrackerParams(q=0.5, sigma_s=0.3, sigma_v0=1.5, sigma_vm=0.3)
+    tracker: TrackerParams = TrackerParams(
+        q=0.5, sigma_s=0.3, sigma_v0=1.5, sigma_vm=0.3, adapt_window=100, merge_distance=3.0
+    )
     horizon: float = Field(10.0, gt=0, description="prediction horizon T_pred [s]")
     dt: float = Field(0.1, gt=0, description="prediction step [s]")
     min_hits: int = Field(2, ge=1, description="updates before a track is published")
@@ -175,7 +179,10 @@ class MecServer:
     ) -> ExternalMessage:  # fmt: skip
         """Detections of all sensors at time t [s] → the L_ext message stamped t."""
         p = self.params
-        fl, fs, fv = fuse_detections(sensor, lane, s, v, sigma, p.fusion_gate)
+        # the association gate widens with the tracker's estimate of the measurement noise
+        # (nominal unless the sensors are found noisier, TrackerParams.adapt_window)
+        k = float(np.sqrt(self.tracker.noise_variances(p.tracker)[0])) / p.tracker.sigma_s
+        fl, fs, fv = fuse_detections(sensor, lane, s, v, sigma, p.fusion_gate * max(k, 1.0))
         self.tracker = self.tracker.step(Detections(fl, fs, t, fv), t, p.tracker)
         objs = track_objects(
             self.tracker, self.lanes, t, "external", "mec", p.tracker, p.horizon, p.dt,

@@ -102,7 +102,9 @@ class EgoPerceptionParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     sensor: SensorParams = SensorParams()
-    tracker: TrackerParams = TrackerParams(q=0.5, sigma_s=0.3, sigma_v0=1.5, sigma_vm=0.3)
+    tracker: TrackerParams = TrackerParams(
+        q=0.5, sigma_s=0.3, sigma_v0=1.5, sigma_vm=0.3, adapt_window=100, merge_distance=3.0
+    )
     min_hits: int = Field(2, ge=1, description="updates before a track is reported")
     horizon: float = Field(10.0, gt=0, description="prediction horizon [s]")
 
