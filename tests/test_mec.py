@@ -194,6 +194,49 @@ def _run_server(t_end: float, seed: int = 11):
         yield t, msg
 
 
+def _run_noisy_server(t_end: float, params: MecParams, k: float = 5.0, seed: int = 12):
+    """As _run_server with both sensors k × noisier than they report (σ 0.3 m, 0.3 m/s)."""
+    rng = _rng(seed)
+    server = MecServer(LANES, params)
+    for i in range(int(round(t_end / 0.1)) + 1):
+        t = 0.1 * i
+        s = _s_true(t) + rng.normal(0.0, k * SIGMA, 2)
+        v = V_TRUE + rng.normal(0.0, k * 0.3, 2)
+        msg = server.process(
+            t, np.array(["infra_a", "infra_b"]), np.array(["target", "target"]), s, v,
+            np.full(2, SIGMA),
+        )  # fmt: skip
+        yield t, msg, server
+
+
+def test_mec_server_finds_noisier_sensors():
+    """Both sensors 5 × noisier than nominal, one car, 30 s: after 10 s the MEC's noise
+    estimate is above twice nominal, the list holds exactly one object in ≥ 95 % of the cycles
+    (the fusion gate widened with the estimate) and |s_est − s_true| ≤ 2σ in ≥ 85 %. With the
+    estimate off, the published σ are overconfident: 2σ covers the truth in < 60 %."""
+
+    def run(params):
+        one, cover, est = [], [], []
+        for t, msg, server in _run_noisy_server(30.0, params):
+            if t < 10.0:
+                continue
+            one.append(len(msg.objects) == 1)
+            est.append(server.tracker.noise_variances(params.tracker)[0])
+            for o in msg.objects:
+                cover.append(abs(float(o.prediction.mu[0]) - _s_true(t)) <= 2.0 * o.sigma_pos)
+        return np.mean(one), np.mean(cover), np.min(est)
+
+    adaptive = MecParams()
+    one, cover, est = run(adaptive)
+    assert est > 2.0 * adaptive.tracker.sigma_s**2, est
+    assert one >= 0.95 and cover >= 0.85, (one, cover)
+    fixed = adaptive.model_copy(
+        update={"tracker": adaptive.tracker.model_copy(update={"adapt_window": None})}
+    )
+    _, cover_fixed, _ = run(fixed)
+    assert cover_fixed < 0.6, cover_fixed
+
+
 def test_mec_server_tracks_one_car_consistently():
     """After a few cycles each message holds exactly one external object on the target lane;
     its prediction contains the truth within 3σ at τ = 0, 1, 2, 5 s in ≥ 95 % of the cycles,
