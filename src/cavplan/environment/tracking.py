@@ -130,21 +130,26 @@ def predict(x: np.ndarray, P: np.ndarray, dt, p: TrackerParams = DEFAULT_PARAMS)
     return xp, 0.5 * (Pp + np.swapaxes(Pp, -1, -2))
 
 
+def _scalar_update(x: np.ndarray, P: np.ndarray, nu: np.ndarray, i: int, r: float):
+    """Update of N states with innovations nu (N,) of component i, variance r: S = Pᵢᵢ + r,
+    K = P[:, i] / S, x⁺ = x + K ν, Joseph-form symmetrised P⁺; returns x⁺, P⁺, S."""
+    S = P[..., i, i] + r
+    K = P[..., :, i] / S[..., None]
+    xu = x + K * nu[..., None]
+    A = np.eye(2) - K[..., :, None] * np.eye(2)[i]
+    Pu = A @ P @ np.swapaxes(A, -1, -2) + r * K[..., :, None] * K[..., None, :]
+    return xu, 0.5 * (Pu + np.swapaxes(Pu, -1, -2)), S
+
+
 def update(x: np.ndarray, P: np.ndarray, z, p: TrackerParams = DEFAULT_PARAMS):
     """Position update of N tracks with z [m] (N,); returns x⁺ (N, 2), P⁺ (N, 2, 2), NIS (N,).
 
     S = P₀₀ + σ_s², K = P[:, 0] / S, x⁺ = x + K ν with ν = z − s, Joseph-form P⁺, NIS = ν² / S.
     """
     x, P = np.asarray(x, dtype=float), np.asarray(P, dtype=float)
-    z = np.broadcast_to(np.asarray(z, dtype=float), x.shape[:-1])
-    r = p.sigma_s**2
-    S = P[..., 0, 0] + r
-    K = P[..., :, 0] / S[..., None]
-    nu = z - x[..., 0]
-    xu = x + K * nu[..., None]
-    A = np.eye(2) - K[..., :, None] * np.array([1.0, 0.0])
-    Pu = A @ P @ np.swapaxes(A, -1, -2) + r * K[..., :, None] * K[..., None, :]
-    return xu, 0.5 * (Pu + np.swapaxes(Pu, -1, -2)), nu**2 / S
+    nu = np.broadcast_to(np.asarray(z, dtype=float), x.shape[:-1]) - x[..., 0]
+    xu, Pu, S = _scalar_update(x, P, nu, 0, p.sigma_s**2)
+    return xu, Pu, nu**2 / S
 
 
 def update_speed(x: np.ndarray, P: np.ndarray, zv, sigma_vm: float):
@@ -154,14 +159,7 @@ def update_speed(x: np.ndarray, P: np.ndarray, zv, sigma_vm: float):
     x, P = np.asarray(x, dtype=float), np.asarray(P, dtype=float)
     zv = np.broadcast_to(np.asarray(zv, dtype=float), x.shape[:-1])
     ok = np.isfinite(zv)
-    r = sigma_vm**2
-    S = P[..., 1, 1] + r
-    K = P[..., :, 1] / S[..., None]
-    nu = np.where(ok, zv - x[..., 1], 0.0)
-    xu = x + K * nu[..., None]
-    A = np.eye(2) - K[..., :, None] * np.array([0.0, 1.0])
-    Pu = A @ P @ np.swapaxes(A, -1, -2) + r * K[..., :, None] * K[..., None, :]
-    Pu = 0.5 * (Pu + np.swapaxes(Pu, -1, -2))
+    xu, Pu, _ = _scalar_update(x, P, np.where(ok, zv - x[..., 1], 0.0), 1, sigma_vm**2)
     return np.where(ok[..., None], xu, x), np.where(ok[..., None, None], Pu, P)
 
 
