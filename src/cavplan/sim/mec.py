@@ -39,6 +39,7 @@ from cavplan.environment.objects import ObjectState
 from cavplan.environment.tracking import Detections, MultiTracker, TrackerParams
 from cavplan.road.junction import Lane
 from cavplan.sim.faults import LinkFaultSpec
+from cavplan.sim.perception import SENSOR_TRACKER
 
 
 @dataclass(frozen=True)
@@ -152,9 +153,7 @@ class MecParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     fusion_gate: float = Field(2.0, gt=0, description="multi-sensor association gate [m]")
-    tracker: TrackerParams = TrackerParams(
-        q=0.5, sigma_s=0.3, sigma_v0=1.5, sigma_vm=0.3, adapt_window=100, merge_distance=3.0
-    )
+    tracker: TrackerParams = SENSOR_TRACKER
     horizon: float = Field(10.0, gt=0, description="prediction horizon T_pred [s]")
     dt: float = Field(0.1, gt=0, description="prediction step [s]")
     min_hits: int = Field(2, ge=1, description="updates before a track is published")

@@ -20,7 +20,7 @@ from cavplan.environment.lanes import assign_lanes, track_objects
 from cavplan.environment.objects import ObjectState
 from cavplan.environment.tracking import Detections, MultiTracker, TrackerParams
 from cavplan.road.junction import Junction, Lane
-from cavplan.sim.perception import SensorParams, detect
+from cavplan.sim.perception import SENSOR_TRACKER, SensorParams, detect
 
 
 class InfraSensor(BaseModel):
@@ -102,9 +102,7 @@ class EgoPerceptionParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     sensor: SensorParams = SensorParams()
-    tracker: TrackerParams = TrackerParams(
-        q=0.5, sigma_s=0.3, sigma_v0=1.5, sigma_vm=0.3, adapt_window=100, merge_distance=3.0
-    )
+    tracker: TrackerParams = SENSOR_TRACKER
     min_hits: int = Field(2, ge=1, description="updates before a track is reported")
     horizon: float = Field(10.0, gt=0, description="prediction horizon [s]")
 
