@@ -6,8 +6,12 @@ existing scheduler (``--scheduler tcp://HOST:PORT``). Results are appended to
 OUT/results.jsonl; a rerun with the same OUT and seed runs only what is missing. Writes
 OUT/summary.json (per planner and per fault class; ``wall_s`` with the cluster's start,
 ``jobs_wall_s`` from the first submission to the last result), OUT/table.md (the comparison
-tables) and the figures OUT/t_pga.png and OUT/faults.png. User errors raise
-:class:`CampaignArgumentError` (exit code 2).
+tables), OUT/report.md (the paired comparison with the oracle and the creeper: bootstrap
+95 % intervals of the t_PGA ratios, excess times, per fault class;
+:mod:`cavplan.viz.campaign_report`) and the figures OUT/t_pga.png and OUT/faults.png.
+``--report`` runs nothing and writes the same files from the complete episodes OUT holds (of
+the installed code's fingerprint, or ``--code``): a campaign part way, or one run by other
+code. User errors raise :class:`CampaignArgumentError` (exit code 2).
 """
 
 from __future__ import annotations
@@ -29,7 +33,9 @@ class CampaignArgumentError(ValueError):
 
 
 def campaign(
-    episodes: Annotated[int, typer.Option(help="episodes (each runs once per planner)")] = 100,
+    episodes: Annotated[
+        int | None, typer.Option(help="episodes, each run once per planner [default: 100]")
+    ] = None,
     workers: Annotated[int, typer.Option(help="local Dask worker processes")] = 2,
     scheduler: Annotated[
         str | None, typer.Option(help="address of an existing Dask scheduler (instead)")
@@ -37,31 +43,65 @@ def campaign(
     out: Annotated[Path, typer.Option(help="output directory (resumable)")] = Path("runs/campaign"),
     seed: Annotated[int, typer.Option(help="campaign seed")] = 0,
     planners: Annotated[
-        str,
+        str | None,
         typer.Option(
-            help="comma-separated planners: full, t2t_ci, ego_only, creeper, set_based, oracle"
+            help="comma-separated planners: full, t2t_ci, ego_only, creeper, set_based, oracle "
+            "[default: all; with --report: those in the results]"
         ),
-    ] = "full,t2t_ci,ego_only,creeper,set_based,oracle",
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print summary.json")] = False,
+    report: Annotated[
+        bool,
+        typer.Option(
+            "--report",
+            help="run nothing: aggregate the complete episodes OUT/results.jsonl holds "
+            "(a campaign part way, or of other code)",
+        ),
+    ] = False,
+    code: Annotated[
+        str | None,
+        typer.Option(
+            help="with --report: the code fingerprint of the rows to aggregate "
+            "[default: the installed code's, else the only one present]"
+        ),
+    ] = None,
 ) -> None:
     """Monte Carlo campaign: randomized traffic, speeds, turning share, link latency and loss,
     faults of the MEC, the link and the sensors; per planner the collision rate with its
     Clopper–Pearson bound, time to PGA (and its ratio to the oracle's and the creeper's),
     jerk, d_Lane, planning time; per fault class the same."""
     from cavplan import campaign as cm
-    from cavplan.io.jsonable import jsonable
 
-    if not 1 <= episodes <= 1_000_000:
+    if episodes is not None and not 1 <= episodes <= 1_000_000:
         raise CampaignArgumentError("--episodes must be between 1 and 1000000")
     if not 1 <= workers <= 256:
         raise CampaignArgumentError("--workers must be between 1 and 256")
-    names = tuple(p.strip() for p in planners.split(",") if p.strip())
+    names = tuple(p.strip() for p in (planners or ",".join(cm.PLANNERS)).split(",") if p.strip())
     bad = [p for p in names if p not in cm.PLANNERS]
     if not names or bad:
         raise CampaignArgumentError(f"--planners: unknown {bad or planners!r} (known: "
                                     f"{', '.join(cm.PLANNERS)})")  # fmt: skip
     if out.exists() and not out.is_dir():
         raise CampaignArgumentError(f"--out: {out} is not a directory")
+    if code is not None and not report:
+        raise CampaignArgumentError("--code goes with --report (a run uses the installed code)")
+    if report:
+        from cavplan.viz.campaign_report import complete
+
+        rows, code = _report_rows(out, seed, code, episodes)
+        names = tuple(dict.fromkeys(r["planner"] for r in rows)) if planners is None else names
+        rows = complete(rows, list(names))
+        if not rows:
+            raise CampaignArgumentError(f"--report: no episode in {out} has rows of every "
+                                        f"planner of {', '.join(names)}")  # fmt: skip
+        n_ep = len({r["index"] for r in rows})
+        summary = {"episodes": n_ep, "seed": seed, "planners": list(names), "ran_now": 0,
+                   "code": code, **cm.aggregate(rows)}  # fmt: skip
+        if not _write(out, rows, summary, as_json):
+            _print(summary, rows, out, f"cavplan campaign report — {n_ep} complete episodes × "
+                   f"{len(names)} planners, code {code}")  # fmt: skip
+        return
+    episodes = 100 if episodes is None else episodes
     import dask
     from distributed import Client, LocalCluster
 
@@ -99,18 +139,66 @@ def campaign(
     summary = {"episodes": episodes, "seed": seed, "planners": list(names), "ran_now": ran,
                "wall_s": time.perf_counter() - t0, "jobs_wall_s": t_jobs,
                "workers": workers if scheduler is None
-               else None, **cm.aggregate(rows)}  # fmt: skip
+               else None, "code": cm.code_fingerprint(), **cm.aggregate(rows)}  # fmt: skip
+    if not _write(out, rows, summary, as_json):
+        _print(summary, rows, out, f"cavplan campaign — {episodes} episodes × {len(names)} "
+               f"planners, {ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
+
+
+def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None) -> tuple:
+    """The rows of OUT/results.jsonl for ``--report``: this seed and sampler version, the code
+    fingerprint ``code`` (default: the installed code's if present, else the only one), and
+    index < ``episodes`` if given; returns (rows, code)."""
+    from cavplan import campaign as cm
+
+    path = out / "results.jsonl"
+    rows = [r for r in cm.load_results(path) if r.get("seed") == seed
+            and r.get("sampler") == cm.SAMPLER]  # fmt: skip
+    if not rows:
+        raise CampaignArgumentError(f"--report: no rows of seed {seed} and sampler version "
+                                    f"{cm.SAMPLER} in {path}")  # fmt: skip
+    codes = list(dict.fromkeys(str(r.get("code")) for r in rows))
+    if code is None:
+        here = cm.code_fingerprint()
+        if here in codes or len(codes) == 1:
+            code = here if here in codes else codes[0]
+        else:
+            raise CampaignArgumentError(f"--report: rows of several code fingerprints in "
+                                        f"{path} ({', '.join(codes)}); choose one with "
+                                        "--code")  # fmt: skip
+    elif code not in codes:
+        raise CampaignArgumentError(f"--code {code}: not in {path} (present: "
+                                    f"{', '.join(codes)})")  # fmt: skip
+    rows = [r for r in rows if str(r.get("code")) == code]
+    if episodes is not None:
+        rows = [r for r in rows if r["index"] < episodes]
+    return rows, code
+
+
+def _write(out: Path, rows: list[dict], summary: dict, as_json: bool) -> bool:
+    """OUT/summary.json, table.md, report.md (paired comparison), t_pga.png, faults.png; the
+    summary on stdout with ``as_json`` (returns ``as_json``)."""
+    from cavplan import campaign as cm
+    from cavplan.io.jsonable import jsonable
+    from cavplan.viz.campaign_plots import faults_by_planner, t_pga_by_planner
+    from cavplan.viz.campaign_report import report_markdown
+
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=1))
     (out / "table.md").write_text(cm.table_markdown(jsonable(summary)))
-    from cavplan.viz.campaign_plots import faults_by_planner, t_pga_by_planner
-
+    (out / "report.md").write_text(report_markdown(rows))
     t_pga_by_planner(rows, out / "t_pga.png")
     faults_by_planner(jsonable(summary), out / "faults.png")
     if as_json:
         sys.stdout.write(json.dumps(jsonable(summary)) + "\n")
-        return
-    t = Table(title=f"cavplan campaign — {episodes} episodes × {len(names)} planners, "
-              f"{ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
+    return as_json
+
+
+def _print(summary: dict, rows: list[dict], out: Path, title: str) -> None:
+    """The per planner and per fault class table and the t_PGA ratios (bootstrap 95 %
+    intervals) on the console."""
+    from cavplan.viz.campaign_report import paired_ratio
+
+    t = Table(title=title)
     for c in ("planner", "n", "merged", "coll.", "rate 95 % CI", "t_PGA mean", "|j| plan I≥1",
               "fail-safe eps", "|j| exec max", "d_Lane min", "plan p99 max"):  # fmt: skip
         t.add_column(c, justify="right")
@@ -126,11 +214,15 @@ def campaign(
                   f(st["max_abs_jerk"]),
                   f(st["min_d_lane"], 3), f(st["plan_p99_ms_max"]))  # fmt: skip
     Console().print(t)
-    for k, r in summary["ratios"].items():
-        if r is not None:
-            c = summary.get("ratios_context", {}).get(k)
-            ctx = f" (from the merge context {c['ratio_of_means']:.3f})" if c else ""
-            Console().print(f"t_PGA {k}: ratio of means {r['ratio_of_means']:.3f} over "
-                            f"{r['episodes']} paired episodes{ctx}")  # fmt: skip
+    for k in summary["ratios"]:
+        r = paired_ratio(rows, *k.split("/"))
+        if r is None:
+            continue
+        c = paired_ratio(rows, *k.split("/"), key="t_pga_context")
+        ctx = f"; from the merge context {c['ratio_of_means']:.3f}" if c else ""
+        Console().print(f"t_PGA {k}: ratio of means {r['ratio_of_means']:.3f} (bootstrap 95 % "
+                        f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]) over {r['episodes']} paired "
+                        f"episodes{ctx}")  # fmt: skip
     Console().print(f"results: {out / 'results.jsonl'}, summary: {out / 'summary.json'}, "
-                    f"tables: {out / 'table.md'}")  # fmt: skip
+                    f"tables: {out / 'table.md'}, paired comparison: "
+                    f"{out / 'report.md'}")  # fmt: skip

@@ -1,0 +1,153 @@
+"""Paired statistics of a campaign's rows (:mod:`cavplan.campaign`) for its report.
+
+The planners of a campaign drive the same episodes, so they compare episode by episode:
+
+* :func:`complete` keeps the episodes every planner has a row for (a campaign stopped part way
+  has some episodes with fewer planners, which would bias a comparison);
+* :func:`paired_ratio`: a planner's mean t_PGA over a reference's on the episodes both reached
+  the PGA in, with a percentile bootstrap 95 % interval over the episodes, and the per-episode
+  excess time [s] (mean, standard deviation, standard error, median, share above 5 s);
+* :func:`fault_table`: the same per fault class, with the episodes where the planned jerk
+  exceeded the comfort bound, had risk-relaxed cycles, or p_rel fell below 0.95;
+* :func:`report_markdown`: all of it as Markdown.
+
+Pure functions of the rows (JSON-ready dicts as in ``results.jsonl``); not part of the code
+fingerprint, as they do not change how an episode runs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cavplan.campaign import JERK_BOUND
+
+N_BOOT = 2000  # bootstrap resamples
+SLOW_S = 5.0  # [s] an episode counts as "much slower" than the reference beyond this
+
+
+def complete(rows: list[dict], planners: list[str] | None = None) -> list[dict]:
+    """The rows of the episodes that have a row for every planner in ``planners`` (default:
+    every planner present)."""
+    names = planners or list(dict.fromkeys(r["planner"] for r in rows))
+    have: dict[int, set] = {}
+    for r in rows:
+        have.setdefault(int(r["index"]), set()).add(r["planner"])
+    keep = {i for i, p in have.items() if set(names) <= p}
+    return [r for r in rows if int(r["index"]) in keep and r["planner"] in names]
+
+
+def _pairs(rows: list[dict], planner: str, ref: str, key: str) -> np.ndarray:
+    """(n, 2) array of (planner, reference) values of ``key`` on the episodes where both are
+    present (ordered by episode index)."""
+    a = {r["index"]: r.get(key) for r in rows if r["planner"] == planner}
+    b = {r["index"]: r.get(key) for r in rows if r["planner"] == ref}
+    idx = sorted(i for i in a if a[i] is not None and b.get(i) is not None)
+    return np.array([(a[i], b[i]) for i in idx], dtype=float).reshape(-1, 2)
+
+
+def paired_ratio(
+    rows: list[dict], planner: str, ref: str, key: str = "t_pga", n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> dict | None:  # fmt: skip
+    """Ratio of the mean ``key`` of ``planner`` to that of ``ref`` over the episodes both have
+    it for, its percentile bootstrap 95 % interval (episodes resampled with replacement,
+    ``n_boot`` times, generator seeded with ``seed``), and the excess ``planner − ref`` per
+    episode [s]; None without a common episode."""
+    p = _pairs(rows, planner, ref, key)
+    n = p.shape[0]
+    if n == 0:
+        return None
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, n, size=(n_boot, n))
+    boot = p[pick, 0].mean(axis=1) / p[pick, 1].mean(axis=1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    ex = p[:, 0] - p[:, 1]
+    sd = float(ex.std(ddof=1)) if n > 1 else 0.0
+    return {
+        "episodes": n, "ratio_of_means": float(p[:, 0].mean() / p[:, 1].mean()),
+        "ci95": (float(lo), float(hi)), "mean": float(p[:, 0].mean()),
+        "ref_mean": float(p[:, 1].mean()), "excess_mean": float(ex.mean()), "excess_sd": sd,
+        "excess_se": sd / np.sqrt(n), "excess_median": float(np.median(ex)),
+        "share_slower": float(np.mean(ex > SLOW_S)),
+    }  # fmt: skip
+
+
+def fault_table(rows: list[dict], planner: str, ref: str) -> list[dict]:
+    """Per fault class (most episodes first): episodes of ``planner``, :func:`paired_ratio`
+    against ``ref``, collisions, and the episodes with planned |jerk| above the comfort bound,
+    with risk-relaxed cycles and with p_rel below 0.95."""
+    mine = [r for r in rows if r["planner"] == planner]
+    classes = sorted(dict.fromkeys(r["fault"] for r in mine),
+                     key=lambda f: (-sum(r["fault"] == f for r in mine), f))  # fmt: skip
+    out = []
+    for f in classes:
+        sub = [r for r in mine if r["fault"] == f]
+        idx = {r["index"] for r in sub}
+        ratio = paired_ratio([r for r in rows if r["index"] in idx], planner, ref, n_boot=500)
+        out.append({
+            "fault": f, "episodes": len(sub), "ratio": ratio,
+            "collisions": sum(bool(r["collision"]) for r in sub),
+            "jerk_over": _over(sub, "planned_jerk_max_nominal"),
+            "jerk_over_all": _over(sub, "planned_jerk_max_all"),
+            "risk_relaxed": sum(bool(r.get("risk_relaxed_cycles")) for r in sub),
+            "p_rel_low": sum((r.get("p_rel_min") if r.get("p_rel_min") is not None else 1.0)
+                             < 0.95 for r in sub),
+        })  # fmt: skip
+    return out
+
+
+def _over(rows: list[dict], key: str) -> int:
+    """Episodes whose ``key`` (a planned |jerk| [m/s³]) exceeds the comfort bound."""
+    return sum((r.get(key) or 0.0) > JERK_BOUND + 1e-6 for r in rows)
+
+
+def _f(v, d: int = 3) -> str:
+    return "—" if v is None else f"{v:.{d}f}"
+
+
+def report_markdown(rows: list[dict], planner: str = "full") -> str:
+    """The paired comparison of ``planner`` with the oracle and the creeper (where present),
+    from the episode's start and from entering the merge context, and per fault class against
+    the oracle, over the complete episodes of ``rows``."""
+    rows = complete(rows)
+    names = list(dict.fromkeys(r["planner"] for r in rows))
+    n_ep = len({r["index"] for r in rows})
+    out = [f"# Paired comparison: {n_ep} complete episodes ({', '.join(names)})", ""]
+    if planner not in names:
+        return "\n".join(out + [f"No rows of {planner!r}.", ""])
+    wall = [r["wall_s"] for r in rows if r.get("wall_s") is not None]
+    if wall:
+        out += [f"Job time (`wall_s`): mean {np.mean(wall):.2f} s, total {np.sum(wall):.0f} s "
+                f"over {len(wall)} jobs.", ""]  # fmt: skip
+    out += ["| pair | t_PGA from | episodes | ratio of means | bootstrap 95 % | mean [s] "
+            "| ref. mean [s] | excess mean ± SE [s] | excess SD | excess median "
+            f"| > {SLOW_S:g} s |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    pairs = [(planner, ref) for ref in ("oracle", "creeper") if ref in names and ref != planner]
+    if planner != "oracle" and "oracle" in names and "creeper" in names:
+        pairs.append(("oracle", "creeper"))
+    for a, b in pairs:
+        for key, label in (("t_pga", "start"), ("t_pga_context", "merge context")):
+            r = paired_ratio(rows, a, b, key)
+            if r is None:
+                continue
+            lo, hi = r["ci95"]
+            out.append(f"| {a}/{b} | {label} | {r['episodes']} | {r['ratio_of_means']:.4f} "
+                       f"| [{lo:.4f}, {hi:.4f}] | {r['mean']:.2f} | {r['ref_mean']:.2f} "
+                       f"| {r['excess_mean']:.2f} ± {r['excess_se']:.2f} "
+                       f"| {r['excess_sd']:.2f} | {r['excess_median']:.2f} "
+                       f"| {100 * r['share_slower']:.1f} % |")  # fmt: skip
+    if "oracle" in names and planner != "oracle":
+        out += ["", f"## {planner} per fault class, against the oracle", "",
+                "| class | episodes | collisions | t_PGA [s] | oracle [s] | ratio | bootstrap 95 % "
+                f"| eps. planned \\|j\\| > {JERK_BOUND:g}: I ≥ 1 / all | risk-relaxed eps. "
+                "| p_rel min < 0.95 |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for t in fault_table(rows, planner, "oracle"):
+            r = t["ratio"]
+            ci = "—" if r is None else f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]"
+            out.append(f"| {t['fault']} | {t['episodes']} | {t['collisions']} "
+                       f"| {_f(r and r['mean'], 2)} | {_f(r and r['ref_mean'], 2)} "
+                       f"| {_f(r and r['ratio_of_means'])} | {ci} "
+                       f"| {t['jerk_over']} / {t['jerk_over_all']} "
+                       f"| {t['risk_relaxed']} | {t['p_rel_low']} |")  # fmt: skip
+    return "\n".join(out) + "\n"

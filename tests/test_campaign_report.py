@@ -1,0 +1,131 @@
+"""The paired comparison of a campaign (:mod:`cavplan.viz.campaign_report`) against
+hand-computed rows and the delta method, and `cavplan campaign --report` on written rows."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cavplan import campaign as cm
+from cavplan.cli import main
+from cavplan.viz import campaign_report as cr
+
+
+def _row(index, planner, t, fault="none", code=None, **kw):
+    row = {k: None for k in cm.KEEP}
+    ctx = None if t is None else t - 5.0
+    row.update(outcome="merged", collision=False, t_pga=t, t_pga_context=ctx,
+               min_d_lane=0.5, max_abs_jerk=1.0, p95_abs_jerk=0.5, planned_jerk_max=1.0,
+               planned_jerk_max_all=1.0, planned_jerk_max_nominal=1.0, fail_safe_cycles=0,
+               jerk_relaxed_cycles=0, emergency_cycles=0, risk_relaxed_cycles=0,
+               plan_p99_ms=3.0, p_rel_min=1.0, wall_s=1.0, index=index, seed=0,
+               sampler=cm.SAMPLER, code=code or cm.code_fingerprint(), planner=planner,
+               fault=fault, vehicles=1, loss=0.0)  # fmt: skip
+    row.update(kw)
+    return row
+
+
+def test_paired_ratio_against_hand_computed_rows():
+    """full (22, 33, 11) s against the oracle's (20, 30, 10) s: ratio 66/60 = 1.1 in every
+    episode, so every bootstrap resample gives 1.1; excess (2, 3, 1) s."""
+    rows = [_row(i, "full", t) for i, t in enumerate((22.0, 33.0, 11.0))]
+    rows += [_row(i, "oracle", t) for i, t in enumerate((20.0, 30.0, 10.0))]
+    rows.append(_row(3, "full", None, outcome="timeout"))  # no PGA: not paired
+    r = cr.paired_ratio(rows, "full", "oracle")
+    assert r["episodes"] == 3
+    assert r["ratio_of_means"] == pytest.approx(1.1)
+    assert r["ci95"] == pytest.approx((1.1, 1.1))
+    assert r["excess_mean"] == pytest.approx(2.0) and r["excess_sd"] == pytest.approx(1.0)
+    assert r["excess_se"] == pytest.approx(1 / np.sqrt(3)) and r["excess_median"] == 2.0
+    assert r["share_slower"] == 0.0
+    assert cr.paired_ratio(rows, "full", "creeper") is None
+    ctx = cr.paired_ratio(rows, "full", "oracle", key="t_pga_context")
+    assert ctx["ratio_of_means"] == pytest.approx(51 / 45)
+
+
+def test_bootstrap_interval_matches_the_delta_method():
+    """400 random episodes: the bootstrap 95 % interval of the ratio of means has the width
+    of the delta method's ±1.96 SE (within 15 %) and contains the estimate."""
+    rng = np.random.default_rng(3)
+    b = rng.uniform(15.0, 35.0, 400)
+    a = 1.1 * b + rng.normal(0.0, 3.0, 400)
+    rows = [_row(i, "full", x) for i, x in enumerate(a)]
+    rows += [_row(i, "oracle", y) for i, y in enumerate(b)]
+    r = cr.paired_ratio(rows, "full", "oracle")
+    q = a.mean() / b.mean()
+    se = np.std(a - q * b, ddof=1) / (np.sqrt(len(a)) * b.mean())  # delta method
+    lo, hi = r["ci95"]
+    assert lo < r["ratio_of_means"] < hi
+    assert hi - lo == pytest.approx(2 * 1.96 * se, rel=0.15)
+    assert r["share_slower"] == pytest.approx(np.mean(a - b > 5.0))
+
+
+def test_complete_keeps_the_episodes_every_planner_ran():
+    rows = [_row(0, "full", 20.0), _row(0, "oracle", 19.0), _row(1, "full", 21.0)]
+    assert {(r["index"], r["planner"]) for r in cr.complete(rows)} == {(0, "full"), (0, "oracle")}
+    assert len(cr.complete(rows, ["full"])) == 2
+
+
+def test_fault_table_counts_per_class():
+    rows = [
+        _row(0, "full", 22.0, "ghost", planned_jerk_max_all=3.0, p_rel_min=0.2),
+        _row(1, "full", 24.0, "ghost", planned_jerk_max_nominal=1.6, planned_jerk_max_all=1.6,
+             risk_relaxed_cycles=4),
+        _row(2, "full", 20.0, "none", collision=True),
+    ]  # fmt: skip
+    rows += [_row(i, "oracle", 20.0, f) for i, f in enumerate(("ghost", "ghost", "none"))]
+    table = {t["fault"]: t for t in cr.fault_table(rows, "full", "oracle")}
+    assert list(table) == ["ghost", "none"]  # most episodes first
+    g = table["ghost"]
+    assert g["episodes"] == 2 and g["jerk_over"] == 1 and g["jerk_over_all"] == 2
+    assert g["risk_relaxed"] == 1 and g["p_rel_low"] == 1 and g["collisions"] == 0
+    assert g["ratio"]["ratio_of_means"] == pytest.approx(46 / 40)
+    assert table["none"]["collisions"] == 1
+    md = cr.report_markdown(rows)
+    assert "| ghost | 2 | 0 | 23.00 | 20.00 | 1.150 |" in md
+
+
+def _write(path, rows):
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_report_aggregates_the_complete_episodes_without_running(tmp_path, capsys):
+    rows = [_row(i, p, 20.0 + i + (p == "full")) for i in range(3) for p in ("full", "oracle")]
+    rows.append(_row(3, "full", 30.0))  # oracle missing: left out
+    _write(tmp_path / "results.jsonl", rows)
+    with pytest.raises(SystemExit) as e:
+        main(["campaign", "--report", "--out", str(tmp_path), "--json"])
+    assert e.value.code == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["ran_now"] == 0 and s["episodes"] == 3 and list(s["planners"]) == ["full", "oracle"]
+    assert s["planners"]["full"]["t_pga_mean"] == pytest.approx(22.0)
+    assert s["ratios"]["full/oracle"]["ratio_of_means"] == pytest.approx(66 / 63)
+    md = (tmp_path / "report.md").read_text()
+    assert "3 complete episodes" in md and "| full/oracle | start | 3 | 1.0476 |" in md
+    assert len(cm.load_results(tmp_path / "results.jsonl")) == 7  # nothing ran
+
+
+def test_report_of_other_code_and_its_errors(tmp_path, capsys):
+    rows = [_row(0, p, 20.0, code="aaaaaaaaaaaa") for p in ("full", "oracle")]
+    _write(tmp_path / "results.jsonl", rows)
+    with pytest.raises(SystemExit) as e:  # the only code present
+        main(["campaign", "--report", "--out", str(tmp_path), "--json"])
+    assert e.value.code == 0 and json.loads(capsys.readouterr().out)["code"] == "aaaaaaaaaaaa"
+    _write(tmp_path / "results.jsonl", [*rows, _row(1, "full", 21.0, code="bbbbbbbbbbbb")])
+    for argv, needle in (
+        (["--report"], "--code"),
+        (["--report", "--code", "cccccccccccc"], "present: aaaaaaaaaaaa, bbbbbbbbbbbb"),
+        (["--report", "--code", "bbbbbbbbbbbb", "--planners", "full,oracle"], "every planner"),
+        (["--code", "aaaaaaaaaaaa"], "--report"),
+        (["--report", "--seed", "9"], "no rows of seed 9"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            main(["campaign", "--out", str(tmp_path), *argv])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and err.startswith("error:") and needle in err, (argv, err)
+    with pytest.raises(SystemExit) as e:
+        main(["campaign", "--report", "--out", str(tmp_path), "--code", "bbbbbbbbbbbb"])
+    assert e.value.code == 0
+    assert "1 complete episodes" in (tmp_path / "report.md").read_text()
