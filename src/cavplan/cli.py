@@ -57,6 +57,9 @@ app = typer.Typer(
     help="Motion planning for a connected automated vehicle at an occluded yield junction.",
     add_completion=False,
     pretty_exceptions_enable=False,
+    # help texts are plain text: units such as [s] and extras such as cavplan[peers] must not
+    # be read as rich markup (which would drop them)
+    rich_markup_mode=None,
 )
 
 

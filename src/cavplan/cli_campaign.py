@@ -34,7 +34,7 @@ class CampaignArgumentError(ValueError):
 
 def campaign(
     episodes: Annotated[
-        int | None, typer.Option(help="episodes, each run once per planner [default: 100]")
+        int | None, typer.Option(help="episodes, each run once per planner (default 100)")
     ] = None,
     workers: Annotated[int, typer.Option(help="local Dask worker processes")] = 2,
     scheduler: Annotated[
@@ -46,7 +46,7 @@ def campaign(
         str | None,
         typer.Option(
             help="comma-separated planners: full, t2t_ci, ego_only, creeper, set_based, oracle "
-            "[default: all; with --report: those in the results]"
+            "(default: all; with --report: those in the results)"
         ),
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print summary.json")] = False,
@@ -62,7 +62,7 @@ def campaign(
         str | None,
         typer.Option(
             help="with --report: the code fingerprint of the rows to aggregate "
-            "[default: the installed code's, else the only one present]"
+            "(default: the installed code's, else the only one present)"
         ),
     ] = None,
 ) -> None:
@@ -201,7 +201,7 @@ def _print(summary: dict, rows: list[dict], out: Path, title: str) -> None:
     t = Table(title=title)
     for c in ("planner", "n", "merged", "coll.", "rate 95 % CI", "t_PGA mean", "|j| plan I≥1",
               "fail-safe eps", "|j| exec max", "d_Lane min", "plan p99 max"):  # fmt: skip
-        t.add_column(c, justify="right")
+        t.add_column(c, justify="right", no_wrap=True)
 
     def f(v, d=2):
         return "—" if v is None else f"{v:.{d}f}"
@@ -213,16 +213,18 @@ def _print(summary: dict, rows: list[dict], out: Path, title: str) -> None:
                   f(st.get("planned_jerk_nominal_max")), str(st.get("fail_safe_episodes", 0)),
                   f(st["max_abs_jerk"]),
                   f(st["min_d_lane"], 3), f(st["plan_p99_ms_max"]))  # fmt: skip
-    Console().print(t)
+    # a pipe or a log gets lines wide enough for the planner/fault class names
+    console = Console() if sys.stdout.isatty() else Console(width=170)
+    console.print(t)
     for k in summary["ratios"]:
         r = paired_ratio(rows, *k.split("/"))
         if r is None:
             continue
         c = paired_ratio(rows, *k.split("/"), key="t_pga_context")
         ctx = f"; from the merge context {c['ratio_of_means']:.3f}" if c else ""
-        Console().print(f"t_PGA {k}: ratio of means {r['ratio_of_means']:.3f} (bootstrap 95 % "
+        console.print(f"t_PGA {k}: ratio of means {r['ratio_of_means']:.3f} (bootstrap 95 % "
                         f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]) over {r['episodes']} paired "
                         f"episodes{ctx}")  # fmt: skip
-    Console().print(f"results: {out / 'results.jsonl'}, summary: {out / 'summary.json'}, "
+    console.print(f"results: {out / 'results.jsonl'}, summary: {out / 'summary.json'}, "
                     f"tables: {out / 'table.md'}, paired comparison: "
                     f"{out / 'report.md'}")  # fmt: skip
