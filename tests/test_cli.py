@@ -209,3 +209,19 @@ def test_plan_does_not_import_matplotlib() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert "MPL=False RC=0" in proc.stderr, proc.stderr
     json.loads(proc.stdout)
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["mec", "--help"], "time the fault starts [s]"),
+        (["bench", "--help"], "pip install cavplan[peers]"),
+        (["campaign", "--help"], "(default 100)"),
+    ],
+)
+def test_help_keeps_units_and_brackets(argv: list[str], needle: str, capsys) -> None:
+    """Help texts are plain text: '[s]' or '[peers]' are not taken for markup and dropped."""
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 0
+    assert needle in " ".join(capsys.readouterr().out.split())
