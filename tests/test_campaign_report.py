@@ -129,3 +129,15 @@ def test_report_of_other_code_and_its_errors(tmp_path, capsys):
         main(["campaign", "--report", "--out", str(tmp_path), "--code", "bbbbbbbbbbbb"])
     assert e.value.code == 0
     assert "1 complete episodes" in (tmp_path / "report.md").read_text()
+
+
+def test_report_table_is_not_cut_in_a_pipe(tmp_path, capsys, monkeypatch):
+    """Printed to a pipe, the table keeps the planner/fault class names whole."""
+    monkeypatch.delenv("COLUMNS", raising=False)
+    rows = [_row(0, p, 20.0, "latency_spikes") for p in ("full", "oracle")]
+    _write(tmp_path / "results.jsonl", rows)
+    with pytest.raises(SystemExit) as e:
+        main(["campaign", "--report", "--out", str(tmp_path)])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "full/latency_spikes" in out and "[0.000, 0.975]" in out

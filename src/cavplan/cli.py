@@ -198,6 +198,9 @@ app.command()(check)
 # ---------------------------------------------------------------------------- entry point
 
 
+PIPE_COLUMNS = 160  # width of the tables printed to a pipe or a file
+
+
 def _fail(message: str, code: int = EXIT_USAGE) -> None:
     sys.stdout.flush()
     sys.stderr.write(f"error: {' '.join(str(message).split())}\n")
@@ -206,7 +209,11 @@ def _fail(message: str, code: int = EXIT_USAGE) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``cavplan`` script: runs :data:`app`, maps errors to exit codes."""
+    """Entry point of the ``cavplan`` script: runs :data:`app`, maps errors to exit codes.
+    Printed to a pipe or a file, the tables are laid out 160 columns wide (rich's default of
+    80 would cut their headers and names), unless ``COLUMNS`` says otherwise."""
+    if not sys.stdout.isatty():
+        os.environ.setdefault("COLUMNS", str(PIPE_COLUMNS))
     try:
         rv = app(args=argv, prog_name="cavplan", standalone_mode=False)
     except _EXITS as exc:  # typer.Exit, --help

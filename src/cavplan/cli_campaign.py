@@ -213,8 +213,7 @@ def _print(summary: dict, rows: list[dict], out: Path, title: str) -> None:
                   f(st.get("planned_jerk_nominal_max")), str(st.get("fail_safe_episodes", 0)),
                   f(st["max_abs_jerk"]),
                   f(st["min_d_lane"], 3), f(st["plan_p99_ms_max"]))  # fmt: skip
-    # a pipe or a log gets lines wide enough for the planner/fault class names
-    console = Console() if sys.stdout.isatty() else Console(width=170)
+    console = Console()
     console.print(t)
     for k in summary["ratios"]:
         r = paired_ratio(rows, *k.split("/"))
