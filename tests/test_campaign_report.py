@@ -141,3 +141,21 @@ def test_report_table_is_not_cut_in_a_pipe(tmp_path, capsys, monkeypatch):
     assert e.value.code == 0
     out = capsys.readouterr().out
     assert "full/latency_spikes" in out and "[0.000, 0.975]" in out
+
+
+def test_progress_log_lines_and_time_to_go(capsys):
+    """Plain progress lines for a log: at most one per interval and one after the last job;
+    the time to go from this run's rate (7 jobs in 150 s → the 1 left takes 150/7 s more)."""
+    from cavplan.cli_campaign import ProgressLog
+
+    now = [0.0]
+    log = ProgressLog(total=10, done=2, every_s=60.0, clock=lambda: now[0])
+    lines = []
+    for t in (30.0, 59.0, 90.0, 120.0, 130.0, 140.0, 150.0, 160.0):
+        now[0] = t
+        lines.append(log.row())
+    assert [x is not None for x in lines] == [False, False, True, False, False, False, True, True]
+    assert lines[2] == "campaign: 5/10 jobs, 0:01:30 elapsed, 0:02:30 to go (2.0 jobs/min)"
+    assert lines[6] == "campaign: 9/10 jobs, 0:02:30 elapsed, 0:00:21 to go (2.8 jobs/min)"
+    assert lines[-1].startswith("campaign: 10/10 jobs, 0:02:40 elapsed, 0:00:00 to go")
+    assert capsys.readouterr().err.count("campaign: ") == 3

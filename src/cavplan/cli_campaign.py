@@ -24,7 +24,13 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 
@@ -120,17 +126,24 @@ def campaign(
     except (OSError, TimeoutError) as exc:
         raise CampaignArgumentError(f"--scheduler: cannot connect ({exc})") from None
     try:
+        tty = sys.stderr.isatty()
         with Progress(
             "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-            TimeElapsedColumn(), console=Console(stderr=True), transient=True,
-            disable=not sys.stderr.isatty(),
+            TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True),
+            transient=True, disable=not tty,
         ) as bar:  # fmt: skip
-            done_before = len(cm.load_results(out / "results.jsonl"))
-            task = bar.add_task("episodes", total=episodes * len(names))
-            bar.advance(task, min(done_before, episodes * len(names)))
+            total = episodes * len(names)
+            done_before = _done(out, seed, names, episodes)
+            task = bar.add_task("jobs", total=total, completed=done_before)
+            log = None if tty else ProgressLog(total, done_before)
+
+            def on_row(row: dict) -> None:
+                bar.advance(task)
+                if log is not None:
+                    log.row()
+
             t_jobs = time.perf_counter()
-            rows, ran = cm.run_campaign(out, episodes, seed, names, client,
-                                        progress=lambda r: bar.advance(task))  # fmt: skip
+            rows, ran = cm.run_campaign(out, episodes, seed, names, client, progress=on_row)
             t_jobs = time.perf_counter() - t_jobs
     finally:
         client.close()
@@ -143,6 +156,54 @@ def campaign(
     if not _write(out, rows, summary, as_json):
         _print(summary, rows, out, f"cavplan campaign — {episodes} episodes × {len(names)} "
                f"planners, {ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
+
+
+LOG_EVERY_S = 60.0  # [s] between progress lines when stderr is not a terminal
+
+
+class ProgressLog:
+    """Progress of a campaign as plain lines on stderr (for a log file or a batch job, where
+    the bar is off): "campaign: K/N jobs, ... elapsed, ... to go" at most every
+    :data:`LOG_EVERY_S` and after the last job; the time to go from this run's rate."""
+
+    def __init__(self, total: int, done: int, every_s: float = LOG_EVERY_S, clock=time.monotonic):
+        self.total, self.done, self.start_done = total, done, done
+        self.every_s, self.clock = every_s, clock
+        self.t0 = self.last = clock()
+
+    def row(self) -> str | None:
+        """Count one finished job; returns the line written, if one was."""
+        self.done += 1
+        now = self.clock()
+        if now - self.last < self.every_s and self.done < self.total:
+            return None
+        self.last = now
+        ran, el = self.done - self.start_done, now - self.t0
+        togo = (self.total - self.done) * el / ran if ran else float("nan")
+        line = (f"campaign: {self.done}/{self.total} jobs, {_hms(el)} elapsed, "
+                f"{_hms(togo)} to go ({60 * ran / max(el, 1e-9):.1f} jobs/min)")  # fmt: skip
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+        return line
+
+
+def _hms(seconds: float) -> str:
+    if not seconds == seconds:  # NaN
+        return "?"
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m // 60}:{m % 60:02d}:{s:02d}"
+
+
+def _done(out: Path, seed: int, names: tuple, episodes: int) -> int:
+    """Jobs of this campaign (seed, sampler, installed code, planners, episodes) already in
+    OUT/results.jsonl."""
+    from cavplan import campaign as cm
+
+    code = cm.code_fingerprint()
+    return len({(r["index"], r["planner"]) for r in cm.load_results(out / "results.jsonl")
+                if r.get("seed") == seed and r.get("sampler") == cm.SAMPLER
+                and r.get("code") == code and r.get("planner") in names
+                and r.get("index", episodes) < episodes})  # fmt: skip
 
 
 def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None) -> tuple:
