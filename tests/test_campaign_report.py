@@ -41,6 +41,8 @@ def test_paired_ratio_against_hand_computed_rows():
     assert r["excess_se"] == pytest.approx(1 / np.sqrt(3)) and r["excess_median"] == 2.0
     assert r["share_slower"] == 0.0
     assert cr.paired_ratio(rows, "full", "creeper") is None
+    one = cr.paired_ratio(rows[:1] + rows[3:4], "full", "oracle")
+    assert one["episodes"] == 1 and one["ci95"] is None and one["excess_se"] is None
     ctx = cr.paired_ratio(rows, "full", "oracle", key="t_pga_context")
     assert ctx["ratio_of_means"] == pytest.approx(51 / 45)
 
@@ -84,7 +86,8 @@ def test_fault_table_counts_per_class():
     assert g["ratio"]["ratio_of_means"] == pytest.approx(46 / 40)
     assert table["none"]["collisions"] == 1
     md = cr.report_markdown(rows)
-    assert "| ghost | 2 | 0 | 23.00 | 20.00 | 1.150 |" in md
+    assert "| ghost | 2 | 0 | 2 | 23.00 | 20.00 | 1.150 |" in md
+    assert "| none | 1 | 1 | 1 | 20.00 | 20.00 | 1.000 | — |" in md  # one episode: no interval
 
 
 def _write(path, rows):
@@ -102,7 +105,8 @@ def test_report_aggregates_the_complete_episodes_without_running(tmp_path, capsy
     assert s["ran_now"] == 0 and s["episodes"] == 3 and list(s["planners"]) == ["full", "oracle"]
     assert s["planners"]["full"]["t_pga_mean"] == pytest.approx(22.0)
     assert s["ratios"]["full/oracle"]["ratio_of_means"] == pytest.approx(66 / 63)
-    md = (tmp_path / "report.md").read_text()
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert not (tmp_path / "report.md").exists()  # a run's own files are left alone
     assert "3 complete episodes" in md and "| full/oracle | start | 3 | 1.0476 |" in md
     assert len(cm.load_results(tmp_path / "results.jsonl")) == 7  # nothing ran
 
@@ -128,7 +132,10 @@ def test_report_of_other_code_and_its_errors(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["campaign", "--report", "--out", str(tmp_path), "--code", "bbbbbbbbbbbb"])
     assert e.value.code == 0
-    assert "1 complete episodes" in (tmp_path / "report.md").read_text()
+    assert "1 complete episodes" in (tmp_path / "report" / "report.md").read_text()
+    with pytest.raises(SystemExit) as e:
+        main(["campaign", "--report", "--out", str(tmp_path / "nowhere")])
+    assert e.value.code == 2 and "results.jsonl is missing" in capsys.readouterr().err
 
 
 def test_report_table_is_not_cut_in_a_pipe(tmp_path, capsys, monkeypatch):
@@ -159,3 +166,18 @@ def test_progress_log_lines_and_time_to_go(capsys):
     assert lines[6] == "campaign: 9/10 jobs, 0:02:30 elapsed, 0:00:21 to go (2.8 jobs/min)"
     assert lines[-1].startswith("campaign: 10/10 jobs, 0:02:40 elapsed, 0:00:00 to go")
     assert capsys.readouterr().err.count("campaign: ") == 3
+
+
+def test_run_report_compares_the_planners_of_the_run(tmp_path, capsys):
+    """A run's report.md pairs the planners it was asked for, on all their episodes, even if
+    OUT holds rows of another planner for some of them (nothing is left to run here)."""
+    rows = [_row(i, p, 20.0 + i) for i in range(3) for p in ("full", "ego_only")]
+    rows.append(_row(0, "oracle", 19.0))
+    _write(tmp_path / "results.jsonl", rows)
+    argv = ["campaign", "--episodes", "3", "--workers", "1", "--out", str(tmp_path),
+            "--planners", "full,ego_only", "--json"]  # fmt: skip
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 0 and json.loads(capsys.readouterr().out)["ran_now"] == 0
+    md = (tmp_path / "report.md").read_text()
+    assert md.startswith("# Paired comparison: 3 complete episodes (full, ego_only)")

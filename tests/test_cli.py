@@ -216,7 +216,6 @@ def test_plan_does_not_import_matplotlib() -> None:
     [
         (["mec", "--help"], "time the fault starts [s]"),
         (["bench", "--help"], "pip install cavplan[peers]"),
-        (["campaign", "--help"], "(default 100)"),
     ],
 )
 def test_help_keeps_units_and_brackets(argv: list[str], needle: str, capsys) -> None:

@@ -212,8 +212,17 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``cavplan`` script: runs :data:`app`, maps errors to exit codes.
     Printed to a pipe or a file, the tables are laid out 160 columns wide (rich's default of
     80 would cut their headers and names), unless ``COLUMNS`` says otherwise."""
-    if not sys.stdout.isatty():
-        os.environ.setdefault("COLUMNS", str(PIPE_COLUMNS))
+    pipe = not sys.stdout.isatty() and "COLUMNS" not in os.environ
+    if pipe:
+        os.environ["COLUMNS"] = str(PIPE_COLUMNS)
+    try:
+        _run(argv)
+    finally:
+        if pipe:
+            os.environ.pop("COLUMNS", None)
+
+
+def _run(argv: list[str] | None) -> None:
     try:
         rv = app(args=argv, prog_name="cavplan", standalone_mode=False)
     except _EXITS as exc:  # typer.Exit, --help

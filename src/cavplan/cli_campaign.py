@@ -9,9 +9,9 @@ OUT/summary.json (per planner and per fault class; ``wall_s`` with the cluster's
 tables), OUT/report.md (the paired comparison with the oracle and the creeper: bootstrap
 95 % intervals of the t_PGA ratios, excess times, per fault class;
 :mod:`cavplan.viz.campaign_report`) and the figures OUT/t_pga.png and OUT/faults.png.
-``--report`` runs nothing and writes the same files from the complete episodes OUT holds (of
-the installed code's fingerprint, or ``--code``): a campaign part way, or one run by other
-code. User errors raise :class:`CampaignArgumentError` (exit code 2).
+``--report`` runs nothing and writes the same files to OUT/report/ from the complete episodes
+OUT holds (of the installed code's fingerprint, or ``--code``): a campaign part way, or one
+run by other code. User errors raise :class:`CampaignArgumentError` (exit code 2).
 """
 
 from __future__ import annotations
@@ -82,7 +82,8 @@ def campaign(
         raise CampaignArgumentError("--episodes must be between 1 and 1000000")
     if not 1 <= workers <= 256:
         raise CampaignArgumentError("--workers must be between 1 and 256")
-    names = tuple(p.strip() for p in (planners or ",".join(cm.PLANNERS)).split(",") if p.strip())
+    given = ",".join(cm.PLANNERS) if planners is None else planners
+    names = tuple(p.strip() for p in given.split(",") if p.strip())
     bad = [p for p in names if p not in cm.PLANNERS]
     if not names or bad:
         raise CampaignArgumentError(f"--planners: unknown {bad or planners!r} (known: "
@@ -103,8 +104,9 @@ def campaign(
         n_ep = len({r["index"] for r in rows})
         summary = {"episodes": n_ep, "seed": seed, "planners": list(names), "ran_now": 0,
                    "code": code, **cm.aggregate(rows)}  # fmt: skip
-        if not _write(out, rows, summary, as_json):
-            _print(summary, rows, out, f"cavplan campaign report — {n_ep} complete episodes × "
+        dest = out / "report"
+        if not _write(dest, rows, summary, as_json, names):
+            _print(summary, rows, dest, f"cavplan campaign report — {n_ep} complete episodes × "
                    f"{len(names)} planners, code {code}")  # fmt: skip
         return
     episodes = 100 if episodes is None else episodes
@@ -153,7 +155,7 @@ def campaign(
                "wall_s": time.perf_counter() - t0, "jobs_wall_s": t_jobs,
                "workers": workers if scheduler is None
                else None, "code": cm.code_fingerprint(), **cm.aggregate(rows)}  # fmt: skip
-    if not _write(out, rows, summary, as_json):
+    if not _write(out, rows, summary, as_json, names):
         _print(summary, rows, out, f"cavplan campaign — {episodes} episodes × {len(names)} "
                f"planners, {ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
 
@@ -213,6 +215,8 @@ def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None) -
     from cavplan import campaign as cm
 
     path = out / "results.jsonl"
+    if not path.is_file():
+        raise CampaignArgumentError(f"--report: no results in {out} ({path.name} is missing)")
     rows = [r for r in cm.load_results(path) if r.get("seed") == seed
             and r.get("sampler") == cm.SAMPLER]  # fmt: skip
     if not rows:
@@ -236,9 +240,20 @@ def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None) -
     return rows, code
 
 
-def _write(out: Path, rows: list[dict], summary: dict, as_json: bool) -> bool:
-    """OUT/summary.json, table.md, report.md (paired comparison), t_pga.png, faults.png; the
-    summary on stdout with ``as_json`` (returns ``as_json``)."""
+def _write(out: Path, rows: list[dict], summary: dict, as_json: bool, names: tuple) -> bool:
+    """OUT/summary.json, table.md, report.md (paired comparison of the planners ``names``,
+    on the episodes all of them ran), t_pga.png, faults.png; the summary on stdout with
+    ``as_json`` (returns ``as_json``). An unwritable OUT is a :class:`CampaignArgumentError`."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        return _write_files(out, rows, summary, as_json, names)
+    except OSError as exc:
+        raise CampaignArgumentError(
+            f"--out: cannot write to {out} ({exc.strerror or exc})"
+        ) from None
+
+
+def _write_files(out: Path, rows: list[dict], summary: dict, as_json: bool, names) -> bool:
     from cavplan import campaign as cm
     from cavplan.io.jsonable import jsonable
     from cavplan.viz.campaign_plots import faults_by_planner, t_pga_by_planner
@@ -246,7 +261,7 @@ def _write(out: Path, rows: list[dict], summary: dict, as_json: bool) -> bool:
 
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=1))
     (out / "table.md").write_text(cm.table_markdown(jsonable(summary)))
-    (out / "report.md").write_text(report_markdown(rows))
+    (out / "report.md").write_text(report_markdown([r for r in rows if r["planner"] in names]))
     t_pga_by_planner(rows, out / "t_pga.png")
     faults_by_planner(jsonable(summary), out / "faults.png")
     if as_json:
@@ -277,14 +292,17 @@ def _print(summary: dict, rows: list[dict], out: Path, title: str) -> None:
     console = Console()
     console.print(t)
     for k in summary["ratios"]:
+        if k == "creeper/oracle":  # the inverse of oracle/creeper
+            continue
         r = paired_ratio(rows, *k.split("/"))
         if r is None:
             continue
         c = paired_ratio(rows, *k.split("/"), key="t_pga_context")
         ctx = f"; from the merge context {c['ratio_of_means']:.3f}" if c else ""
-        console.print(f"t_PGA {k}: ratio of means {r['ratio_of_means']:.3f} (bootstrap 95 % "
-                        f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]) over {r['episodes']} paired "
-                        f"episodes{ctx}")  # fmt: skip
+        ci = (f" (bootstrap 95 % [{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}])"
+              if r["ci95"] is not None else "")  # fmt: skip
+        console.print(f"t_PGA {k}: ratio of means {r['ratio_of_means']:.3f}{ci} over "
+                      f"{r['episodes']} paired episodes{ctx}")  # fmt: skip
     console.print(f"results: {out / 'results.jsonl'}, summary: {out / 'summary.json'}, "
                     f"tables: {out / 'table.md'}, paired comparison: "
                     f"{out / 'report.md'}")  # fmt: skip

@@ -22,6 +22,7 @@ import numpy as np
 from cavplan.campaign import JERK_BOUND
 
 N_BOOT = 2000  # bootstrap resamples
+BOOT_CHUNK = 2_000_000  # resampled episodes held in memory at a time
 SLOW_S = 5.0  # [s] an episode counts as "much slower" than the reference beyond this
 
 
@@ -50,26 +51,36 @@ def paired_ratio(
     seed: int = 0,
 ) -> dict | None:  # fmt: skip
     """Ratio of the mean ``key`` of ``planner`` to that of ``ref`` over the episodes both have
-    it for, its percentile bootstrap 95 % interval (episodes resampled with replacement,
-    ``n_boot`` times, generator seeded with ``seed``), and the excess ``planner − ref`` per
-    episode [s]; None without a common episode."""
+    it for, its percentile bootstrap 95 % interval (the episodes' pairs resampled with
+    replacement, ``n_boot`` times, generator seeded with ``seed``), and the excess
+    ``planner − ref`` per episode [s]; None without a common episode. With a single episode
+    the interval and the spread of the excess are None (nothing to resample)."""
     p = _pairs(rows, planner, ref, key)
     n = p.shape[0]
     if n == 0:
         return None
-    rng = np.random.default_rng(seed)
-    pick = rng.integers(0, n, size=(n_boot, n))
-    boot = p[pick, 0].mean(axis=1) / p[pick, 1].mean(axis=1)
-    lo, hi = np.percentile(boot, [2.5, 97.5])
     ex = p[:, 0] - p[:, 1]
-    sd = float(ex.std(ddof=1)) if n > 1 else 0.0
+    ci = sd = se = None
+    if n > 1:
+        rng = np.random.default_rng(seed)
+        chunk = max(1, BOOT_CHUNK // n)  # resamples at a time: bounded memory at any n
+        boot = np.concatenate([_resampled_ratio(p, rng, min(chunk, n_boot - i))
+                               for i in range(0, n_boot, chunk)])  # fmt: skip
+        lo, hi = np.percentile(boot, [2.5, 97.5])
+        ci, sd = (float(lo), float(hi)), float(ex.std(ddof=1))
+        se = sd / np.sqrt(n)
     return {
-        "episodes": n, "ratio_of_means": float(p[:, 0].mean() / p[:, 1].mean()),
-        "ci95": (float(lo), float(hi)), "mean": float(p[:, 0].mean()),
-        "ref_mean": float(p[:, 1].mean()), "excess_mean": float(ex.mean()), "excess_sd": sd,
-        "excess_se": sd / np.sqrt(n), "excess_median": float(np.median(ex)),
-        "share_slower": float(np.mean(ex > SLOW_S)),
+        "episodes": n, "ratio_of_means": float(p[:, 0].mean() / p[:, 1].mean()), "ci95": ci,
+        "mean": float(p[:, 0].mean()), "ref_mean": float(p[:, 1].mean()),
+        "excess_mean": float(ex.mean()), "excess_sd": sd, "excess_se": se,
+        "excess_median": float(np.median(ex)), "share_slower": float(np.mean(ex > SLOW_S)),
     }  # fmt: skip
+
+
+def _resampled_ratio(p: np.ndarray, rng: np.random.Generator, k: int) -> np.ndarray:
+    """Ratio of the column means of ``k`` resamples (with replacement) of the rows of ``p``."""
+    pick = rng.integers(0, p.shape[0], size=(k, p.shape[0]))
+    return p[pick, 0].mean(axis=1) / p[pick, 1].mean(axis=1)
 
 
 def fault_table(rows: list[dict], planner: str, ref: str) -> list[dict]:
@@ -105,23 +116,35 @@ def _f(v, d: int = 3) -> str:
     return "—" if v is None else f"{v:.{d}f}"
 
 
-def report_markdown(rows: list[dict], planner: str = "full") -> str:
-    """The paired comparison of ``planner`` with the oracle and the creeper (where present),
-    from the episode's start and from entering the merge context, and per fault class against
-    the oracle, over the complete episodes of ``rows``."""
+def _ci(r: dict | None, d: int) -> str:
+    if r is None or r["ci95"] is None:
+        return "—"
+    return f"[{r['ci95'][0]:.{d}f}, {r['ci95'][1]:.{d}f}]"
+
+
+def report_markdown(rows: list[dict], planner: str | None = None) -> str:
+    """The paired comparison of ``planner`` (default: ``full`` if present, else the first
+    planner that is neither the oracle nor the creeper) with the oracle and the creeper
+    (where present), from the episode's start and from entering the merge context, and per
+    fault class against the oracle, over the complete episodes of ``rows``."""
     rows = complete(rows)
     names = list(dict.fromkeys(r["planner"] for r in rows))
     n_ep = len({r["index"] for r in rows})
     out = [f"# Paired comparison: {n_ep} complete episodes ({', '.join(names)})", ""]
+    if planner is None:
+        others = [p for p in names if p not in ("oracle", "creeper")]
+        planner = "full" if "full" in names else (others[0] if others else "oracle")
     if planner not in names:
         return "\n".join(out + [f"No rows of {planner!r}.", ""])
     wall = [r["wall_s"] for r in rows if r.get("wall_s") is not None]
     if wall:
         out += [f"Job time (`wall_s`): mean {np.mean(wall):.2f} s, total {np.sum(wall):.0f} s "
                 f"over {len(wall)} jobs.", ""]  # fmt: skip
-    out += ["| pair | t_PGA from | episodes | ratio of means | bootstrap 95 % | mean [s] "
+    out += [f"Excess: the planner's t_PGA minus the reference's in the same episode; bootstrap: "
+            f"{N_BOOT} resamples of the episodes (500 per fault class).", "",
+            "| pair | t_PGA from | episodes | ratio of means | bootstrap 95 % | mean [s] "
             "| ref. mean [s] | excess mean ± SE [s] | excess SD | excess median "
-            f"| > {SLOW_S:g} s |",
+            f"| share of excess > {SLOW_S:g} s |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     pairs = [(planner, ref) for ref in ("oracle", "creeper") if ref in names and ref != planner]
     if planner != "oracle" and "oracle" in names and "creeper" in names:
@@ -131,23 +154,24 @@ def report_markdown(rows: list[dict], planner: str = "full") -> str:
             r = paired_ratio(rows, a, b, key)
             if r is None:
                 continue
-            lo, hi = r["ci95"]
             out.append(f"| {a}/{b} | {label} | {r['episodes']} | {r['ratio_of_means']:.4f} "
-                       f"| [{lo:.4f}, {hi:.4f}] | {r['mean']:.2f} | {r['ref_mean']:.2f} "
-                       f"| {r['excess_mean']:.2f} ± {r['excess_se']:.2f} "
-                       f"| {r['excess_sd']:.2f} | {r['excess_median']:.2f} "
+                       f"| {_ci(r, 4)} | {r['mean']:.2f} | {r['ref_mean']:.2f} "
+                       f"| {r['excess_mean']:.2f} ± {_f(r['excess_se'], 2)} "
+                       f"| {_f(r['excess_sd'], 2)} | {r['excess_median']:.2f} "
                        f"| {100 * r['share_slower']:.1f} % |")  # fmt: skip
     if "oracle" in names and planner != "oracle":
         out += ["", f"## {planner} per fault class, against the oracle", "",
-                "| class | episodes | collisions | t_PGA [s] | oracle [s] | ratio | bootstrap 95 % "
-                f"| eps. planned \\|j\\| > {JERK_BOUND:g}: I ≥ 1 / all | risk-relaxed eps. "
-                "| p_rel min < 0.95 |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+                "t_PGA, ratio and interval over the episodes both reached the PGA in (paired).",
+                "", "| class | episodes | collisions | paired | t_PGA [s] | oracle [s] | ratio "
+                f"| bootstrap 95 % | eps. planned \\|j\\| > {JERK_BOUND:g}: I ≥ 1 / all "
+                "| risk-relaxed eps. | p_rel min < 0.95 |",
+                "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for t in fault_table(rows, planner, "oracle"):
             r = t["ratio"]
-            ci = "—" if r is None else f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]"
             out.append(f"| {t['fault']} | {t['episodes']} | {t['collisions']} "
+                       f"| {r['episodes'] if r else 0} "
                        f"| {_f(r and r['mean'], 2)} | {_f(r and r['ref_mean'], 2)} "
-                       f"| {_f(r and r['ratio_of_means'])} | {ci} "
+                       f"| {_f(r and r['ratio_of_means'])} | {_ci(r, 3)} "
                        f"| {t['jerk_over']} / {t['jerk_over_all']} "
                        f"| {t['risk_relaxed']} | {t['p_rel_low']} |")  # fmt: skip
     return "\n".join(out) + "\n"
