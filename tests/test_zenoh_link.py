@@ -93,7 +93,8 @@ def test_mec_process_killed_mid_manoeuvre(tmp_path):
     """SIGKILL to the MEC process 14 s into a gap episode (the CAV ~9 m before the stop line):
     the link notices; the last L_ext stays in use until it is max_external_age = 2 s old (the
     virtual vehicle advancing at v_sl), then p_rel falls below p_rel_min and the CAV plans on
-    its own perception; it merges without a collision."""
+    its own perception, unless it is already past the comfort point of no return with a merge
+    (then it holds the last L_ext, ``commit_hold``); it merges without a collision."""
     scn = parse_scenario("gap:duration=35")
     with zenoh_run(_free_endpoint(), log_dir=tmp_path, prefix="cavplan-kill") as r:
         make, made = _capture(r.transport(scn))
@@ -120,8 +121,14 @@ def test_mec_process_killed_mid_manoeuvre(tmp_path):
     assert 135 <= ep.link_stats["sent"] <= 150
     assert not m["collision"] and m["outcome"] == "merged"
     assert m["p_rel_min"] < P_MIN
-    t_dead = max(p.t for p in ep.plans if p.use_external)
-    assert 14.0 <= t_dead <= 14.5 + PlannerConfig().environment.max_external_age
+    env = PlannerConfig().environment
+    t_dead = max(p.t for p in ep.plans if p.use_external and not p.held)
+    assert 14.0 <= t_dead <= 14.5 + env.max_external_age
+    # past the comfort point of no return the CAV holds that last L_ext (commit_hold) for
+    # its merge, never longer than max_external_age + commit_hold after it was sent
+    held = [p.t for p in ep.plans if p.held]
+    assert all(t_dead < t <= 14.5 + env.max_external_age + env.commit_hold for t in held)
+    assert all(p.use_external for p in ep.plans if p.held)
 
 
 def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp_path):

@@ -106,8 +106,8 @@ def campaign(
                    "code": code, **cm.aggregate(rows)}  # fmt: skip
         dest = out / "report"
         if not _write(dest, rows, summary, as_json, names):
-            _print(summary, rows, dest, f"cavplan campaign report — {n_ep} complete episodes × "
-                   f"{len(names)} planners, code {code}")  # fmt: skip
+            _print(summary, rows, dest, out, f"cavplan campaign report — {n_ep} complete "
+                   f"episodes × {len(names)} planners, code {code}")  # fmt: skip
         return
     episodes = 100 if episodes is None else episodes
     import dask
@@ -156,7 +156,7 @@ def campaign(
                "workers": workers if scheduler is None
                else None, "code": cm.code_fingerprint(), **cm.aggregate(rows)}  # fmt: skip
     if not _write(out, rows, summary, as_json, names):
-        _print(summary, rows, out, f"cavplan campaign — {episodes} episodes × {len(names)} "
+        _print(summary, rows, out, out, f"cavplan campaign — {episodes} episodes × {len(names)} "
                f"planners, {ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
 
 
@@ -269,9 +269,10 @@ def _write_files(out: Path, rows: list[dict], summary: dict, as_json: bool, name
     return as_json
 
 
-def _print(summary: dict, rows: list[dict], out: Path, title: str) -> None:
+def _print(summary: dict, rows: list[dict], out: Path, source: Path, title: str) -> None:
     """The per planner and per fault class table and the t_PGA ratios (bootstrap 95 %
-    intervals) on the console."""
+    intervals) on the console; ``out``: where the files went, ``source``: the campaign's
+    directory."""
     from cavplan.viz.campaign_report import paired_ratio
 
     t = Table(title=title)
@@ -303,6 +304,6 @@ def _print(summary: dict, rows: list[dict], out: Path, title: str) -> None:
               if r["ci95"] is not None else "")  # fmt: skip
         console.print(f"t_PGA {k}: ratio of means {r['ratio_of_means']:.3f}{ci} over "
                       f"{r['episodes']} paired episodes{ctx}")  # fmt: skip
-    console.print(f"results: {out / 'results.jsonl'}, summary: {out / 'summary.json'}, "
+    console.print(f"results: {source / 'results.jsonl'}, summary: {out / 'summary.json'}, "
                     f"tables: {out / 'table.md'}, paired comparison: "
                     f"{out / 'report.md'}")  # fmt: skip

@@ -124,6 +124,12 @@ class EnvironmentParams(_Frozen):
     future_tolerance: float = Field(
         0.05, ge=0, description="timestamps further in the future are rejected [s]"
     )
+    commit_hold: float = Field(
+        4.0, ge=0,
+        description="past the comfort point of no return, a merge decided with L_ext keeps the "
+        "last usable L_ext (and its p_rel) for up to this long [s] if L_ext then becomes "
+        "unusable (p_rel below p_rel_min or older than max_external_age); 0: off",
+    )  # fmt: skip
     duplicate_gate: float = Field(
         2.0, ge=0, description="nearest-neighbour gate for redundant objects [m]"
     )

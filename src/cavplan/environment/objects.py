@@ -82,6 +82,9 @@ class PlanningInput:
 
     external_timestamp: time of the last L_ext message, None if no external source is connected
     (its objects are then ignored). p_rel: reliability of the external source in [0, 1].
+    held: the external objects, time stamp and p_rel are the last usable L_ext, held by a CAV
+    committed to a merge (``EnvironmentParams.commit_hold``): they stay in use up to
+    max_external_age + commit_hold.
     """
 
     ego: EgoState
@@ -89,3 +92,4 @@ class PlanningInput:
     p_rel: float = 1.0
     t_now: float = 0.0
     external_timestamp: float | None = None
+    held: bool = False

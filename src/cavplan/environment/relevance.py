@@ -7,7 +7,9 @@ Rules, in order (each dropped object is reported with its reason):
    back to L_ego alone (reason "external_unused"). Up to that age the last L_ext stays in use:
    what it lists is predicted to now, and what it cannot list (a vehicle that came into sight
    after it was sent) is covered by the virtual vehicle, which advances from the
-   infrastructure's end of sight at v_sl for the list's age.
+   infrastructure's end of sight at v_sl for the list's age. A held list
+   (``PlanningInput.held``, see ``EnvironmentParams.commit_hold``) stays in use up to
+   max_external_age + commit_hold.
 2. duplicate — an external object within the nearest-neighbour gate of an ego object: the pair
    is one object, and the estimate with the smaller position σ predicted to t_now is kept (the
    ego's on a tie); with ``EnvironmentParams.fusion = "t2t_ci"`` the pair is instead fused by
@@ -142,9 +144,10 @@ def extract_relevant_objects(
 
     ext_alive = inp.external_timestamp is not None and np.isfinite(inp.external_timestamp)
     ext_age = 0.0
+    max_ext_age = env.max_external_age + (env.commit_hold if inp.held else 0.0)
     if ext_alive:
         ext_age = inp.t_now - float(inp.external_timestamp)
-        ext_alive = -env.future_tolerance <= ext_age <= env.max_external_age
+        ext_alive = -env.future_tolerance <= ext_age <= max_ext_age
     use_external = bool(ext_alive and inp.p_rel >= rk.p_rel_min)
     p_rel = float(inp.p_rel) if use_external else rk.p_rel_ego
 
@@ -155,7 +158,7 @@ def extract_relevant_objects(
         elif obj.timestamp > inp.t_now + env.future_tolerance:
             drop("future", obj)
         elif inp.t_now - obj.timestamp > (
-            env.max_external_age if obj.source == "external" else env.max_object_age
+            max_ext_age if obj.source == "external" else env.max_object_age
         ):
             drop("stale", obj)
         elif obj.source == "external" and not use_external:

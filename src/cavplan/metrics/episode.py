@@ -31,8 +31,8 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
   behaviour; ``risk_relaxed_cycles``: cycles past that point in which no merge was within
   p_risk,max and the least risky one was driven; ``decision_external``: whether that cycle
   used L_ext; ``p_rel_min``: the lowest p_rel of the episode; ``fallback_reaction_s``: time
-  from the start of a MEC or link fault to the first cycle planned on L_ego alone (None
-  without a fault).
+  from the start of a MEC or link fault to the first cycle planned on L_ego alone or with the
+  last usable L_ext held (None without a fault).
 """
 
 from __future__ import annotations
@@ -87,11 +87,13 @@ def rolling(ep: Episode) -> np.ndarray:
 
 
 def _reaction(ep: Episode) -> float | None:
-    """Time [s] from the start of a MEC or link fault to the first cycle planned without L_ext."""
+    """Time [s] from the start of a MEC or link fault to the first cycle planned without the
+    current L_ext: on L_ego alone, or with the last usable L_ext held (``commit_hold``)."""
     scn = ep.scenario
     if scn.mec_fault == "none" and scn.link_fault == "none":
         return None
-    t = next((p.t for p in ep.plans if p.t >= scn.fault_start and not p.use_external), None)
+    t = next((p.t for p in ep.plans
+              if p.t >= scn.fault_start and (not p.use_external or p.held)), None)  # fmt: skip
     return None if t is None else float(t - scn.fault_start)
 
 

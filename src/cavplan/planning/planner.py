@@ -479,6 +479,20 @@ class Planner:
         s_brake = emergency_brake(x0, self.t, lim.a_min, lim.jerk_emergency)[0]
         return float(s_brake[-1]) > self.s_hold_ref
 
+    def comfort_committed(self, inp: PlanningInput) -> bool:
+        """True past the comfort point of no return: in the merge context before the PGA, a
+        stop within the comfort bound on jerk (a ramp to a_min at jerk_max) would end past
+        ``s_hold_ref``."""
+        lim = self.config.limits
+        if lim.jerk_max is None:
+            return False
+        x0, _ = self._initial_state(inp)
+        ctx = select_context(self.contexts, float(x0[0]))
+        if ctx.kind != "merge" or float(x0[0]) >= self.junction.s_pga:
+            return False
+        s_stop = emergency_brake(x0, self.t, lim.a_min, lim.jerk_max)[0]
+        return float(s_stop[-1]) > self.s_hold_ref
+
     def _risk(self, traj, passage, base, reason, rel, exhaustive):
         """p_risk per candidate (NaN where not evaluated) and the final status per candidate."""
         cfg = self.config

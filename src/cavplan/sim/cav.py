@@ -11,7 +11,7 @@ detections into L_ego, estimates p_rel, plans at the planning ticks and tracks t
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -24,6 +24,7 @@ from cavplan.sim.sensing import EgoPerception
 
 SELF_GATE = 2.5  # [m]: L_ext objects this close to where the CAV was are the CAV itself
 TRAIL_S = 3.0  # [s] of the CAV's own past positions kept to recognise its echo in L_ext
+MERGING = ("merge", "follow_to_pga")  # behaviours that cross the yield line to the PGA
 CANDIDATE_STRIDE = 5  # grid points of a kept candidate: every 5th (0.5 s on the 0.1 s grid)
 
 
@@ -66,6 +67,7 @@ class PlanInfo:
     evidence: object = None  # the reliability Evidence of the cycle, if estimated
     jerk_next: float = 0.0  # max |planned jerk| [m/s³] on the grid up to the next tick
     jerk_relaxed: bool = False  # no candidate within the comfort bound on jerk was valid
+    held: bool = False  # planned with the last usable L_ext, held (EnvironmentParams.commit_hold)
     # Algorithm 1's candidates of the cycle (only with CavStack.keep_candidates): s [m] on
     # every CANDIDATE_STRIDE-th grid point (K, G'), their kinds and statuses (CandidateSet)
     candidates_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
@@ -85,6 +87,11 @@ class CavStack:
     plan: object = None
     t_plan: float = 0.0
     keep_candidates: bool = False  # record Algorithm 1's candidates in PlanInfo (for logs)
+    # the last usable L_ext: (its external objects, time stamp, p_rel), for commit_hold
+    usable: tuple | None = None
+    # last time [s] the ego saw L_ext omit or misplace an object (Evidence missed, offset,
+    # implausible): such a list may omit what the ego cannot see, so it is not held
+    t_suspect: float = -np.inf
 
     def __post_init__(self) -> None:
         self.perception = EgoPerception(self.planner.junction)
@@ -129,6 +136,8 @@ class CavStack:
         elif scn.external:
             p_rel = self.reliability.update(t, x[:2], ego_objs, ext_objs, ext_stamp)
             evidence = self.reliability.last
+            if evidence.missed or evidence.offset or evidence.implausible:
+                self.t_suspect = t
         else:
             p_rel = 0.0
         inp = PlanningInput(
@@ -136,6 +145,7 @@ class CavStack:
             ego_objs + ext_objs, p_rel, t, ext_stamp,
         )  # fmt: skip
         plan = self.planner.plan(inp, keep_candidates=self.keep_candidates)
+        plan, held = self._hold(plan, inp, ego_objs)
         cand_s, cand_kind, cand_status = np.zeros((0, 0)), (), ()
         sets = [c for c in plan.candidates or () if not c.relaxed]  # Algorithm 1's own pass
         if sets:
@@ -151,8 +161,40 @@ class CavStack:
             plan.context, len(ego_objs), len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
             np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
             np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence, jerk_next,
-            plan.jerk_relaxed, cand_s, cand_kind, cand_status,
+            plan.jerk_relaxed, held, cand_s, cand_kind, cand_status,
         )  # fmt: skip
+
+    def _hold(self, plan, inp: PlanningInput, ego_objs: tuple):
+        """Commitment under a loss of L_ext (``EnvironmentParams.commit_hold``). A cycle whose
+        plan could not use L_ext (p_rel below p_rel_min, or the list too old), right after a
+        merge planned with L_ext, past the comfort point of no return
+        (:meth:`~cavplan.planning.planner.Planner.comfort_committed`), is planned again with
+        the last usable L_ext (its objects, time stamp and p_rel, ``PlanningInput.held``)
+        beside the current L_ego; that plan is kept if it still merges with it. Not held: a
+        list lost after the ego saw L_ext omit or misplace an object within max_external_age
+        (it may omit what the ego cannot see); one lost by age (outage, loss) or for objects
+        the ego cannot confirm (ghosts: more caution, not less) is. Returns (plan, held)."""
+        if plan.use_external:
+            if not inp.held:
+                ext = tuple(o for o in inp.objects if o.source == "external")
+                self.usable = (ext, inp.external_timestamp, inp.p_rel)
+            return plan, inp.held
+        prev, usable = self.plan, self.usable
+        if usable is None or prev is None or not prev.use_external:
+            return plan, False
+        env = self.planner.config.environment
+        if (env.commit_hold <= 0.0
+                or prev.behavior not in MERGING
+                or inp.t_now - self.t_suspect <= env.max_external_age
+                or inp.t_now - usable[1] > env.max_external_age + env.commit_hold
+                or not self.planner.comfort_committed(inp)):  # fmt: skip
+            return plan, False
+        held = replace(inp, objects=ego_objs + usable[0], p_rel=usable[2],
+                       external_timestamp=usable[1], held=True)  # fmt: skip
+        again = self.planner.plan(held, keep_candidates=self.keep_candidates)
+        if again.use_external and again.behavior in MERGING:
+            return again, True
+        return plan, False
 
     def command(self, t: float, x: np.ndarray, s_e: float, d_e: float, dpsi_e: float):
         """(δ command [rad], a command [m/s²]) at t [s] (after a first plan)."""
