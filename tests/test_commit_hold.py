@@ -1,12 +1,13 @@
 """Commitment under a loss of L_ext (``EnvironmentParams.commit_hold``).
 
 Past the comfort point of no return a stop before the lane needs more jerk than the comfort
-bound allows. A merge decided there with L_ext keeps the last usable L_ext when it is lost
-(MEC outage, ghost objects, offsets, missed objects: p_rel drops or the list ages) instead of
-braking hard to a stop and merging from there. Checked: the comfort point against numerical
-integration of the jerk-limited stop; the held list's age limit in the object selection;
-closed-loop campaign episodes where L_ext is lost just there, against the same episodes with
-the hold off (which brake with the emergency ramp and leave the comfort bound).
+bound allows. A merge decided there with L_ext keeps the last usable L_ext when it is lost by
+age (an MEC outage) instead of braking hard to a stop and merging from there; not when the
+ego's view contradicted it (ghosts, offsets, missed objects). Checked: the comfort point
+against numerical integration of the jerk-limited stop; the held list's age limit in the
+object selection; the hold's rule on stubbed plans; closed-loop campaign episodes where
+L_ext is lost just there, against the same episodes with the hold off (which brake with the
+emergency ramp and leave the comfort bound).
 """
 
 from __future__ import annotations
@@ -96,9 +97,9 @@ def _run(index: int, commit_hold: float | None = None):
     return scn, ep, episode_metrics(ep, planner)
 
 
-# campaign episodes (seed 0) in which L_ext is lost a few metres before the yield line at
-# about 4 m/s: MEC outages (8, 144) and ghost objects the ego cannot confirm (56, 225)
-@pytest.mark.parametrize("index", [8, 56, 144, 225])
+# campaign episodes (seed 0) in which an MEC outage ends L_ext a few metres before the yield
+# line at about 4 m/s
+@pytest.mark.parametrize("index", [8, 144, 304, 328])
 def test_loss_of_l_ext_past_the_comfort_point_keeps_the_merge_within_the_comfort_bound(index):
     scn, ep, m = _run(index)
     held = [p for p in ep.plans if p.held]
@@ -106,12 +107,13 @@ def test_loss_of_l_ext_past_the_comfort_point_keeps_the_merge_within_the_comfort
     assert held and all(p.behavior in ("merge", "follow_to_pga") for p in held)
     assert m["fail_safe_cycles"] == 0 and m["emergency_cycles"] == 0
     assert m["planned_jerk_max_all"] <= PLANNER.config.limits.jerk_max + 1e-9
-    # held cycles end within the hold: none later than the last usable list + 2 s + 4 s
-    first = min(p.t for p in held)
+    # no list sent after the outage began: held cycles end by its start + 2 s + 4 s (and the
+    # held list is the one before it, on which the plan stays external)
     env = EnvironmentParams()
-    assert max(p.t for p in held) <= first + env.max_external_age + env.commit_hold
-    # held, the planner says what the estimator saw: p_rel is not dressed up
-    assert min(p.p_rel for p in held) < PLANNER.config.risk.p_rel_min or scn.mec_fault == "outage"
+    assert scn.mec_fault == "outage"
+    assert max(p.t for p in held) <= scn.fault_start + env.max_external_age + env.commit_hold
+    assert min(p.t for p in held) >= scn.fault_start
+    assert all(p.use_external for p in held)
 
 
 def test_without_the_hold_the_same_loss_brakes_beyond_the_comfort_bound():
@@ -122,13 +124,45 @@ def test_without_the_hold_the_same_loss_brakes_beyond_the_comfort_bound():
     assert held["t_pga"] < m["t_pga"] - 2.0
 
 
-@pytest.mark.parametrize("index", [209, 287])
-def test_a_list_that_omitted_or_misplaced_what_the_ego_sees_is_not_held(index):
-    """An offset (209) and missed objects (287): the ego saw L_ext misplace or omit a vehicle
-    just before losing it, so that list may be wrong where the ego cannot see; no cycle holds
-    it, and the episode runs exactly as with the hold off."""
+@pytest.mark.parametrize("index", [56, 225, 209, 287])
+def test_a_list_the_ego_contradicted_is_not_held(index):
+    """Ghosts (56, 225: objects the ego cannot confirm, maybe misplaced ones), an offset (209)
+    and missed objects (287): the ego's view contradicted L_ext just before it became
+    unusable, so that list may be wrong where the ego cannot see; no cycle holds it, and the
+    episode runs exactly as with the hold off."""
     scn, ep, m = _run(index)
-    assert scn.mec_fault in ("offset", "missing")
+    assert scn.mec_fault in ("ghost", "offset", "missing")
     assert not any(p.held for p in ep.plans) and not m["collision"]
     _, ep0, m0 = _run(index, commit_hold=0.0)
     assert m["t_pga"] == m0["t_pga"] and np.array_equal(ep.s, ep0.s)
+
+
+def _plan(behavior: str, use_external: bool):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(behavior=behavior, use_external=use_external)
+
+
+def test_suspect_evidence_from_before_the_held_list_was_sent_prevents_the_hold():
+    """The hold's rule in isolation (stubbed plans): a list stamped 10.0 s, lost by age at
+    12.05 s, the CAV past the comfort point: held, unless the ego's view contradicted L_ext
+    from 8.0 s (stamp − max_external_age) on; a contradiction before that does not count.
+    Before the comfort point, or after a stop, nothing is held."""
+    from cavplan.sim.cav import CavStack
+
+    scn = cm.planner_scenario(cm.sample_scenario(0, 8), "full")
+    s_in = PLANNER.s_hold_ref - 3.0  # 4.2 m/s needs 6.6 m for a comfort stop
+    car = ObjectState("car", -60.0, -1.75, 0.0, J.v_sl, "external", 10.0, sigma_pos=0.3)
+
+    def hold(t_suspect, prev=("merge", True), s=s_in):
+        cav = CavStack(scn, PLANNER, tracker=None)
+        cav.usable, cav.plan, cav.t_suspect = ((car,), 10.0, 0.99), _plan(*prev), t_suspect
+        inp = _ego_input(s, 4.2, 0.0, (), t=12.05, stamp=10.0)
+        plan, held = cav._hold(_plan("fail_safe", False), inp, ())
+        return held is not None
+
+    assert hold(-np.inf) and hold(7.9)
+    assert not hold(8.0) and not hold(9.9) and not hold(11.0)
+    assert not hold(-np.inf, prev=("gentle_stop", True))
+    assert not hold(-np.inf, prev=("merge", False))
+    assert not hold(-np.inf, s=PLANNER.s_hold_ref - 9.0)

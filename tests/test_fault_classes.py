@@ -505,8 +505,8 @@ def test_closed_loop_cut_or_corrupt_l_ext_makes_the_cav_fall_back(cls):
     committed the CAV to the merge did not use L_ext. One that stops (outage; nan: unencodable
     on the secured link; stale: rejected on arrival): the last list stays in use until it is
     max_external_age = 2 s old (the virtual vehicle advancing at v_sl), then the same, within
-    2.2 s; a merge committed before may have used that list (so may one committed after
-    ghosts, held past the comfort point of no return: ``commit_hold``)."""
+    2.2 s; a merge committed before may have used that list (or held it past the comfort
+    point of no return: ``commit_hold``)."""
     ep, m = _closed_loop(cls)
     stops = cls in ("outage", "nan", "stale")
     after = [p for p in ep.plans if p.t >= FAULT_START]
@@ -514,10 +514,11 @@ def test_closed_loop_cut_or_corrupt_l_ext_makes_the_cav_fall_back(cls):
     limit = PlannerConfig().environment.max_external_age + 0.2 if stops else 1.5
     assert m["fallback_reaction_s"] is not None and m["fallback_reaction_s"] <= limit
     assert min(p.p_rel for p in after) < P_MIN
-    # a merge may be committed with the last list: before it was 2 s old after a stop, or
-    # held past the comfort point of no return (commit_hold) after a stop or ghosts; never
-    # with a list that omitted or misplaced what the ego sees
-    assert m["decision_external"] is False or stops or cls == "ghost"
+    # after a stop a merge may be committed with the last list: before it was 2 s old, or
+    # held past the comfort point of no return (commit_hold); never with a list the ego's
+    # view contradicted
+    assert m["decision_external"] is False or stops
+    assert not any(p.held for p in ep.plans) or stops
     ls, v = ep.link_stats, ep.link_stats["verifier"]
     if cls in ("outage", "nan"):  # nothing leaves the MEC after the start
         assert ls["sent"] == v["accepted"] == N_BEFORE

@@ -1,7 +1,6 @@
 """Closed loop with a faulty or dead MEC: p_rel drops, the CAV falls back to its own
 perception (virtual objects at its own occlusion boundary), never commits to the merge on
-external information that omitted or misplaced what the ego sees, and still merges without a
-collision."""
+external information its own view contradicted, and still merges without a collision."""
 
 from __future__ import annotations
 
@@ -35,9 +34,9 @@ def test_a_faulty_mec_makes_the_cav_fall_back_and_merge_on_its_own(fault, health
     main road opening) and a main-road vehicle ahead of the gap: the fallback engages within
     1.5 s of a discrepancy (once the ego sees it for confirm_cycles), and of an outage once the
     last list is older than max_external_age = 2 s (until then it is used with the virtual
-    vehicle advancing), within 2.2 s; the committing cycle used L_ego only (after an outage or
-    ghosts it may use the last usable list: younger than 2 s, or held past the comfort point
-    of no return), nothing collides, and the merge comes no earlier than with the healthy MEC
+    vehicle advancing), within 2.2 s; the committing cycle used L_ego only (after an outage it
+    may use the last usable list: younger than 2 s, or held past the comfort point of no
+    return), nothing collides, and the merge comes no earlier than with the healthy MEC
     (waiting and looking costs time)."""
     # 40 s: with the comfort bound on jerk a stop that ends in a gap's last moment is not
     # turned into a rolling merge, so a late fallback may wait for the next gap
@@ -48,10 +47,9 @@ def test_a_faulty_mec_makes_the_cav_fall_back_and_merge_on_its_own(fault, health
         limit = PlannerConfig().environment.max_external_age + 0.2 if fault == "outage" else 1.5
         assert r["fallback_reaction_s"] is not None and r["fallback_reaction_s"] <= limit, r
         assert r["p_rel_min"] < P_MIN
-        # the list lost after an outage (by age) or for ghosts (objects the ego cannot
-        # confirm) may be held for the merge past the comfort point of no return
-        # (commit_hold); one that omitted or misplaced what the ego sees never is
-        assert r["decision_external"] is False or fault in ("outage", "ghost"), r
+        # a list lost by age (outage) may be held for the merge past the comfort point of
+        # no return (commit_hold); one the ego's view contradicted never is
+        assert r["decision_external"] is False or fault == "outage", r
         assert r["t_pga"] >= h["t_pga"] - 0.2, (r["t_pga"], h["t_pga"])
 
 

@@ -127,8 +127,7 @@ def test_mec_process_killed_mid_manoeuvre(tmp_path):
     # past the comfort point of no return the CAV holds that last L_ext (commit_hold) for
     # its merge, never longer than max_external_age + commit_hold after it was sent
     held = [p.t for p in ep.plans if p.held]
-    assert all(t_dead < t <= 14.5 + env.max_external_age + env.commit_hold for t in held)
-    assert all(p.use_external for p in ep.plans if p.held)
+    assert held and all(t_dead < t <= 14.5 + env.max_external_age + env.commit_hold for t in held)
 
 
 def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp_path):

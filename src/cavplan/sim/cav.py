@@ -10,6 +10,7 @@ detections into L_ego, estimates p_rel, plans at the planning ticks and tracks t
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from dataclasses import dataclass, field, replace
 
@@ -89,8 +90,8 @@ class CavStack:
     keep_candidates: bool = False  # record Algorithm 1's candidates in PlanInfo (for logs)
     # the last usable L_ext: (its external objects, time stamp, p_rel), for commit_hold
     usable: tuple | None = None
-    # last time [s] the ego saw L_ext omit or misplace an object (Evidence missed, offset,
-    # implausible): such a list may omit what the ego cannot see, so it is not held
+    # last time [s] the ego's view contradicted L_ext (Evidence ghosts, missed, offset,
+    # implausible): a list from near then may be wrong where the ego cannot see; not held
     t_suspect: float = -np.inf
 
     def __post_init__(self) -> None:
@@ -136,7 +137,7 @@ class CavStack:
         elif scn.external:
             p_rel = self.reliability.update(t, x[:2], ego_objs, ext_objs, ext_stamp)
             evidence = self.reliability.last
-            if evidence.missed or evidence.offset or evidence.implausible:
+            if evidence.ghosts or evidence.missed or evidence.offset or evidence.implausible:
                 self.t_suspect = t
         else:
             p_rel = 0.0
@@ -145,7 +146,12 @@ class CavStack:
             ego_objs + ext_objs, p_rel, t, ext_stamp,
         )  # fmt: skip
         plan = self.planner.plan(inp, keep_candidates=self.keep_candidates)
+        tick = time.perf_counter()
+        plan_ms = plan.timings_ms["total_ms"]
         plan, held = self._hold(plan, inp, ego_objs)
+        total_ms = plan_ms + (time.perf_counter() - tick) * 1e3  # with a second plan, if any
+        if held is not None:  # the plan used the held list
+            ext_objs = tuple(o for o in held.objects if o.source == "external")
         cand_s, cand_kind, cand_status = np.zeros((0, 0)), (), ()
         sets = [c for c in plan.candidates or () if not c.relaxed]  # Algorithm 1's own pass
         if sets:
@@ -157,11 +163,11 @@ class CavStack:
         jerk_next = float(np.max(np.abs(plan.j[upto]))) if upto.any() else 0.0
         return PlanInfo(
             t, float(s_e), plan.behavior, plan.feasible, plan.p_risk, plan.t_pga,
-            plan.timings_ms["total_ms"], plan.use_external, plan.s.copy(), plan.v.copy(),
+            total_ms, plan.use_external, plan.s.copy(), plan.v.copy(),
             plan.context, len(ego_objs), len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
             np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
             np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence, jerk_next,
-            plan.jerk_relaxed, held, cand_s, cand_kind, cand_status,
+            plan.jerk_relaxed, held is not None, cand_s, cand_kind, cand_status,
         )  # fmt: skip
 
     def _hold(self, plan, inp: PlanningInput, ego_objs: tuple):
@@ -170,31 +176,32 @@ class CavStack:
         merge planned with L_ext, past the comfort point of no return
         (:meth:`~cavplan.planning.planner.Planner.comfort_committed`), is planned again with
         the last usable L_ext (its objects, time stamp and p_rel, ``PlanningInput.held``)
-        beside the current L_ego; that plan is kept if it still merges with it. Not held: a
-        list lost after the ego saw L_ext omit or misplace an object within max_external_age
-        (it may omit what the ego cannot see); one lost by age (outage, loss) or for objects
-        the ego cannot confirm (ghosts: more caution, not less) is. Returns (plan, held)."""
+        beside the current L_ego; that plan is kept if it still merges with it. Only a list
+        lost by age is held (an MEC outage, lost or rejected messages): not one the ego's view
+        contradicted (ghosts, missed, offset or implausible objects) from max_external_age
+        before it was sent on, since it may then be wrong where the ego cannot see. Returns
+        (plan, the held input or None)."""
         if plan.use_external:
             if not inp.held:
                 ext = tuple(o for o in inp.objects if o.source == "external")
                 self.usable = (ext, inp.external_timestamp, inp.p_rel)
-            return plan, inp.held
+            return plan, None
         prev, usable = self.plan, self.usable
         if usable is None or prev is None or not prev.use_external:
-            return plan, False
+            return plan, None
         env = self.planner.config.environment
         if (env.commit_hold <= 0.0
                 or prev.behavior not in MERGING
-                or inp.t_now - self.t_suspect <= env.max_external_age
+                or self.t_suspect >= usable[1] - env.max_external_age
                 or inp.t_now - usable[1] > env.max_external_age + env.commit_hold
                 or not self.planner.comfort_committed(inp)):  # fmt: skip
-            return plan, False
+            return plan, None
         held = replace(inp, objects=ego_objs + usable[0], p_rel=usable[2],
                        external_timestamp=usable[1], held=True)  # fmt: skip
         again = self.planner.plan(held, keep_candidates=self.keep_candidates)
         if again.use_external and again.behavior in MERGING:
-            return again, True
-        return plan, False
+            return again, held
+        return plan, None
 
     def command(self, t: float, x: np.ndarray, s_e: float, d_e: float, dpsi_e: float):
         """(δ command [rad], a command [m/s²]) at t [s] (after a first plan)."""
