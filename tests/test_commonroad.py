@@ -416,6 +416,8 @@ def test_the_check_command_exit_codes(closed_loop, tmp_path):
     for argv, text in (
         (["check", str(tmp_path / "nope.xml"), "--scenario", str(scenario)], "no such solution"),
         (["check", str(bad), "--scenario", str(scenario)], "not a valid CommonRoad solution"),
+        # no scenario beside it either: the file asked about is reported first
+        (["check", str(bad)], "not a valid CommonRoad solution"),
         (["check", str(ok), "--scenario", str(tmp_path / "none.xml")], "no such scenario"),
     ):
         result = runner.invoke(app, argv)

@@ -157,11 +157,17 @@ def test_idm_step_fast_hand_cases():
     out = traffic.step_fast(t, 0.1)
     assert out.v[0] == pytest.approx(5.0 + a * 0.1, rel=1e-14)
     assert out.s[0] == pytest.approx(50.0 + 0.5 + 0.5 * a * 0.01, rel=1e-14)
-    # overlap with a standing obstacle: −a_phys; stops within the step at s + v²/(2 a_phys)
+    # 0.1 m behind a standing obstacle: the IDM term exceeds a_phys, so −a_phys; it stops
+    # within the step at s + v²/(2 a_phys)
     t = spawn(LANE, [50.0], [0.5], 10.0, params=p)
-    out = traffic.step_fast(t, 0.1, obstacle_s=52.0, obstacle_v=0.0)
+    out = traffic.step_fast(t, 0.1, obstacle_s=54.6, obstacle_v=0.0)
     assert out.v[0] == 0.0
     assert out.s[0] == pytest.approx(50.0 + 0.25 / (2.0 * p.a_phys), rel=1e-14)
+    # alongside an obstacle (its rear 0.25 m behind the front): not followed, free road
+    t = spawn(LANE, [50.0], [5.0], 10.0, params=p)
+    for step in (traffic.step_fast, traffic.step):
+        out = step(t, 0.1, obstacle_s=54.25, obstacle_v=0.0)
+        assert out.v[0] == pytest.approx(5.0 + a * 0.1, rel=1e-14)
 
 
 # ---------------------------------------------------------------------------- vehicle model

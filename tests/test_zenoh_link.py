@@ -227,3 +227,17 @@ def test_bad_link_arguments_exit_with_code_2(args, needle, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_vehicle_process_plans_with_the_configuration_it_is_sent():
+    """The reset message carries the simulator's planner configuration to the vehicle
+    process (default PlannerConfig() without one), e.g. commit_hold = 0."""
+    from cavplan.config import EnvironmentParams
+    from cavplan.v2x.vehicle_service import _Episode
+
+    scn = parse_scenario("gap:duration=10")
+    cfg = PlannerConfig(environment=EnvironmentParams(commit_hold=0.0))
+    msg = {"scenario": scn.model_dump_json(), "trust": {}, "asn1": None}
+    sent = _Episode(PLANNER.junction, {**msg, "config": cfg.model_dump_json()})
+    assert sent.cav.planner.config == cfg
+    assert _Episode(PLANNER.junction, msg).cav.planner.config == PlannerConfig()

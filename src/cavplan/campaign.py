@@ -221,6 +221,17 @@ def load_results(path: Path) -> list[dict]:
     return rows
 
 
+def campaign_rows(rows: Iterable[dict], seed: int, code: str) -> list[dict]:
+    """The rows of the campaign with ``seed``, this sampler version and code fingerprint."""
+    return [r for r in rows if r.get("seed") == seed and r.get("sampler") == SAMPLER
+            and r.get("code") == code]  # fmt: skip
+
+
+def jerk_over(rows: Iterable[dict], key: str = "planned_jerk_max_nominal") -> int:
+    """Rows whose ``key`` (a planned |jerk| [m/s³]) exceeds the comfort bound JERK_BOUND."""
+    return sum((r.get(key) or 0.0) > JERK_BOUND + 1e-6 for r in rows)
+
+
 def run_campaign(
     out_dir: Path, episodes: int, seed: int = 0, planners: Iterable[str] = PLANNERS,
     client=None, progress: Callable[[dict], None] | None = None,
@@ -231,8 +242,7 @@ def run_campaign(
     path = out_dir / "results.jsonl"
     rows = load_results(path)
     code = code_fingerprint()
-    rows = [r for r in rows if r.get("seed") == seed and r.get("sampler") == SAMPLER
-            and r.get("code") == code]  # fmt: skip
+    rows = campaign_rows(rows, seed, code)
     done = {_key(r) for r in rows}
     todo = [(seed, i, p, code) for i in range(episodes) for p in planners if (i, p) not in done]
     with path.open("a") as f:
@@ -303,9 +313,7 @@ def _stats(rows: list[dict]) -> dict:
         "planned_jerk_max_all": col("planned_jerk_max_all", np.max),
         "planned_jerk_nominal_max": col("planned_jerk_max_nominal", np.max),
         "planned_jerk_nominal_p50": col("planned_jerk_max_nominal", np.median),
-        "nominal_jerk_over_episodes": sum(
-            (r.get("planned_jerk_max_nominal") or 0.0) > JERK_BOUND + 1e-6 for r in rows
-        ),
+        "nominal_jerk_over_episodes": jerk_over(rows),
         "fail_safe_episodes": sum(bool(r.get("fail_safe_cycles")) for r in rows),
         "jerk_relaxed_episodes": sum(bool(r.get("jerk_relaxed_cycles")) for r in rows),
         "emergency_episodes": sum(bool(r.get("emergency_cycles")) for r in rows),

@@ -201,11 +201,9 @@ def _done(out: Path, seed: int, names: tuple, episodes: int) -> int:
     OUT/results.jsonl."""
     from cavplan import campaign as cm
 
-    code = cm.code_fingerprint()
-    return len({(r["index"], r["planner"]) for r in cm.load_results(out / "results.jsonl")
-                if r.get("seed") == seed and r.get("sampler") == cm.SAMPLER
-                and r.get("code") == code and r.get("planner") in names
-                and r.get("index", episodes) < episodes})  # fmt: skip
+    rows = cm.campaign_rows(cm.load_results(out / "results.jsonl"), seed, cm.code_fingerprint())
+    return len({(r["index"], r["planner"]) for r in rows
+                if r.get("planner") in names and r.get("index", episodes) < episodes})  # fmt: skip
 
 
 def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None) -> tuple:

@@ -358,7 +358,8 @@ def _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys, asn1, out_d
             step("MEC process connected")
             return run_episodes(scns, seed_list, planner, anim, progress=step,
                                 transport_for=remote.transport,
-                                cav_for=remote.cav if vehicle else None)  # fmt: skip
+                                cav_for=(lambda scn: remote.cav(scn, planner.config))
+                                if vehicle else None)  # fmt: skip
     except (LinkError, CodecError, KeyFileError) as exc:
         raise SimulationArgumentError(f"--link zenoh: {exc}") from None
 

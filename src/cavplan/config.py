@@ -67,6 +67,10 @@ class SafetyParams(_Frozen):
         2.5, gt=0, description="strongest acceleration of another road user [m/s²]"
     )
     other_length: float = Field(4.5, gt=0, description="default length of other vehicles [m]")
+    other_width: float = Field(1.8, gt=0, description="width of other vehicles [m]")
+    contact_margin: float = Field(
+        0.3, ge=0, description="margin of the contact check past the point of no return [m]"
+    )
     speeding_tolerance: float = Field(
         1.1, ge=1, description="v/v_sl above which the rational-driver assumption is dropped"
     )

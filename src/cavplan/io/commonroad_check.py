@@ -95,8 +95,8 @@ def check_solution(
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise SolutionError(PEERS_HINT) from exc
 
+    ps = read_solution(solution_xml).planning_problem_solutions[0]  # the file asked about first
     scenario, pps = read_scenario(scenario_xml)
-    ps = read_solution(solution_xml).planning_problem_solutions[0]
     if ps.planning_problem_id not in pps.planning_problem_dict:
         raise SolutionError(f"{solution_xml}: planning problem {ps.planning_problem_id} is not "
                             f"in {scenario_xml}")  # fmt: skip

@@ -53,7 +53,7 @@ from cavplan.planning import constraints as cc
 from cavplan.planning.result import CandidateSet, PlanResult
 from cavplan.risk.kernel import risk_fast
 from cavplan.risk.model import SafetyGaps
-from cavplan.road.conflict import box_entry
+from cavplan.road.conflict import box_entry, contacts, lane_footprint
 from cavplan.road.junction import Junction
 from cavplan.road.visibility import end_of_sight_upstream
 from cavplan.safety.iss import HOLD_INTRUSION, STOP_TOLERANCE, Passageway, passageway
@@ -120,6 +120,11 @@ class Planner:
                       clearance=-HOLD_INTRUSION),
         )  # fmt: skip
         self._eos_s, self._eos = self._end_of_sight_table()
+        # where the box meets a vehicle driving on the target lane (the contact check)
+        self._footprint = lane_footprint(
+            junction, self.s_stop_ref - c.vehicle.length, c.vehicle.length, c.vehicle.width,
+            0.5 * c.safety.other_width + c.safety.contact_margin,
+        )  # fmt: skip
         self._warm_up()
 
     def spec(self) -> tuple[type, tuple]:
@@ -413,6 +418,7 @@ class Planner:
             p_risk, reason = self._risk(traj, passage, base, reason, rel, exhaustive or relax)
             if relax:
                 reason = np.where(reason == "risk", "feasible", reason)
+                reason = self._contact_check(x0, traj, reason, rel)
             t4 = time.perf_counter()
             t_traj, t_risk = t_traj + t2 - t1, t_risk + t4 - t3
             if not (relax or no_jerk):
@@ -492,6 +498,34 @@ class Planner:
             return False
         s_stop = emergency_brake(x0, self.t, lim.a_min, lim.jerk_max)[0]
         return float(s_stop[-1]) > self.s_hold_ref
+
+    def contact(self, s: np.ndarray, rel: RelevantObjects) -> np.ndarray:
+        """(K,) True where the route positions s (K, G) [m] bring the box into contact with
+        the mean prediction of an observed vehicle on the target lane (the virtual vehicle is
+        not one), within ``SafetyParams.contact_margin``."""
+        obj = rel.risk_objects
+        seen = np.ones(obj.length.size, dtype=bool) if obj.hidden is None else ~obj.hidden
+        sf = self.config.safety
+        return contacts(
+            s, self._footprint, self.config.vehicle.length, obj.mu[seen], obj.length[seen],
+            sf.contact_margin,
+        )  # fmt: skip
+
+    def _contact_check(self, x0, traj, reason, rel) -> np.ndarray:
+        """Past the PNR, among the merges the least risky one is taken from: a merge that
+        would drive into an observed vehicle's mean prediction is no way out ("contact"), if
+        the emergency brake avoids that contact or another merge does. (If every merge and the
+        brake meet one, the least risky merge is still taken: clearing the lane is then the
+        better bet.)"""
+        ok = reason == "feasible"
+        hit = self.contact(traj.s, rel)
+        if not (ok & hit).any():
+            return reason
+        lim = self.config.limits
+        s_brake = emergency_brake(x0, self.t, lim.a_min, lim.jerk_emergency)[0]
+        if bool(self.contact(s_brake[None, :], rel)[0]) and not (ok & ~hit).any():
+            return reason
+        return np.where(ok & hit, "contact", reason)
 
     def _risk(self, traj, passage, base, reason, rel, exhaustive):
         """p_risk per candidate (NaN where not evaluated) and the final status per candidate."""

@@ -181,10 +181,9 @@ class CavStack:
         contradicted (ghosts, missed, offset or implausible objects) from max_external_age
         before it was sent on, since it may then be wrong where the ego cannot see. Returns
         (plan, the held input or None)."""
-        if plan.use_external:
-            if not inp.held:
-                ext = tuple(o for o in inp.objects if o.source == "external")
-                self.usable = (ext, inp.external_timestamp, inp.p_rel)
+        if plan.use_external:  # (inp is the cycle's own input, never a held one)
+            ext = tuple(o for o in inp.objects if o.source == "external")
+            self.usable = (ext, inp.external_timestamp, inp.p_rel)
             return plan, None
         prev, usable = self.plan, self.usable
         if usable is None or prev is None or not prev.use_external:

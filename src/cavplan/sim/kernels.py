@@ -26,7 +26,7 @@ def idm_accelerations(s, v, v0, length, exit_s, obs_s, obs_v, obs_len, p):  # pr
     a = np.empty(n)
     root = 2.0 * math.sqrt(p[A_MAX] * p[B_COMF])
     for i in range(n):
-        # leader: the next object in (s, index) order among vehicles then obstacles
+        # leader: the next vehicle, or a nearer obstacle whose rear is not behind the front
         best = np.inf
         v_lead = v[i]
         l_lead = 0.0
@@ -34,8 +34,9 @@ def idm_accelerations(s, v, v0, length, exit_s, obs_s, obs_v, obs_len, p):  # pr
             best = s[i + 1]
             v_lead = v[i + 1]
             l_lead = length[i + 1]
+        front = s[i] + 0.5 * length[i]
         for k in range(m):
-            if obs_s[k] >= s[i] and obs_s[k] < best:
+            if obs_s[k] - 0.5 * obs_len[k] >= front and obs_s[k] < best:
                 best = obs_s[k]
                 v_lead = obs_v[k]
                 l_lead = obs_len[k]

@@ -183,20 +183,27 @@ def _leader_gaps(
 ) -> tuple[FloatArray, FloatArray]:
     """Bumper-to-bumper gap [m] and leader speed [m/s] of each vehicle (gap inf: no leader).
 
-    The leader is the next object ahead in s among the other vehicles and the obstacles;
-    gap = s_leader − s − (length_leader + length)/2.
+    The leader is the next vehicle ahead in s or the nearest obstacle whose rear is not behind
+    the vehicle's front, whichever is nearer in s (the vehicle on a tie); gap = s_leader − s −
+    (length_leader + length)/2. An obstacle the vehicle is already alongside (its rear behind
+    the vehicle's front) is not followed: it stands beside the vehicle's path, not across it
+    (contact between the two is the collision check's business).
     """
-    all_s = np.concatenate([t.s, obs_s])
-    all_v = np.concatenate([t.v, obs_v])
-    all_len = np.concatenate([t.length, obs_len])
-    order = np.argsort(all_s, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.shape[0])
-    nxt = rank[: t.n] + 1
-    has = nxt < order.shape[0]
-    lead = order[np.minimum(nxt, order.shape[0] - 1)]
-    gap = np.where(has, all_s[lead] - t.s - 0.5 * (all_len[lead] + t.length), np.inf)
-    v_lead = np.where(has, all_v[lead], t.v)
+    n = t.n
+    lead_s = np.append(t.s[1:], np.inf)
+    lead_v = np.append(t.v[1:], t.v[-1:])
+    lead_len = np.append(t.length[1:], 0.0)
+    if obs_s.size:
+        ahead = (obs_s - 0.5 * obs_len)[None, :] >= (t.s + 0.5 * t.length)[:, None]  # (n, m)
+        cand = np.where(ahead, obs_s[None, :], np.inf)
+        k = np.argmin(cand, axis=1)
+        nearer = cand[np.arange(n), k] < lead_s
+        lead_s = np.where(nearer, obs_s[k], lead_s)
+        lead_v = np.where(nearer, obs_v[k], lead_v)
+        lead_len = np.where(nearer, obs_len[k], lead_len)
+    has = np.isfinite(lead_s)
+    gap = np.where(has, lead_s - t.s - 0.5 * (lead_len + t.length), np.inf)
+    v_lead = np.where(has, lead_v, t.v)
     return gap, v_lead
 
 
@@ -210,7 +217,8 @@ def accelerations(
 
     Optional obstacles (e.g. the ego vehicle after merging) at centre arc lengths
     ``obstacle_s`` [m] with speeds ``obstacle_v`` [m/s] (default 0) and lengths
-    ``obstacle_length`` [m] (default params.length) are followed like vehicles.
+    ``obstacle_length`` [m] (default params.length) are followed like vehicles, once their rear
+    is ahead of the vehicle's front (not by a vehicle alongside, :func:`_leader_gaps`).
     In the zone exit_s − turn_distance ≤ s < exit_s: a ≤ −(v² − v_t²)/(2 (exit_s − s)) if
     v > v_t, else a ≤ a_max (1 − (v/v_t)^δ).
     """

@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from cavplan.config import PlannerConfig
 from cavplan.sim.mec import SimulatedLink
 from cavplan.sim.scenario import Scenario
 from cavplan.v2x.codec import Codec, make_codec
@@ -48,13 +49,14 @@ class RemoteMec:
     asn1_dir: Path | None = None
     vehicle: subprocess.Popen | None = None
 
-    def cav(self, scn: Scenario):
-        """The vehicle process's proxy for an episode of ``scn`` (needs ``vehicle_process``)."""
+    def cav(self, scn: Scenario, config: PlannerConfig | None = None):
+        """The vehicle process's proxy for an episode of ``scn`` (needs ``vehicle_process``);
+        the vehicle plans with ``config`` (default: PlannerConfig())."""
         from cavplan.v2x.vehicle_service import RemoteCav
 
         if self.vehicle is None or self.vehicle.poll() is not None:
             raise LinkError(f"no vehicle process is running (see {self.log_path.parent})")
-        return RemoteCav(self.world, scn, self.trust_pem, self.asn1_dir)
+        return RemoteCav(self.world, scn, self.trust_pem, self.asn1_dir, config)
 
     def transport(self, scn: Scenario) -> Callable[[SimulatedLink], MecLink]:
         """Reset the MEC for an episode of ``scn`` (fresh tracks, its fault) and return the

@@ -80,7 +80,8 @@ class _Episode:
         from cavplan.sim.episode import make_tracker
 
         scn = Scenario.model_validate_json(msg["scenario"])
-        planner = Planner(junction, PlannerConfig())
+        cfg = msg.get("config")
+        planner = Planner(junction, PlannerConfig.model_validate_json(cfg) if cfg else None)
         cfg = planner.config
         model = VehicleModel(wheelbase=cfg.vehicle.wheelbase, tau_delta=scn.steer_lag)
         tracker = make_tracker(scn, junction.ego_route, model, cfg.limits.a_perp_max)
@@ -175,14 +176,18 @@ class RemoteCav:
 
     wants_raw = True  # give it the envelopes as delivered: it verifies them itself
 
-    def __init__(self, world, scn: Scenario, trust_pem: dict[str, str], asn1: Path | None):
+    def __init__(
+        self, world, scn: Scenario, trust_pem: dict[str, str], asn1: Path | None,
+        config: PlannerConfig | None = None,
+    ):  # fmt: skip
         self._world = world
         self._timeout = world.params.step_timeout
         self._log: list[SolveRecord] = []
         self._stats: dict = {}
         self._id = 0
         reset = {"kind": "reset", "scenario": scn.model_dump_json(), "trust": trust_pem,
-                 "asn1": None if asn1 is None else str(asn1)}  # fmt: skip
+                 "asn1": None if asn1 is None else str(asn1),
+                 "config": None if config is None else config.model_dump_json()}  # fmt: skip
         deadline = time.monotonic() + world.params.startup_timeout
         while True:  # the vehicle process may still be starting: ask until it answers
             try:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavplan.campaign import JERK_BOUND
+from cavplan.campaign import JERK_BOUND, jerk_over
 
 N_BOOT = 2000  # bootstrap resamples
 BOOT_CHUNK = 2_000_000  # resampled episodes held in memory at a time
@@ -98,18 +98,13 @@ def fault_table(rows: list[dict], planner: str, ref: str) -> list[dict]:
         out.append({
             "fault": f, "episodes": len(sub), "ratio": ratio,
             "collisions": sum(bool(r["collision"]) for r in sub),
-            "jerk_over": _over(sub, "planned_jerk_max_nominal"),
-            "jerk_over_all": _over(sub, "planned_jerk_max_all"),
+            "jerk_over": jerk_over(sub, "planned_jerk_max_nominal"),
+            "jerk_over_all": jerk_over(sub, "planned_jerk_max_all"),
             "risk_relaxed": sum(bool(r.get("risk_relaxed_cycles")) for r in sub),
             "p_rel_low": sum((r.get("p_rel_min") if r.get("p_rel_min") is not None else 1.0)
                              < 0.95 for r in sub),
         })  # fmt: skip
     return out
-
-
-def _over(rows: list[dict], key: str) -> int:
-    """Episodes whose ``key`` (a planned |jerk| [m/s³]) exceeds the comfort bound."""
-    return sum((r.get(key) or 0.0) > JERK_BOUND + 1e-6 for r in rows)
 
 
 def _f(v, d: int = 3) -> str:
