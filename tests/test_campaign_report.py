@@ -181,3 +181,20 @@ def test_run_report_compares_the_planners_of_the_run(tmp_path, capsys):
     assert e.value.code == 0 and json.loads(capsys.readouterr().out)["ran_now"] == 0
     md = (tmp_path / "report.md").read_text()
     assert md.startswith("# Paired comparison: 3 complete episodes (full, ego_only)")
+
+
+def test_incidents_list_collisions_and_episodes_without_a_merge():
+    """Collisions and outcomes other than "merged" are listed by planner, then episode, with
+    counts; a campaign without any says so."""
+    rows = [_row(i, p, 20.0) for i in range(4) for p in ("full", "oracle")]
+    rows[6] = _row(3, "full", None, "missing", outcome="collision", collision=True,
+                   collision_with="target0", risk_relaxed_cycles=32)  # fmt: skip
+    rows[2] = _row(1, "full", None, "ghost", outcome="stopped")
+    rows[5] = _row(2, "oracle", None, outcome="timeout")
+    got = [(r["planner"], r["index"]) for r in cr.incidents(rows)]
+    assert got == [("full", 1), ("full", 3), ("oracle", 2)]
+    text = cr.report_markdown(rows)
+    assert "full: 1 stopped; full: 1 collision; oracle: 1 timeout." in text
+    assert "| full | 3 | missing | collision | target0 | 32 | 0 | 0 |" in text
+    clean = cr.report_markdown([_row(i, p, 20.0) for i in range(2) for p in ("full", "oracle")])
+    assert "None: every planner merged in every episode" in clean

@@ -117,11 +117,45 @@ def _ci(r: dict | None, d: int) -> str:
     return f"[{r['ci95'][0]:.{d}f}, {r['ci95'][1]:.{d}f}]"
 
 
+INCIDENTS_LISTED = 40  # rows of the incident table in report.md (the rest are counted)
+
+
+def incidents(rows: list[dict]) -> list[dict]:
+    """The rows that collided or did not merge (outcome other than "merged"), by planner in
+    order of appearance, then episode."""
+    order = {p: i for i, p in enumerate(dict.fromkeys(r["planner"] for r in rows))}
+    bad = [r for r in rows if r["collision"] or r["outcome"] != "merged"]
+    return sorted(bad, key=lambda r: (order[r["planner"]], int(r["index"])))
+
+
+def _incident_lines(rows: list[dict]) -> list[str]:
+    bad = incidents(rows)
+    out = ["", "## Collisions and episodes without a merge", ""]
+    if not bad:
+        return out + ["None: every planner merged in every episode, without a collision."]
+    counts = {}
+    for r in bad:
+        key = (r["planner"], "collision" if r["collision"] else r["outcome"])
+        counts[key] = counts.get(key, 0) + 1
+    out.append("; ".join(f"{p}: {n} {what}" for (p, what), n in counts.items()) + ".")
+    out += ["", "| planner | episode | fault | outcome | collision with | risk-relaxed cycles "
+            "| fail-safe cycles | emergency cycles |",
+            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in bad[:INCIDENTS_LISTED]:
+        out.append(f"| {r['planner']} | {r['index']} | {r.get('fault')} | {r['outcome']} "
+                   f"| {r.get('collision_with') or '—'} | {r.get('risk_relaxed_cycles')} "
+                   f"| {r.get('fail_safe_cycles')} | {r.get('emergency_cycles')} |")  # fmt: skip
+    if len(bad) > INCIDENTS_LISTED:
+        out += ["", f"… and {len(bad) - INCIDENTS_LISTED} more (`results.jsonl`)."]
+    return out
+
+
 def report_markdown(rows: list[dict], planner: str | None = None) -> str:
     """The paired comparison of ``planner`` (default: ``full`` if present, else the first
     planner that is neither the oracle nor the creeper) with the oracle and the creeper
     (where present), from the episode's start and from entering the merge context, and per
-    fault class against the oracle, over the complete episodes of ``rows``."""
+    fault class against the oracle, over the complete episodes of ``rows``; last the
+    collisions and episodes without a merge (:func:`incidents`)."""
     rows = complete(rows)
     names = list(dict.fromkeys(r["planner"] for r in rows))
     n_ep = len({r["index"] for r in rows})
@@ -169,4 +203,5 @@ def report_markdown(rows: list[dict], planner: str | None = None) -> str:
                        f"| {_f(r and r['ratio_of_means'])} | {_ci(r, 3)} "
                        f"| {t['jerk_over']} / {t['jerk_over_all']} "
                        f"| {t['risk_relaxed']} | {t['p_rel_low']} |")  # fmt: skip
+    out += _incident_lines(rows)
     return "\n".join(out) + "\n"
