@@ -156,6 +156,52 @@ def test_campaign_keeps_few_jobs_in_flight_and_releases_them(tmp_path):
     )
 
 
+def _hang_first(job):
+    """A job that hangs (60 s) on its first attempt only (its marker file does not exist)."""
+    index, marker = job
+    if index == 0 and not Path(marker).exists():
+        Path(marker).write_text("started")
+        time.sleep(60.0)
+    return {"index": index}
+
+
+def _hang(job):
+    time.sleep(60.0)
+    return {"index": job[0]}
+
+
+def test_a_hung_worker_is_restarted_and_its_jobs_run_again(tmp_path, monkeypatch, capsys):
+    """The first job hangs: after the stall time (2 s here) the workers are restarted with
+    one line on stderr and the jobs in flight run again; every job is recorded once. A
+    worker that always hangs stops the campaign after MAX_RESTARTS (1 here) stalls."""
+    import sys
+
+    import cloudpickle
+    from distributed import Client, LocalCluster
+
+    me = sys.modules[__name__]
+    cloudpickle.register_pickle_by_value(me)  # the workers cannot import the test module
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                     dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):  # fmt: skip
+        rows: list[dict] = []
+        todo = [(i, str(tmp_path / f"m{i}")) for i in range(4)]
+        cm._run_windowed(client, todo, rows.append, fn=me._hang_first, stall_s=2.0)
+        assert sorted(r["index"] for r in rows) == [0, 1, 2, 3]
+        assert "restarting the workers (1/3)" in capsys.readouterr().err
+        monkeypatch.setattr(cm, "MAX_RESTARTS", 1)
+        with pytest.raises(RuntimeError, match="stalled 2 times"):
+            cm._run_windowed(client, [(0, "x")], rows.append, fn=me._hang, stall_s=1.0)
+        for _ in range(50):  # the hung job was cancelled, not left behind
+            if not client.futures:
+                break
+            time.sleep(0.05)
+        assert not client.futures
+    cloudpickle.unregister_pickle_by_value(me)
+
+
 def test_local_cluster_workers_run_without_the_profiler(tmp_path, monkeypatch, capsys):
     """The CLI builds its LocalCluster with the workers' statistical profiler off."""
     import dask

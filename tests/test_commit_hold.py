@@ -117,9 +117,12 @@ def test_loss_of_l_ext_past_the_comfort_point_keeps_the_merge_within_the_comfort
 
 
 def test_without_the_hold_the_same_loss_brakes_beyond_the_comfort_bound():
+    """Episode 8 with the hold off: the CAV brakes with the emergency ramp (jerk 10 m/s³;
+    since the hold limit, it then holds before the lane and merges from there within the
+    bound) and reaches the PGA more than 2 s later than with the hold."""
     _, ep, m = _run(8, commit_hold=0.0)
     assert not any(p.held for p in ep.plans)
-    assert m["emergency_cycles"] > 0 and m["planned_jerk_max_nominal"] > 1.5
+    assert m["emergency_cycles"] > 0 and m["planned_jerk_max_all"] > 1.5
     _, _, held = _run(8)
     assert held["t_pga"] < m["t_pga"] - 2.0
 

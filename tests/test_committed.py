@@ -94,15 +94,15 @@ def test_committed_exactly_when_the_emergency_brake_ends_past_the_hold_limit(v0)
 
 
 def test_past_the_pnr_a_valid_stop_still_beats_a_risky_merge():
-    """Review case: 2.75 m before the line at 3.5 m/s, accelerating at 2 m/s², a car 60 m
+    """Review case: 2.7 m before the line at 3.5 m/s, accelerating at 2 m/s², a car 60 m
     away (every merge too risky). The jerk-bounded emergency brake would end past the hold
     limit (past the PNR), but a stop candidate still passes S_C: Algorithm 1 must take it,
     not relax the risk of a merge."""
     lim = PLANNER.config.limits
-    x0 = np.array([PLANNER.s_stop_ref - 2.75, 3.5, 2.0])
+    x0 = np.array([PLANNER.s_stop_ref - 2.7, 3.5, 2.0])
     s_brake = emergency_brake(x0, PLANNER.t, lim.a_min, lim.jerk_emergency)[0]
     assert s_brake[-1] > PLANNER.s_hold_ref
-    s0 = PLANNER.s_stop_ref - 2.75
+    s0 = PLANNER.s_stop_ref - 2.7
     xy = J.ego_route.point_at(np.array([s0]))[0]
     yaw = float(J.ego_route.heading_at(np.array([s0]))[0])
     car = ObjectState("car", -30.0, -1.75, 0.0, J.v_sl, "external", 0.0, sigma_pos=0.3)
@@ -112,3 +112,44 @@ def test_past_the_pnr_a_valid_stop_still_beats_a_risky_merge():
     assert res.past_pnr
     assert res.behavior in ("gentle_stop", "fail_safe") and not res.risk_relaxed
     assert res.s[-1] <= PLANNER.s_stop_ref + STOP_TOLERANCE + 1e-6
+
+
+def test_hold_limit_is_where_a_corner_is_5_cm_on_the_target_lane():
+    """s_hold_ref against the box's corners in the target lane's Frenet frame: 2 cm before
+    it every corner is less than HOLD_INTRUSION (5 cm) inside the lane edge, 2 cm after it
+    one is more."""
+    from cavplan.metrics.lane_keeping import box_corners
+    from cavplan.safety.iss import HOLD_INTRUSION
+
+    car = PLANNER.config.vehicle
+    half = 0.5 * J.target_lane.width
+
+    def depth(s: float) -> float:
+        xy = J.ego_route.point_at(np.array([s]))[0]
+        yaw = float(J.ego_route.heading_at(np.array([s]))[0])
+        corners = box_corners(xy[0], xy[1], yaw, car.length, car.width)
+        return float(np.max(half - np.abs(J.target_lane.centre.to_frenet(corners)[1])))
+
+    assert HOLD_INTRUSION == 0.05
+    assert depth(PLANNER.s_hold_ref - 0.02) < HOLD_INTRUSION < depth(PLANNER.s_hold_ref + 0.02)
+
+
+def test_a_cav_that_will_overshoot_the_line_holds_before_the_lane():
+    """0.05 m before the line's tolerance at 0.8 m/s, braking at 1 m/s²: even the emergency
+    brake ends past the tolerance but short of the hold limit, and every merge is too risky
+    (a car 45 m away). The CAV is offered the stops to the hold limit and takes one (before,
+    only stops to the line were offered, none valid, and it crawled into a risky merge)."""
+    s0 = PLANNER.s_stop_ref + STOP_TOLERANCE - 0.05
+    x0 = np.array([s0, 0.8, -1.0])
+    lim = PLANNER.config.limits
+    s_brake = emergency_brake(x0, PLANNER.t, lim.a_min, lim.jerk_emergency)[0]
+    assert PLANNER.s_stop_ref + STOP_TOLERANCE < s_brake[-1] < PLANNER.s_hold_ref
+    xy = J.ego_route.point_at(np.array([s0]))[0]
+    yaw = float(J.ego_route.heading_at(np.array([s0]))[0])
+    car = ObjectState("car", -45.0, -1.75, 0.0, J.v_sl, "external", 0.0, sigma_pos=0.3)
+    inp = PlanningInput(EgoState(float(xy[0]), float(xy[1]), yaw, 0.8, -1.0, 0.0), (car,),
+                        0.99, 0.0, 0.0)  # fmt: skip
+    res = PLANNER.plan(inp)
+    assert not res.past_pnr and not res.risk_relaxed and res.feasible
+    assert res.behavior in ("gentle_stop", "fail_safe")
+    assert res.s[-1] <= PLANNER.s_hold_ref + 1e-6 and np.all(res.v >= -1e-6)

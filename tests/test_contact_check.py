@@ -99,7 +99,7 @@ def _car(x: float, v: float, name: str = "car") -> ObjectState:
 
 
 def test_committed_cav_does_not_drive_into_a_car_alongside(planner):
-    """Episode 1252's situation: at rest 0.35 m past s_hold_ref, a car standing beside the
+    """Episode 1252's situation: at rest at s = 147.56 m, past s_hold_ref, a car beside the
     CAV's intruding corner. Every merge meets it, the emergency brake (standing still) does
     not: the CAV holds. Without the car it merges."""
     inp = PlanningInput(_on_route(147.56), (_car(-7.5, 0.0),), 0.0, 0.0)
@@ -109,6 +109,20 @@ def test_committed_cav_does_not_drive_into_a_car_alongside(planner):
     assert np.ptp(res.s) < 1e-6
     alone = planner.plan(PlanningInput(_on_route(147.56), (), 0.0, 0.0))
     assert alone.past_pnr and alone.behavior == "merge"
+
+
+def test_a_rule_violator_on_the_opposite_lane_is_not_a_contact(planner):
+    """A car on the opposite lane heading the target lane's way (a rule violator: the risk
+    model projects it onto the target lane) is where the CAV's box never goes: it does not
+    freeze a committed CAV that is at rest with a corner in the lane (review case)."""
+    y = float(J.opposite_lane.centre.point_at(np.array([100.0]))[0][1])
+    for x, v in ((-7.5, 0.0), (0.0, 0.0), (3.0, 1.0)):
+        car = ObjectState("wrong", x, y, 0.0, v, "ego", 0.0, sigma_pos=0.2, sigma_v=0.2)
+        inp = PlanningInput(_on_route(147.56), (car,), 0.0, 0.0)
+        _, _, rel, _ = planner.prepare(inp)
+        assert rel.violators == ("wrong",)
+        assert not planner.contact(planner.plan(inp).s[None, :], rel)[0]
+        assert planner.plan(inp).behavior == "merge", (x, v)
 
 
 def test_contact_check_keeps_the_least_risky_merge_when_braking_meets_too(planner):

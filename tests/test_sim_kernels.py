@@ -148,6 +148,36 @@ def test_idm_accelerations_kernel_equals_numpy(seed):
         assert np.all((a >= -p.a_phys) & (a <= p.a_max)), msg
 
 
+def test_idm_kernel_equals_numpy_on_obstacle_ties():
+    """Exact ties the random cases never hit: an obstacle whose rear is exactly at a
+    vehicle's front (followed), one just behind it (alongside: not followed), two obstacles,
+    a duplicate, one of zero length, and an obstacle level with the next vehicle."""
+    p = IDMParams()
+    t = spawn(LANE, [40.0, 50.0, 60.0], [8.0, 6.0, 5.0], 10.0, params=p)
+    front = t.s + 0.5 * t.length
+    half = 0.5 * p.length
+    cases = [
+        [front[0] + half],  # rear exactly at vehicle 0's front: followed
+        [front[0] + half - 1e-9],  # a hair behind: alongside, not followed
+        [front[1] + half, front[1] + half],  # a duplicate
+        [front[0] + 3.0 + half, front[1] + 0.5 + half],
+        [t.s[1]],  # level with vehicle 1: vehicle 0 follows vehicle 1 (tie: the vehicle)
+    ]
+    for o_s in cases:
+        o_s = np.array(o_s, dtype=float)
+        for o_l in (np.full(o_s.size, p.length), np.zeros(o_s.size)):
+            o_v = np.full(o_s.size, 2.0)
+            ref = traffic.accelerations(t, o_s, o_v, o_l)
+            a = idm_accelerations(t.s, t.v, t.v0, t.length, t.exit_s, o_s, o_v, o_l,
+                                  idm_param_vector(p))  # fmt: skip
+            np.testing.assert_allclose(a, ref, rtol=RTOL, atol=ATOL, err_msg=str((o_s, o_l)))
+    # the hair: vehicle 0 is free of the obstacle (its leader is vehicle 1, 5.5 m ahead)
+    free = traffic.accelerations(t)
+    got = traffic.accelerations(t, [front[0] + half - 1e-9], [0.0], [p.length])
+    assert got[0] == free[0]
+    assert traffic.accelerations(t, [front[0] + half + 0.2], [0.0], [p.length])[0] == -p.a_phys
+
+
 def test_idm_step_fast_hand_cases():
     """Two situations evaluated by hand: a free vehicle and one stopping behind a wall."""
     p = IDMParams()

@@ -232,12 +232,30 @@ def test_bad_link_arguments_exit_with_code_2(args, needle, capsys):
 def test_vehicle_process_plans_with_the_configuration_it_is_sent():
     """The reset message carries the simulator's planner configuration to the vehicle
     process (default PlannerConfig() without one), e.g. commit_hold = 0."""
+    import queue
+    from types import SimpleNamespace
+
+    import msgspec
+
     from cavplan.config import EnvironmentParams
-    from cavplan.v2x.vehicle_service import _Episode
+    from cavplan.v2x.vehicle_service import RemoteCav, _Episode
+
+    class World:  # the simulator's side of the link: records what RemoteCav publishes
+        params = SimpleNamespace(step_timeout=1.0, startup_timeout=1.0)
+
+        def __init__(self):
+            self.sent, self.cav_out = [], queue.Queue()
+            self.pub_cav = SimpleNamespace(put=self._put)
+
+        def _put(self, data):
+            msg = msgspec.msgpack.decode(data)
+            self.sent.append(msg)
+            self.cav_out.put(msgspec.msgpack.encode({"id": msg["id"], "kind": "ok"}))
 
     scn = parse_scenario("gap:duration=10")
     cfg = PlannerConfig(environment=EnvironmentParams(commit_hold=0.0))
-    msg = {"scenario": scn.model_dump_json(), "trust": {}, "asn1": None}
-    sent = _Episode(PLANNER.junction, {**msg, "config": cfg.model_dump_json()})
-    assert sent.cav.planner.config == cfg
-    assert _Episode(PLANNER.junction, msg).cav.planner.config == PlannerConfig()
+    for config, expected in ((cfg, cfg), (None, PlannerConfig())):
+        world = World()
+        RemoteCav(world, scn, {}, None, config)
+        (reset,) = world.sent
+        assert _Episode(PLANNER.junction, reset).cav.planner.config == expected

@@ -262,24 +262,60 @@ def run_campaign(
     return [r for r in rows if r["index"] < episodes], len(todo)
 
 
-def _run_windowed(client, todo: list, record: Callable[[dict], None]) -> None:
-    """Run ``todo`` on the Dask ``client`` with at most two jobs per worker in flight; each
-    future is released once its row is recorded (no scheduler state grows with the campaign)."""
-    from distributed import as_completed
+STALL_S = 600.0  # [s] no job finished for this long (a job takes seconds): restart the workers
+MAX_RESTARTS = 3  # stalls a campaign survives before it gives up (RuntimeError)
 
+
+def _run_windowed(
+    client, todo: list, record: Callable[[dict], None], fn: Callable | None = None,
+    stall_s: float = STALL_S,
+) -> None:  # fmt: skip
+    """Run ``todo`` on the Dask ``client`` with at most two jobs per worker in flight; each
+    future is released once its row is recorded (no scheduler state grows with the campaign).
+
+    If no job finishes for ``stall_s`` [s] (a hung worker), the workers are restarted and the
+    jobs in flight submitted again, with one line on stderr; after MAX_RESTARTS such stalls
+    the campaign stops with a RuntimeError (what is recorded stays; a rerun resumes).
+    ``fn``: the job function (default :func:`run_job`)."""
+    import asyncio
+    import sys
+
+    from distributed import wait
+
+    fn = run_job if fn is None else fn
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))
     jobs = iter(todo)
-    first = [client.submit(run_job, j, pure=False) for j in islice(jobs, 2 * n_workers + 1)]
-    pending = as_completed(first)
-    del first
-    for fut in pending:
-        row = fut.result()
-        fut.release()
-        del fut
-        record(row)
-        job = next(jobs, None)
-        if job is not None:
-            pending.add(client.submit(run_job, job, pure=False))
+    in_flight = {client.submit(fn, j, pure=False): j for j in islice(jobs, 2 * n_workers + 1)}
+    restarts = 0
+    while in_flight:
+        try:
+            done = wait(list(in_flight), timeout=stall_s, return_when="FIRST_COMPLETED").done
+        except (TimeoutError, asyncio.TimeoutError):  # (distinct before Python 3.11)
+            restarts += 1
+            stuck = list(in_flight.values())
+            client.cancel(list(in_flight))
+            in_flight.clear()
+            if restarts > MAX_RESTARTS:
+                raise RuntimeError(f"campaign stalled {restarts} times (no job finished in "
+                                   f"{stall_s:.0f} s); rerun to resume") from None  # fmt: skip
+            print(f"campaign: no job finished in {stall_s:.0f} s; restarting the workers "
+                  f"({restarts}/{MAX_RESTARTS})", file=sys.stderr, flush=True)  # fmt: skip
+            try:
+                client.restart()
+            except (TimeoutError, asyncio.TimeoutError):
+                raise RuntimeError("campaign stalled and its workers did not restart; rerun "
+                                   "to resume") from None  # fmt: skip
+            in_flight = {client.submit(fn, j, pure=False): j for j in stuck}
+            continue
+        for fut in done:
+            in_flight.pop(fut)
+            row = fut.result()
+            fut.release()
+            record(row)
+            job = next(jobs, None)
+            if job is not None:
+                in_flight[client.submit(fn, job, pure=False)] = job
+        del done
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:

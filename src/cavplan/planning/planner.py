@@ -203,7 +203,8 @@ class Planner:
             if before_line:
                 groups += stop_options(x0, geo, cfg, "gentle_stop")
                 groups += stop_options(x0, geo, cfg, "fail_safe")
-            elif not self.committed(x0, ctx):  # overshot the line: hold before the lane
+            if (not before_line or self._overshoots(x0)) and not self.committed(x0, ctx):
+                # overshot the line, or will: hold before the lane
                 groups += stop_options(x0, geo, cfg, "gentle_stop", s_limit=self.s_hold_ref)
                 groups += stop_options(x0, geo, cfg, "fail_safe", s_limit=self.s_hold_ref)
             return groups
@@ -312,7 +313,8 @@ class Planner:
         if ctx.constraints.s_stop is None:
             return None, None
         line = self.s_stop_ref + STOP_TOLERANCE
-        return (line if x0[0] <= line else self.s_hold_ref), ctx.assumptions.s_pga
+        held = x0[0] > line or (ctx.kind == "merge" and self._overshoots(x0))
+        return (self.s_hold_ref if held else line), ctx.assumptions.s_pga
 
     def reference_check(
         self,
@@ -466,12 +468,21 @@ class Planner:
             timings_ms=timings, candidates=cands,
         )  # fmt: skip
 
+    def _overshoots(self, x0: np.ndarray) -> bool:
+        """True if even the emergency brake would end past the yield line's tolerance (a CAV
+        braking late, or carried on by the actuator's lag): it is offered the stops to
+        ``s_hold_ref`` as well (a stop candidate's jerk is not bounded, so one to the line
+        may still exist)."""
+        lim = self.config.limits
+        s_brake = emergency_brake(x0, self.t, lim.a_min, lim.jerk_emergency)[0]
+        return float(s_brake[-1]) > self.s_stop_ref + STOP_TOLERANCE
+
     def committed(self, x0: np.ndarray, ctx: SituationContext) -> bool:
         """True once even the emergency brake would end with the box on a priority lane (past
         ``s_hold_ref``), before the PGA in the merge context: the CAV can no longer stop
         before the conflict zone, so braking is no longer the safe reaction — clearing the
-        zone is. (A CAV that overshot the yield line's tolerance but can still stop short of
-        the lane is offered stops to there, and holds.) If
+        zone is. (A CAV that overshot the yield line's tolerance, or will overshoot it, but
+        can still stop short of the lane is offered stops to there, and holds.) If
         then no class of Algorithm 1 has a valid candidate (no merge within p_risk,max and no
         stop that passes S_C), the least risky merge that passes S_C is taken (within
         ``RISK_TIE`` of the least p_risk one within the comfort bound on jerk, then the first to
@@ -501,10 +512,13 @@ class Planner:
 
     def contact(self, s: np.ndarray, rel: RelevantObjects) -> np.ndarray:
         """(K,) True where the route positions s (K, G) [m] bring the box into contact with
-        the mean prediction of an observed vehicle on the target lane (the virtual vehicle is
-        not one), within ``SafetyParams.contact_margin``."""
+        the mean prediction of an observed vehicle on the target lane, within
+        ``SafetyParams.contact_margin``. Not vehicles: the virtual one; not on the target
+        lane: the rule violators on the opposite lane (projected onto the target lane for the
+        risk model, but where the CAV's box never goes)."""
         obj = rel.risk_objects
         seen = np.ones(obj.length.size, dtype=bool) if obj.hidden is None else ~obj.hidden
+        seen &= ~np.isin(np.asarray(obj.ids, dtype=object), list(rel.violators))
         sf = self.config.safety
         return contacts(
             s, self._footprint, self.config.vehicle.length, obj.mu[seen], obj.length[seen],

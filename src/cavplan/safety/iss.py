@@ -19,8 +19,10 @@ STOP_TOLERANCE = (
 )
 STOP_MARGIN = 0.15  # [m] planned stops end this much short of the tolerance (tracking lag)
 # [m] how far a corner of a CAV that overshot the line may stand in a priority lane and still
-# hold there; beyond it, it is committed (0: the box must stay outside the lane)
-HOLD_INTRUSION = 0.0
+# hold there; beyond it, it is committed (0: the box must stay outside the lane). 5 cm lies
+# within the edge line's marking, and is as deep as the simulator's drivers pass a corner
+# without braking (sim.episode.PASS_INTRUSION)
+HOLD_INTRUSION = 0.05
 
 
 @dataclass(frozen=True)

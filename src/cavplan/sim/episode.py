@@ -228,7 +228,9 @@ def _step_lead(
         released = gap_acceptable(traffic["target"], s_merge_target, lead.critical_gap)
     if released:
         m = tr.step_fast(m, dt)
-    else:  # a standing obstacle: the IDM stops with its front s0 before the yield line
+    else:  # a standing obstacle: the IDM stops with its front s0 before the yield line (its
+        # front never passes the obstacle, which it would then no longer follow: it arrives
+        # at curve speed and the IDM brakes up to a_phys)
         m = tr.step_fast(m, dt, [j.s_stop + m.params.s0], [0.0], 0.0)
     out = dict(traffic)
     if m.n and m.s[0] >= j.s_exit:
