@@ -3,6 +3,7 @@ hand-computed rows, and a small campaign on a local Dask cluster that resumes.""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -129,9 +130,9 @@ def test_rows_of_other_code_are_neither_resumed_nor_aggregated(tmp_path):
         cm.run_job((0, 0, "full", "000000000000"))
 
 
-def test_campaign_keeps_few_jobs_in_flight_and_releases_them(tmp_path):
-    """6 jobs on a 1-worker cluster (loopback): whenever a row is recorded at most 2·1 + 1
-    futures exist (all 6 would, if every job were submitted at once and kept), none after."""
+@contextlib.contextmanager
+def _one_worker():
+    """A client of a 1-worker LocalCluster on loopback (closed on exit)."""
     from distributed import Client, LocalCluster
 
     with (
@@ -139,6 +140,13 @@ def test_campaign_keeps_few_jobs_in_flight_and_releases_them(tmp_path):
                      dashboard_address=None) as cluster,
         Client(cluster) as client,
     ):  # fmt: skip
+        yield client
+
+
+def test_campaign_keeps_few_jobs_in_flight_and_releases_them(tmp_path):
+    """6 jobs on a 1-worker cluster (loopback): whenever a row is recorded at most 2·1 + 1
+    futures exist (all 6 would, if every job were submitted at once and kept), none after."""
+    with _one_worker() as client:
         seen: list[int] = []
         rows, ran = cm.run_campaign(
             tmp_path, 3, 0, ("ego_only", "creeper"), client,
@@ -177,15 +185,10 @@ def test_a_hung_worker_is_restarted_and_its_jobs_run_again(tmp_path, monkeypatch
     import sys
 
     import cloudpickle
-    from distributed import Client, LocalCluster
 
     me = sys.modules[__name__]
     cloudpickle.register_pickle_by_value(me)  # the workers cannot import the test module
-    with (
-        LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
-                     dashboard_address=None) as cluster,
-        Client(cluster) as client,
-    ):  # fmt: skip
+    with _one_worker() as client:
         rows: list[dict] = []
         todo = [(i, str(tmp_path / f"m{i}")) for i in range(4)]
         cm._run_windowed(client, todo, rows.append, fn=me._hang_first, stall_s=2.0)
