@@ -30,6 +30,7 @@ from cavplan.cli_bench import BenchArgumentError, bench, snapshots
 from cavplan.cli_campaign import CampaignArgumentError, campaign
 from cavplan.cli_check import check
 from cavplan.cli_experiment import ExperimentArgumentError, experiment
+from cavplan.cli_explain import ExplainArgumentError, explain
 from cavplan.cli_keys import keys_app
 from cavplan.cli_map import map_app
 from cavplan.cli_mec import mec, vehicle
@@ -192,6 +193,7 @@ app.command()(mec)
 app.command()(vehicle)
 app.command()(experiment)
 app.command()(campaign)
+app.command()(explain)
 app.command()(check)
 
 
@@ -233,7 +235,7 @@ def _run(argv: list[str] | None) -> None:
         _fail(exc.format_message(), getattr(exc, "exit_code", EXIT_USAGE) or EXIT_USAGE)
     except (
         SnapshotError, InvalidPlanningInput, CliError, BenchArgumentError, SimulationArgumentError,
-        ExperimentArgumentError, CampaignArgumentError,
+        ExperimentArgumentError, CampaignArgumentError, ExplainArgumentError,
     ) as exc:  # fmt: skip
         _fail(str(exc))
     except Exception as exc:

@@ -1,0 +1,122 @@
+"""`cavplan explain`: campaign jobs replayed, and why their plans left the comfort bound on jerk.
+
+Runs each episode given (``INDICES``, comma-separated, or ``--from DIR``: every episode whose
+row in DIR/results.jsonl has a planned |jerk| with I ≥ 1 above the bound) with ``--planner``
+again, here, on the installed code (:mod:`cavplan.viz.explain`), and prints per cycle above the
+bound: the ego's state, p_rel and source, whether it was committed, the time since its view
+first contradicted L_ext, the candidates, and the least risk a candidate within the bound would
+have needed. Writes OUT/explain.md, OUT/explain.json and, per episode, the s–t diagram of its
+first such cycle (OUT/st-INDEX.png). Rows of other code replay on the installed code: a note
+says so (the episode may then differ). User errors raise :class:`ExplainArgumentError`
+(exit code 2).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import Progress
+
+
+class ExplainArgumentError(ValueError):
+    """Bad arguments of `cavplan explain` (exit code 2)."""
+
+
+MAX_EPISODES = 1000
+
+
+def _indices(text: str) -> list[int]:
+    try:
+        out = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ExplainArgumentError(f"INDICES: not a comma-separated list of episode "
+                                   f"indices: {text!r}") from None  # fmt: skip
+    if not out or min(out) < 0:
+        raise ExplainArgumentError(f"INDICES: need episode indices >= 0, got {text!r}")
+    return list(dict.fromkeys(out))
+
+
+def _from_results(src: Path, seed: int, planner: str) -> tuple[list[int], set[str]]:
+    """Episodes of ``planner`` and ``seed`` above the comfort bound in SRC/results.jsonl, and
+    the code fingerprints of their rows."""
+    from cavplan import campaign as cm
+
+    path = src / "results.jsonl"
+    if not path.is_file():
+        raise ExplainArgumentError(f"--from: no results in {src} ({path.name} is missing)")
+    rows = [r for r in cm.load_results(path)
+            if r.get("seed") == seed and r.get("planner") == planner]  # fmt: skip
+    over = [r for r in rows if cm.jerk_over([r])]
+    return sorted({int(r["index"]) for r in over}), {str(r.get("code")) for r in over}
+
+
+def explain(
+    indices: Annotated[
+        str | None, typer.Argument(help="episode indices of the campaign, comma-separated")
+    ] = None,
+    planner: Annotated[str, typer.Option(help="planner variant (as in cavplan campaign)")] = "full",
+    seed: Annotated[int, typer.Option(help="campaign seed")] = 0,
+    source: Annotated[
+        Path | None,
+        typer.Option("--from", help="take every episode above the bound from DIR/results.jsonl"),
+    ] = None,
+    out: Annotated[Path, typer.Option(help="output directory")] = Path("runs/explain"),
+    as_json: Annotated[bool, typer.Option("--json", help="print explain.json")] = False,
+) -> None:
+    """Replay campaign episodes and explain each planning cycle whose plan (I ≥ 1) left the
+    comfort bound on jerk: state, reliability, commitment, and the least risk a plan within
+    the bound would have needed."""
+    from cavplan import campaign as cm
+    from cavplan.viz.explain import explain_job, markdown, plot_cycle
+
+    if planner not in cm.PLANNERS:
+        raise ExplainArgumentError(f"--planner: unknown {planner!r} (known: "
+                                   f"{', '.join(cm.PLANNERS)})")  # fmt: skip
+    if (indices is None) == (source is None):
+        raise ExplainArgumentError("give either INDICES or --from DIR")
+    codes: set[str] = set()
+    if source is not None:
+        idx, codes = _from_results(source, seed, planner)
+        if not idx:
+            Console().print(f"no {planner} episode of seed {seed} in {source} is above the bound")
+            return
+    else:
+        idx = _indices(indices)
+    if len(idx) > MAX_EPISODES:
+        raise ExplainArgumentError(f"{len(idx)} episodes: at most {MAX_EPISODES} at a time")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ExplainArgumentError(
+            f"--out: cannot write to {out} ({exc.strerror or exc})"
+        ) from None
+    console = Console(stderr=True)
+    here = cm.code_fingerprint()
+    if codes - {here}:
+        console.print(f"note: rows of code {', '.join(sorted(codes))}, replayed on {here}")
+    jobs = []
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("episodes", total=len(idx))
+        for i in idx:
+            job, kept, pl = explain_job(seed, i, planner)
+            jobs.append(job)
+            if kept:
+                plot_cycle(kept[0], pl.junction, out / f"st-{i}.png")
+            bar.advance(task)
+    from cavplan.io.jsonable import jsonable
+
+    data = jsonable({"seed": seed, "planner": planner, "code": here,
+                     "jobs": [j.to_dict() for j in jobs]})  # fmt: skip
+    (out / "explain.json").write_text(json.dumps(data, indent=1))
+    md = markdown(jobs)
+    (out / "explain.md").write_text(f"# cavplan explain: {planner}, seed {seed}, code {here}\n\n"
+                                    + md)  # fmt: skip
+    if as_json:
+        typer.echo(json.dumps(data))
+        return
+    typer.echo(md)
+    typer.echo(f"written: {out / 'explain.md'}, {out / 'explain.json'}")

@@ -1,0 +1,211 @@
+"""Why a plan left the comfort bound on jerk: one campaign job replayed and its cycles judged.
+
+:func:`explain_job` runs episode ``index`` of the campaign with ``seed`` again, as the planner
+variant drives it (:func:`cavplan.campaign.run_job` does the same; the same code gives the same
+episode), and records every planning input. Each cycle whose chosen plan has I ≥ 1 and a
+planned |jerk| above ``LimitParams.jerk_max`` on its driven part (what the campaign's
+``planned_jerk_max_nominal`` counts) is planned again with ``exhaustive=True`` (every candidate
+through the risk model) and summarised (:class:`CycleExplanation`): the ego's state, p_rel and
+the source used, whether the CAV was committed (its emergency brake ends past the yield line),
+the time since the ego's view first contradicted L_ext, and, of the candidates with I ≥ 1 that
+keep the comfort bound over the whole horizon, how many there were, why Algorithm 1's pass
+rejected them, and the least p_risk of those that failed only the risk constraint — the risk
+the CAV would have had to accept to stay within the bound. :func:`markdown` tabulates them;
+:func:`plot_cycle` draws the first such cycle's s–t diagram.
+
+Nothing here changes how an episode runs (the module is outside the campaign's code
+fingerprint).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cavplan.metrics.episode import FAIL_SAFE
+
+CONTRADICTION = ("ghosts", "missed", "offset", "implausible")  # Evidence counts that contradict
+
+
+@dataclass
+class CycleExplanation:
+    """One cycle whose plan (I ≥ 1) left the comfort bound on jerk (module docstring).
+
+    Units: t, t_since_contradiction [s]; s, dist_to_line [m] (reference point, route s; the
+    distance is to the reference with the front bumper at the yield line, negative past it);
+    v [m/s]; a [m/s²]; jerk [m/s³]."""
+
+    t: float
+    s: float
+    dist_to_line: float
+    v: float
+    a: float
+    behavior: str
+    importance: int
+    jerk_next: float
+    p_risk: float
+    p_rel: float
+    use_external: bool
+    held: bool
+    past_pnr: bool
+    jerk_relaxed: bool
+    risk_relaxed: bool
+    t_since_contradiction: float | None
+    candidates: int  # candidates with I >= 1 (Algorithm 1's pass)
+    least_jerk: float | None  # least max |j| [m/s³] over the horizon of those that pass S_C
+    comfortable: int  # candidates with I >= 1 within the bound over the whole horizon
+    comfortable_status: dict = field(default_factory=dict)  # their Algorithm-1 statuses
+    comfortable_min_p_risk: float | None = None  # least p_risk of those rejected only by risk
+    p_risk_max: float = 0.0
+    replay_matches: bool = True  # the exhaustive replay chose the same behaviour and plan
+
+
+@dataclass
+class JobExplanation:
+    """A replayed campaign job: its row's figures and the cycles above the bound."""
+
+    seed: int
+    index: int
+    planner: str
+    fault: str
+    fault_start: float | None
+    outcome: str
+    planned_jerk_max_nominal: float
+    cycles: list[CycleExplanation]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _contradicted(evidence) -> bool:
+    return evidence is not None and any(getattr(evidence, k, 0) for k in CONTRADICTION)
+
+
+def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1):
+    """Replay (seed, index, planner_name) and explain its cycles above the comfort bound
+    (module docstring). Returns (JobExplanation, the exhaustive PlanResult of the first ``keep``
+    such cycles, with candidates, for :func:`plot_cycle`)."""
+    from cavplan.campaign import (
+        fault_class,
+        make_planner,
+        planner_scenario,
+        sample_scenario,
+    )
+    from cavplan.metrics.episode import episode_metrics
+    from cavplan.sim.episode import run_episode
+
+    scn = sample_scenario(seed, index)
+    fault = fault_class(scn)
+    scn = planner_scenario(scn, planner_name)
+    planner = make_planner(planner_name)
+    calls: list[tuple] = []  # (input, result) of every call, in order
+    plan = planner.plan
+
+    def recording(inp, *args, **kw):
+        res = plan(inp, *args, **kw)
+        calls.append((inp, res))
+        return res
+
+    planner.plan = recording  # the instance's attribute shadows the method
+    ep = run_episode(scn, index, planner, record_frames=False)
+    del planner.plan
+    m = episode_metrics(ep, planner)
+    cfg = planner.config
+    jmax = cfg.limits.jerk_max
+    bound = np.inf if jmax is None else jmax
+    by_t: dict[float, list] = {}
+    for inp, res in calls:
+        by_t.setdefault(round(inp.t_now, 9), []).append((inp, res))
+    t_contra = None
+    cycles, kept = [], []
+    for info in ep.plans:
+        if t_contra is None and _contradicted(info.evidence):
+            t_contra = info.t  # the first contradiction
+        if info.behavior in FAIL_SAFE or not info.jerk_next > bound + 1e-6:
+            continue
+        # the call whose plan was driven (a held re-plan comes second)
+        cands = [
+            (inp, res) for inp, res in by_t.get(round(info.t, 9), [])
+            if res.behavior == info.behavior and np.allclose(res.s, info.plan_s)
+        ]  # fmt: skip
+        if not cands:
+            continue
+        inp, res = cands[-1]
+        full = planner.plan(inp, exhaustive=True, keep_candidates=True)
+        comfy_status: Counter = Counter()
+        risk_only, jerks, n = [], [], 0
+        for c in full.candidates or ():
+            if c.relaxed or int(np.max(c.importance, initial=0)) < 1:
+                continue
+            jk = np.max(np.abs(c.trajectories.j), axis=1)
+            ok = jk <= bound + 1e-9
+            n += c.status.size
+            jerks.extend(jk[np.isin(c.status, ("feasible", "risk", "jerk"))].tolist())
+            comfy_status.update(str(r) for r in c.status[ok])
+            sel = ok & (c.status == "risk")
+            risk_only.extend(c.p_risk[sel].tolist())
+        e = inp.ego
+        cycles.append(
+            CycleExplanation(
+                t=info.t, s=info.s, dist_to_line=planner.s_stop_ref - info.s, v=e.v, a=e.a,
+                behavior=info.behavior, importance=res.importance, jerk_next=info.jerk_next,
+                p_risk=res.p_risk, p_rel=info.p_rel, use_external=res.use_external,
+                held=info.held, past_pnr=res.past_pnr, jerk_relaxed=res.jerk_relaxed,
+                risk_relaxed=res.risk_relaxed,
+                t_since_contradiction=None if t_contra is None else info.t - t_contra,
+                candidates=n, least_jerk=min(jerks) if jerks else None,
+                comfortable=int(sum(comfy_status.values())),
+                comfortable_status=dict(comfy_status),
+                comfortable_min_p_risk=min(risk_only) if risk_only else None,
+                p_risk_max=cfg.risk.p_risk_max,
+                replay_matches=bool(full.behavior == res.behavior
+                                    and np.allclose(full.s, res.s, atol=1e-6)),
+            )
+        )  # fmt: skip
+        if len(kept) < keep:
+            kept.append(full)
+    job = JobExplanation(
+        seed, index, planner_name, fault,
+        scn.fault_start if fault not in ("none", "noise5") else None, ep.outcome,
+        float(m["planned_jerk_max_nominal"]), cycles,
+    )  # fmt: skip
+    return job, kept, planner
+
+
+def _f(v, d: int = 2) -> str:
+    return "–" if v is None else f"{v:.{d}f}"
+
+
+def markdown(jobs: list[JobExplanation]) -> str:
+    """A table of the cycles above the comfort bound, one row per cycle, and per job."""
+    lines = [
+        "| episode | fault | t [s] | to line [m] | v [m/s] | behaviour | jerk [m/s³] | p_rel | "
+        "source | committed | since contradiction [s] | cand. I≥1 | least jerk S_C-valid | "
+        "comfortable cand. | of them: statuses | least p_risk of those | p_risk,max |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for job in jobs:
+        for c in job.cycles:
+            src = ("held L_ext" if c.held else "L_ext") if c.use_external else "L_ego"
+            st = ", ".join(f"{k} {n}" for k, n in sorted(c.comfortable_status.items()))
+            lines.append(
+                f"| {job.index} | {job.fault} | {c.t:.2f} | {c.dist_to_line:.2f} | {c.v:.2f} | "
+                f"{c.behavior} | {c.jerk_next:.2f} | {c.p_rel:.3f} | {src} | "
+                f"{'yes' if c.past_pnr else 'no'} | {_f(c.t_since_contradiction)} | "
+                f"{c.candidates} | {_f(c.least_jerk)} | {c.comfortable} | {st or '–'} | "
+                f"{_f(c.comfortable_min_p_risk, 3)} | {c.p_risk_max:.2f} |"
+            )
+        if not job.cycles:
+            lines.append(f"| {job.index} | {job.fault} | no cycle above the bound "
+                         "| | | | | | | | | | | | | | |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def plot_cycle(result, junction, path: Path) -> Path:
+    """The s–t diagram of an explained cycle (:func:`cavplan.viz.st_plot.plot_st`)."""
+    from cavplan.viz.st_plot import plot_st
+
+    return plot_st(result, junction, path)
