@@ -137,7 +137,7 @@ def test_chosen_plans_of_importance_one_and_up_keep_the_bound():
             assert np.max(np.abs(r.j)) <= J + 1e-6, r.behavior
         if r.jerk_relaxed:
             relaxed += 1
-            bounded = [c for c in r.candidates if not c.relaxed]
+            bounded = [c for c in r.candidates if c.relaxed in ("", "second")]
             assert all(not np.any(c.status == "feasible") for c in bounded)
             assert np.max(np.abs(r.j)) > J  # flagged only if it leaves the bound
     assert relaxed <= 0.1 * total

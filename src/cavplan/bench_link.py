@@ -3,7 +3,9 @@
 - **Zenoh one-way latency on loopback**: a child process publishes signed L_ext envelopes
   (20 objects with predictions, native encoding) at ``rate`` [Hz]; this process subscribes and
   takes receive time − send time on the machine's monotonic clock (the same clock in both
-  processes on Linux), after a warm-up. p50 / p99 / max [µs] and the message size.
+  processes on Linux), after a warm-up: the publisher starts once the subscription has
+  reached it, and the messages carry their index, so that "received" counts the measured
+  messages that arrived. p50 / p99 / max [µs] and the message size.
 - **Encoding**: encode + decode of an L_ext with 60 objects (predictions of 101 points), native
   MessagePack and, with an ASN.1 directory, the ETSI CPM (bundle with the prediction
   companion, and the bare UPER CPM); median over repetitions [ms].
@@ -100,6 +102,9 @@ def signature_times(reps: int = 300) -> dict:
             "payload_bytes": len(payload)}  # fmt: skip
 
 
+MATCH_WAIT_S = 15.0  # [s] the publisher waits at most this for the subscriber to match
+
+
 def _publisher(endpoint: str, n: int, rate: float, warmup: int) -> None:
     """Child process: publish warm-up + n signed envelopes with the send time in front."""
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -113,11 +118,15 @@ def _publisher(endpoint: str, n: int, rate: float, warmup: int) -> None:
     payload = make_codec(None).encode(sample_message(20))
     signer = Signer("mec", ec.generate_private_key(ec.SECP256R1()))
     period = 1.0 / rate
-    time.sleep(1.0)  # the connection comes up
+    # the connection comes up and the subscription reaches this side (at most MATCH_WAIT_S)
+    t_end = time.monotonic() + MATCH_WAIT_S
+    while not pub.matching_status.matching and time.monotonic() < t_end:
+        time.sleep(0.05)
+    time.sleep(0.1)
     nxt = time.perf_counter()
     for i in range(warmup + n):
         env = signer.sign(payload, float(i))
-        pub.put(time.perf_counter_ns().to_bytes(8, "little") + env)
+        pub.put(time.perf_counter_ns().to_bytes(8, "little") + i.to_bytes(4, "little") + env)
         nxt += period
         time.sleep(max(nxt - time.perf_counter(), 0.0))
     time.sleep(0.5)
@@ -140,18 +149,20 @@ def zenoh_latency(endpoint: str, n: int = 2000, rate: float = 200.0, warmup: int
     cmd = [sys.executable, "-m", "cavplan.bench_link", "publish", endpoint, str(n), str(rate),
            str(warmup)]  # fmt: skip
     proc = subprocess.Popen(cmd)
-    lat, size = [], 0
-    deadline = time.monotonic() + 30.0 + (n + warmup) / rate
+    lat, size, last = [], 0, -1
+    deadline = time.monotonic() + 30.0 + MATCH_WAIT_S + (n + warmup) / rate
     try:
-        while len(lat) < n + warmup and time.monotonic() < deadline:
+        while last < n + warmup - 1 and time.monotonic() < deadline:
             try:
                 t_recv, data = q.get(timeout=1.0)
             except queue.Empty:
                 if proc.poll() is not None:
                     break
                 continue
-            lat.append((t_recv - int.from_bytes(data[:8], "little")) / 1e3)
-            size = len(data) - 8
+            last = int.from_bytes(data[8:12], "little")  # the message's index
+            if last >= warmup:
+                lat.append((t_recv - int.from_bytes(data[:8], "little")) / 1e3)
+            size = len(data) - 12
     finally:
         try:
             proc.wait(timeout=30)
@@ -159,7 +170,7 @@ def zenoh_latency(endpoint: str, n: int = 2000, rate: float = 200.0, warmup: int
             proc.kill()
         sub.undeclare()
         session.close()
-    got = np.array(lat[warmup:])
+    got = np.array(lat)
     if got.size == 0:
         return {"received": 0}
     return {"p50_us": float(np.percentile(got, 50)), "p99_us": float(np.percentile(got, 99)),

@@ -227,6 +227,30 @@ def campaign_rows(rows: Iterable[dict], seed: int, code: str) -> list[dict]:
             and r.get("code") == code]  # fmt: skip
 
 
+# row counts of the cycles in which Algorithm 1's first pass (every class with the comfort
+# bound) found no valid candidate, and the planner went on to a later pass (planning.planner)
+FALLBACK_COUNTS = ("jerk_relaxed_cycles", "risk_relaxed_cycles", "emergency_cycles")
+
+
+def first_pass_failed(row: dict) -> bool:
+    """True if in some cycle of the row's episode Algorithm 1's first pass had no valid
+    candidate (:data:`FALLBACK_COUNTS`). Of a row where it is False every driven plan was the
+    first pass's choice: a change of the planner confined to what follows that pass drives
+    its episode exactly as before (the rows a redo, :func:`redo_keys`, may leave alone)."""
+    return any((row.get(k) or 0) > 0 for k in FALLBACK_COUNTS)
+
+
+def redo_keys(base_rows: Iterable[dict]) -> set[tuple[int, str]]:
+    """(index, planner) of the base rows whose first pass failed somewhere."""
+    return {_key(r) for r in base_rows if first_pass_failed(r)}
+
+
+def patched(base_rows: Iterable[dict], redo_rows: Iterable[dict]) -> list[dict]:
+    """The base rows with each (index, planner) that ``redo_rows`` has replaced by its row."""
+    new = {_key(r): r for r in redo_rows}
+    return [new.get(_key(r), r) for r in base_rows]
+
+
 def jerk_over(rows: Iterable[dict], key: str = "planned_jerk_max_nominal") -> int:
     """Rows whose ``key`` (a planned |jerk| [m/s³]) exceeds the comfort bound JERK_BOUND."""
     return sum((r.get(key) or 0.0) > JERK_BOUND + 1e-6 for r in rows)
@@ -235,16 +259,19 @@ def jerk_over(rows: Iterable[dict], key: str = "planned_jerk_max_nominal") -> in
 def run_campaign(
     out_dir: Path, episodes: int, seed: int = 0, planners: Iterable[str] = PLANNERS,
     client=None, progress: Callable[[dict], None] | None = None,
+    only: set[tuple[int, str]] | None = None,
 ) -> tuple[list[dict], int]:  # fmt: skip
     """Run what is missing of the campaign in ``out_dir`` on the Dask ``client`` (or here, one
-    after the other, if None); returns (all rows, number run now)."""
+    after the other, if None); returns (all rows, number run now). ``only``: run only these
+    (index, planner) jobs (a redo, :func:`redo_keys`)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "results.jsonl"
     rows = load_results(path)
     code = code_fingerprint()
     rows = campaign_rows(rows, seed, code)
     done = {_key(r) for r in rows}
-    todo = [(seed, i, p, code) for i in range(episodes) for p in planners if (i, p) not in done]
+    todo = [(seed, i, p, code) for i in range(episodes) for p in planners
+            if (i, p) not in done and (only is None or (i, p) in only)]  # fmt: skip
     with path.open("a") as f:
 
         def record(row: dict) -> None:

@@ -68,7 +68,17 @@ def campaign(
         str | None,
         typer.Option(
             help="with --report: the code fingerprint of the rows to aggregate "
-            "(default: the installed code's, else the only one present)"
+            "(default: the installed code's, else the only one present); with --redo-from: "
+            "that of the base's rows"
+        ),
+    ] = None,
+    redo_from: Annotated[
+        Path | None,
+        typer.Option(
+            "--redo-from",
+            help="a base campaign directory: run only its jobs in which Algorithm 1's first "
+            "pass failed in some cycle, on the installed code, into OUT; with --report: the "
+            "base's complete episodes with those rows replaced by OUT's",
         ),
     ] = None,
 ) -> None:
@@ -90,8 +100,13 @@ def campaign(
                                     f"{', '.join(cm.PLANNERS)})")  # fmt: skip
     if out.exists() and not out.is_dir():
         raise CampaignArgumentError(f"--out: {out} is not a directory")
-    if code is not None and not report:
-        raise CampaignArgumentError("--code goes with --report (a run uses the installed code)")
+    if code is not None and not (report or redo_from):
+        raise CampaignArgumentError("--code goes with --report or --redo-from (a run uses the "
+                                    "installed code)")  # fmt: skip
+    if redo_from is not None:
+        _redo(redo_from, out, seed, code, episodes, planners, names, report, as_json, workers,
+              scheduler)  # fmt: skip
+        return
     if report:
         from cavplan.viz.campaign_report import complete
 
@@ -110,10 +125,83 @@ def campaign(
                    f"episodes × {len(names)} planners, code {code}")  # fmt: skip
         return
     episodes = 100 if episodes is None else episodes
+    t0 = time.perf_counter()
+    rows, ran, t_jobs = _run(out, episodes, seed, names, workers, scheduler)
+    summary = {"episodes": episodes, "seed": seed, "planners": list(names), "ran_now": ran,
+               "wall_s": time.perf_counter() - t0, "jobs_wall_s": t_jobs,
+               "workers": workers if scheduler is None
+               else None, "code": cm.code_fingerprint(), **cm.aggregate(rows)}  # fmt: skip
+    if not _write(out, rows, summary, as_json, names):
+        _print(summary, rows, out, out, f"cavplan campaign — {episodes} episodes × {len(names)} "
+               f"planners, {ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
+
+
+def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | None,
+          planners: str | None, names: tuple, report: bool, as_json: bool, workers: int,
+          scheduler: str | None) -> None:  # fmt: skip
+    """``--redo-from BASE``: run the base's jobs whose first pass failed somewhere
+    (:func:`cavplan.campaign.redo_keys`) into OUT, or with ``report`` tabulate the base's
+    complete episodes with those rows replaced by OUT's (to OUT/report/)."""
+    from cavplan import campaign as cm
+    from cavplan.viz.campaign_report import complete
+
+    if base.resolve() == out.resolve():
+        raise CampaignArgumentError("--redo-from: the base and --out must differ")
+    base_rows, base_code = _report_rows(base, seed, code, episodes)
+    if planners is None:
+        names = tuple(dict.fromkeys(r["planner"] for r in base_rows))
+    base_rows = complete(base_rows, list(names))
+    if not base_rows:
+        raise CampaignArgumentError(f"--redo-from: no episode in {base} has rows of every "
+                                    f"planner of {', '.join(names)}")  # fmt: skip
+    keys = cm.redo_keys(base_rows)
+    n_ep = max(r["index"] for r in base_rows) + 1
+    if not report:
+        t0 = time.perf_counter()
+        rows, ran, t_jobs = _run(out, n_ep, seed, names, workers, scheduler, only=keys)
+        Console().print(f"redo of {base} (code {base_code}): {len(keys)} jobs whose first pass "
+                        f"failed, {ran} run now in {time.perf_counter() - t0:.0f} s on code "
+                        f"{cm.code_fingerprint()}, rows in {out / 'results.jsonl'}; tabulate "
+                        "with --report")  # fmt: skip
+        return
+    if not (out / "results.jsonl").is_file():
+        raise CampaignArgumentError(f"--report: no redo in {out}: run --redo-from {base} "
+                                    f"--out {out} first")  # fmt: skip
+    redo, redo_code = _report_rows(out, seed, None, None)
+    redo = [r for r in redo if cm._key(r) in keys]
+    missing = keys - {cm._key(r) for r in redo}
+    if missing:
+        raise CampaignArgumentError(f"--report: {len(missing)} of the {len(keys)} jobs to redo "
+                                    f"have no row in {out}: run --redo-from {base} --out "
+                                    f"{out} first")  # fmt: skip
+    rows = cm.patched(base_rows, redo)
+    label = f"{base_code}+{redo_code}"
+    summary = {"episodes": len({r["index"] for r in rows}), "seed": seed,
+               "planners": list(names), "ran_now": 0, "code": label, "base_code": base_code,
+               "redo_code": redo_code, "redone": len(keys), **cm.aggregate(rows)}  # fmt: skip
+    dest = out / "report"
+    if not _write(dest, rows, summary, as_json, names):
+        _print(summary, rows, dest, out, f"cavplan campaign report — {summary['episodes']} "
+               f"complete episodes of {base} (code {base_code}), {len(keys)} jobs redone on "
+               f"{redo_code}")  # fmt: skip
+
+
+def _run(
+    out: Path,
+    episodes: int,
+    seed: int,
+    names: tuple,
+    workers: int,
+    scheduler: str | None,
+    only: set | None = None,
+) -> tuple[list[dict], int, float]:
+    """Run the campaign's missing jobs (those in ``only``, if given) on a LocalCluster or the
+    scheduler, with the progress bar; returns (rows, number run, wall time of the jobs)."""
     import dask
     from distributed import Client, LocalCluster
 
-    t0 = time.perf_counter()
+    from cavplan import campaign as cm
+
     try:
         if scheduler is not None:
             client = Client(scheduler, timeout="10s")
@@ -134,8 +222,8 @@ def campaign(
             TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True),
             transient=True, disable=not tty,
         ) as bar:  # fmt: skip
-            total = episodes * len(names)
-            done_before = _done(out, seed, names, episodes)
+            total = episodes * len(names) if only is None else len(only)
+            done_before = _done(out, seed, names, episodes, only)
             task = bar.add_task("jobs", total=total, completed=done_before)
             log = None if tty else ProgressLog(total, done_before)
 
@@ -145,19 +233,14 @@ def campaign(
                     log.row()
 
             t_jobs = time.perf_counter()
-            rows, ran = cm.run_campaign(out, episodes, seed, names, client, progress=on_row)
+            rows, ran = cm.run_campaign(out, episodes, seed, names, client, progress=on_row,
+                                        only=only)  # fmt: skip
             t_jobs = time.perf_counter() - t_jobs
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
-    summary = {"episodes": episodes, "seed": seed, "planners": list(names), "ran_now": ran,
-               "wall_s": time.perf_counter() - t0, "jobs_wall_s": t_jobs,
-               "workers": workers if scheduler is None
-               else None, "code": cm.code_fingerprint(), **cm.aggregate(rows)}  # fmt: skip
-    if not _write(out, rows, summary, as_json, names):
-        _print(summary, rows, out, out, f"cavplan campaign — {episodes} episodes × {len(names)} "
-               f"planners, {ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
+    return rows, ran, t_jobs
 
 
 LOG_EVERY_S = 60.0  # [s] between progress lines when stderr is not a terminal
@@ -196,14 +279,15 @@ def _hms(seconds: float) -> str:
     return f"{m // 60}:{m % 60:02d}:{s:02d}"
 
 
-def _done(out: Path, seed: int, names: tuple, episodes: int) -> int:
-    """Jobs of this campaign (seed, sampler, installed code, planners, episodes) already in
-    OUT/results.jsonl."""
+def _done(out: Path, seed: int, names: tuple, episodes: int, only: set | None = None) -> int:
+    """Jobs of this campaign (seed, sampler, installed code, planners, episodes, and in
+    ``only`` if given) already in OUT/results.jsonl."""
     from cavplan import campaign as cm
 
     rows = cm.campaign_rows(cm.load_results(out / "results.jsonl"), seed, cm.code_fingerprint())
     return len({(r["index"], r["planner"]) for r in rows
-                if r.get("planner") in names and r.get("index", episodes) < episodes})  # fmt: skip
+                if r.get("planner") in names and r.get("index", episodes) < episodes
+                and (only is None or (r["index"], r["planner"]) in only)})  # fmt: skip
 
 
 def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None) -> tuple:

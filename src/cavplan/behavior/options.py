@@ -388,6 +388,34 @@ def lane_keep_option(x0: np.ndarray, v_target: float, cfg: PlannerConfig) -> lis
     )
 
 
+def release_options(x0: np.ndarray, v_target: float, cfg: PlannerConfig) -> list[OptionGroup]:
+    """I = 1 second chance when no option of any class is valid within the comfort bound on
+    jerk (e.g. braking behind a leader when the context switches to plain lane keeping):
+    first release the initial acceleration a0 linearly (Δv = a0·T1/2 over T1, the minimum-jerk
+    move to a = 0 whose jerk is the constant −a0/T1, T1 = |a0|/j_max × 1.25, 1.75, 2.5), then
+    reach v_target like lane keeping (its duration × 1, 1.5); N_t = 2. Rows whose release
+    would end below rest are dropped. None if |a0| ≤ 0.1 m/s² or without a comfort bound."""
+    j_max = cfg.limits.jerk_max
+    s0, v0, a0 = float(x0[0]), max(float(x0[1]), 0.0), float(x0[2])
+    if j_max is None or abs(a0) <= 0.1:
+        return []
+    T1 = np.repeat(abs(a0) / j_max * np.array([1.25, 1.75, 2.5]), 2)
+    v1 = v0 + 0.5 * a0 * T1
+    s1 = s0 + 0.5 * (v0 + v1) * T1 + a0 * T1**2 / 12.0
+    T2 = np.array([lane_keep_duration(v, v_target, cfg) for v in v1]) * np.tile([1.0, 1.5], 3)
+    s2 = s1 + 0.5 * (v1 + v_target) * T2
+    ok = v1 >= 0.0
+    states = np.stack(
+        [
+            np.stack([s1, v1, np.zeros_like(s1)], -1),
+            np.stack([s2, np.full_like(s2, v_target), np.zeros_like(s2)], -1),
+        ],
+        1,
+    )
+    times = np.stack([T1, T1 + T2], 1)  # fmt: skip
+    return _group("recovery", states[ok], times[ok], cfg.sampling.min_segment_time)
+
+
 def recovery_options(
     x0: np.ndarray,
     v_target: float,

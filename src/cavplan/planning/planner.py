@@ -9,7 +9,15 @@
 
 Beyond the paper, the classes with I ≥ 1 obey a comfort bound |j| ≤ ``LimitParams.jerk_max``
 (the fail-safe stops, I = 0, do not). If no class has a valid candidate, the classes with I ≥ 1
-are searched again without the comfort bound (``jerk_relaxed``); past the PNR, if still none,
+are searched again without the comfort bound (``jerk_relaxed``) — but in the merge context
+before the PGA, while even the emergency brake still stops the box short of the priority lane
+(not :meth:`Planner.committed`), only for candidates that stay in the stop set: a CAV that can
+still stop does not leave the bound to go into the lane (typically the first cycles after its
+own view contradicted L_ext, braking hard, where a merge on L_ego alone would have to turn the
+braking into full acceleration at up to 10 m/s³); it stops, and merges from the line when its
+view allows. Before that, outside the merge context, a second chance within the bound: options
+that first release the initial acceleration (``Planner._second_chance``). Each of these later
+passes runs only in a cycle whose first pass failed. Past the PNR, if still none,
 the least risky merge that passes S_C (without the bound; of equally risky ones a comfortable
 one first, then the first to clear the conflict zone) is taken (``risk_relaxed``); only
 then the emergency brake. Comfort gives way before risk does.
@@ -35,6 +43,7 @@ from cavplan.behavior.options import (
     lane_keep_option,
     merge_options,
     recovery_options,
+    release_options,
     stop_options,
 )
 from cavplan.config import PlannerConfig
@@ -188,11 +197,7 @@ class Planner:
         self, ctx: SituationContext, x0: np.ndarray, rel: RelevantObjects, geo: Geometry
     ) -> list[OptionGroup]:
         cfg, t = self.config, self.t
-        ego_leaders = np.flatnonzero(rel.leader_on_ego_lane)
-        lead = None
-        if ego_leaders.size:
-            i = ego_leaders[np.argmin(rel.leaders.mu[ego_leaders, 0])]
-            lead = (rel.leaders.mu[i], rel.leaders.v[i], float(rel.leaders.length[i]))
+        lead = self._lead(rel)
         groups: list[OptionGroup] = []
         if ctx.kind == "merge":
             before_line = x0[0] <= self.s_stop_ref + STOP_TOLERANCE
@@ -212,22 +217,46 @@ class Planner:
             groups += follow_options(x0, geo, *lead, t, cfg, to_stop=False, to_pga=False)
         if ctx.kind == "curve":
             groups += curve_options(ctx, x0, cfg)
-        vmax = ctx.constraints.v_max
-        v_target = float(vmax(np.array([x0[0]]))[0])
+        v_target = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
         if ctx.kind == "lane_keeping" or not groups:
             groups += lane_keep_option(x0, v_target, cfg)
-        # back-up (I = 1): towards the speed valid now — or the next lower limit, if it lies
-        # within the horizon's reach — and timed into that limit from the current state
+        v_back, entry = self._recovery_target(ctx, x0, lead)
+        groups += recovery_options(x0, v_back, cfg, entry)
+        return groups
+
+    def _lead(self, rel: RelevantObjects) -> tuple | None:
+        """(μ, v, length) of the nearest leader on the ego lane, or None."""
+        ego_leaders = np.flatnonzero(rel.leader_on_ego_lane)
+        if not ego_leaders.size:
+            return None
+        i = ego_leaders[np.argmin(rel.leaders.mu[ego_leaders, 0])]
+        return rel.leaders.mu[i], rel.leaders.v[i], float(rel.leaders.length[i])
+
+    def _recovery_target(self, ctx: SituationContext, x0: np.ndarray, lead) -> tuple:
+        """(v_target, entry) of the back-up options (I = 1) outside the merge context: the
+        speed valid now — or the next lower limit, if it lies within the horizon's reach, with
+        entry = (s, v) of that limit to be timed into from the current state (else None) —
+        and no faster than the leader."""
+        vmax = ctx.constraints.v_max
+        v_target = float(vmax(np.array([x0[0]]))[0])
         entry = _next_lower_limit(vmax, float(x0[0]), v_target)
         if entry is not None:
-            if entry[0] - x0[0] < max(x0[1], v_target) * cfg.sampling.T_pred:
+            if entry[0] - x0[0] < max(x0[1], v_target) * self.config.sampling.T_pred:
                 v_target = entry[1]
             else:
                 entry = None  # beyond the horizon's reach
         if lead is not None:
             v_target = min(v_target, float(max(lead[1][0], 0.0)))
-        groups += recovery_options(x0, v_target, cfg, entry)
-        return groups
+        return v_target, entry
+
+    def _second_chance(self, ctx: SituationContext, x0: np.ndarray, rel) -> list[OptionGroup]:
+        """Options tried, within the comfort bound, only once no class had a valid candidate:
+        outside the merge context, release the initial acceleration first, then go on
+        (:func:`~cavplan.behavior.options.release_options`, I = 1)."""
+        if ctx.kind == "merge":
+            return []
+        v_target, _ = self._recovery_target(ctx, x0, self._lead(rel))
+        return release_options(x0, v_target, self.config)
 
     # ------------------------------------------------------------------ checks
     def _check_args(self, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects) -> tuple:
@@ -283,15 +312,19 @@ class Planner:
             self._jerk_check(traj, reason, groups[0].importance if groups else 0)
         return traj, reason, Passageway(leaves, reaches, i_pnr, i_pga)
 
-    def _jerk_check(self, traj: Trajectories, reason: np.ndarray, importance: int) -> None:
+    def _jerk_check(
+        self, traj: Trajectories, reason: np.ndarray, importance: int, only=None
+    ) -> None:
         """The comfort bound (``LimitParams.jerk_max``, beyond the paper) on the candidates of
-        a class with I ≥ 1 that pass everything else: ``reason`` becomes "jerk" in place.
-        Fail-safe stops (I = 0) and the emergency brake are exempt: a stop before the line may
-        need more."""
+        a class with I ≥ 1 that pass everything else (and are in the mask ``only``, if given):
+        ``reason`` becomes "jerk" in place. Fail-safe stops (I = 0) and the emergency brake are
+        exempt: a stop before the line may need more."""
         j_max = self.config.limits.jerk_max
         if j_max is None or importance < 1:
             return
         bad = (reason == "") & cc.jerk_violation(traj.j, j_max)
+        if only is not None:
+            bad &= only
         reason[bad] = "jerk"
 
     def _lead_gap(self) -> tuple[float, float, float]:
@@ -391,30 +424,42 @@ class Planner:
         t_traj = t_risk = 0.0
         check_args = self._check_args(x0, ctx, rel)
         committed = self.committed(x0, ctx)
+        # before the PGA in the merge context a CAV that can still stop short of the lane does
+        # not leave the comfort bound to merge: it brakes (module docstring)
+        can_stop = ctx.kind == "merge" and float(x0[0]) < self.junction.s_pga and not committed
         risk_relaxed = False
         levels = sorted({g.importance for g in groups}, reverse=True)
         # Algorithm 1; past the PNR a second pass takes the least risky merge, but only if no
         # class (stops included) had a valid candidate in the first; last, before the
         # emergency brake, the classes with I ≥ 1 again without the comfort bound on jerk
-        passes = [(lv, False, False) for lv in levels]
+        # (a second chance within the bound comes first: _second_chance)
+        passes = [(lv, False, False, False) for lv in levels]
         if cfg.limits.jerk_max is not None:  # comfort gives way before risk does
-            passes += [(lv, False, True) for lv in levels if lv >= 1]
+            passes.append((1, False, False, True))
+            passes += [(lv, False, True, False) for lv in levels if lv >= 1]
         merge_level = max((g.importance for g in groups if g.kind == "merge"), default=None)
         if committed and merge_level is not None:
-            passes.append((merge_level, True, True))
+            passes.append((merge_level, True, True, False))
         jerk_relaxed = False
-        evaluated_levels: dict[int, tuple] = {}
-        for level, relax, no_jerk in passes:
+        evaluated_levels: dict[tuple, tuple] = {}
+        for level, relax, no_jerk, extra in passes:
             if chosen is not None:
                 break
-            lv = [g for g in groups if g.importance == level]
+            if extra:
+                lv = self._second_chance(ctx, x0, rel)
+                if not lv:
+                    continue
+            else:
+                lv = [g for g in groups if g.importance == level]
             t1 = time.perf_counter()
-            if level not in evaluated_levels:  # a relaxed pass judges the same trajectories
-                evaluated_levels[level] = self._evaluate_level(x0, lv, check_args, jerk=False)
-            traj, reason, passage = evaluated_levels[level]
+            if (level, extra) not in evaluated_levels:  # a relaxed pass judges the same ones
+                evaluated_levels[level, extra] = self._evaluate_level(x0, lv, check_args, False)
+            traj, reason, passage = evaluated_levels[level, extra]
             reason = reason.copy()
             if not no_jerk:
                 self._jerk_check(traj, reason, level)
+            elif can_stop:  # the comfort bound stays on candidates into the priority lane
+                self._jerk_check(traj, reason, level, passage.leaves_stop_set)
             t2 = t3 = time.perf_counter()
             base = traj.cost_jerk + cfg.cost.w_tf * traj.cost_time
             p_risk, reason = self._risk(traj, passage, base, reason, rel, exhaustive or relax)
@@ -434,7 +479,7 @@ class Planner:
             rows = np.concatenate([np.arange(g.batch.size) for g in lv])
             gidx = np.concatenate([np.full(g.batch.size, i) for i, g in enumerate(lv)])
             if keep_candidates:
-                stage = "risk" if relax else ("jerk" if no_jerk else "")
+                stage = "risk" if relax else "jerk" if no_jerk else "second" if extra else ""
                 sets.append(
                     CandidateSet(
                         kinds, np.full(traj.size, level), traj, reason, cost, p_risk, stage

@@ -14,8 +14,9 @@ class CandidateSet:
     """All candidates of one importance class as evaluated (for plots and diagnostics).
 
     status: "feasible", a rejection reason, or "pruned_by_cost"; p_risk NaN where not evaluated.
-    relaxed: "" for Algorithm 1's pass, "jerk" for the pass without the comfort bound, "risk"
-    for the least-risky merge past the PNR (the same candidates again, judged differently).
+    relaxed: "" for Algorithm 1's pass, "second" for the second chance within the comfort bound
+    (other options), "jerk" for the pass without the comfort bound, "risk" for the least-risky
+    merge past the PNR (the same candidates again, judged differently).
     """
 
     kind: np.ndarray

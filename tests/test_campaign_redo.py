@@ -1,0 +1,97 @@
+"""`cavplan campaign --redo-from`: the jobs of a base campaign whose first pass failed are run
+again on the installed code, and the report patches them into the base's episodes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cavplan import campaign as cm
+from cavplan.cli import main
+from test_campaign_report import _row
+
+
+def test_first_pass_failed_reads_the_fallback_counts():
+    assert not cm.first_pass_failed(_row(0, "full", 20.0))
+    for k in cm.FALLBACK_COUNTS:
+        assert cm.first_pass_failed(_row(0, "full", 20.0, **{k: 2}))
+    assert not cm.first_pass_failed({"index": 0, "planner": "full"})  # old rows: no counts
+
+
+def test_patched_replaces_only_the_redone_rows():
+    base = [_row(0, "full", 20.0), _row(0, "oracle", 18.0), _row(1, "full", 30.0)]
+    redo = [_row(1, "full", 25.0, code="new"), _row(7, "full", 1.0, code="new")]
+    out = cm.patched(base, redo)
+    assert [(r["index"], r["planner"], r["t_pga"]) for r in out] == [
+        (0, "full", 20.0), (0, "oracle", 18.0), (1, "full", 25.0)
+    ]  # fmt: skip
+    assert out[2]["code"] == "new" and out[0]["code"] == base[0]["code"]
+
+
+def _base(tmp_path):
+    """Episodes 0–2 × full of code "base"; in episode 1 the first pass failed."""
+    d = tmp_path / "base"
+    d.mkdir()
+    rows = [_row(i, "full", 20.0 + i, code="base", emergency_cycles=int(i == 1))
+            for i in range(3)]  # fmt: skip
+    (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return d
+
+
+def _main(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    cap = capsys.readouterr()
+    return e.value.code, cap
+
+
+def test_redo_runs_only_the_failed_jobs_and_the_report_patches_them(tmp_path, capsys):
+    base, out = _base(tmp_path), tmp_path / "redo"
+    code, cap = _main(["campaign", "--redo-from", str(base), "--out", str(out), "--workers",
+                       "1"], capsys)  # fmt: skip
+    assert code == 0, cap.err
+    rows = cm.load_results(out / "results.jsonl")
+    assert [(r["index"], r["planner"], r["code"]) for r in rows] == [
+        (1, "full", cm.code_fingerprint())
+    ]
+    # a rerun has nothing left to do
+    code, cap = _main(["campaign", "--redo-from", str(base), "--out", str(out), "--workers",
+                       "1"], capsys)  # fmt: skip
+    assert code == 0 and "0 run now" in cap.out
+    code, cap = _main(["campaign", "--report", "--redo-from", str(base), "--out", str(out),
+                       "--json"], capsys)  # fmt: skip
+    assert code == 0, cap.err
+    s = json.loads(cap.out)
+    assert s["episodes"] == 3 and s["redone"] == 1
+    assert s["code"] == f"base+{cm.code_fingerprint()}"
+    assert rows[0]["t_pga"] is not None  # episode 1 merges
+    t_mean = (20.0 + rows[0]["t_pga"] + 22.0) / 3  # the redone row replaced the base's 21 s
+    assert s["planners"]["full"]["t_pga_mean"] == pytest.approx(t_mean)
+    assert (out / "report" / "table.md").is_file()
+
+
+def test_redo_report_refuses_while_jobs_are_missing(tmp_path, capsys):
+    base, out = _base(tmp_path), tmp_path / "redo"
+    out.mkdir()
+    (out / "results.jsonl").write_text(json.dumps(_row(0, "full", 19.0)) + "\n")
+    code, cap = _main(["campaign", "--report", "--redo-from", str(base), "--out", str(out)],
+                      capsys)  # fmt: skip
+    assert code == 2 and "1 of the 1 jobs to redo have no row" in cap.err
+
+
+@pytest.mark.parametrize(
+    "extra,needle",
+    [
+        (["--out", "SAME"], "must differ"),
+        (["--out", "NONE", "--report"], "no redo in"),
+        (["--out", "NONE", "--code", "other"], "--code other"),
+    ],
+)
+def test_bad_redo_arguments(tmp_path, capsys, extra, needle):
+    base = _base(tmp_path)
+    extra = [str(base) if x == "SAME" else str(tmp_path / "none") if x == "NONE" else x
+             for x in extra]  # fmt: skip
+    code, cap = _main(["campaign", "--redo-from", str(base), *extra], capsys)
+    assert code == 2
+    assert cap.err.startswith("error:") and needle in cap.err
