@@ -95,3 +95,48 @@ def test_bad_redo_arguments(tmp_path, capsys, extra, needle):
     code, cap = _main(["campaign", "--redo-from", str(base), *extra], capsys)
     assert code == 2
     assert cap.err.startswith("error:") and needle in cap.err
+
+
+def test_row_differences_leave_out_the_timing():
+    a = _row(0, "full", 20.0, wall_s=1.0, plan_p99_ms=3.0, code="a")
+    b = _row(0, "full", 20.0, wall_s=2.0, plan_p99_ms=4.0, code="b")
+    assert cm.row_differences(a, b) == []
+    assert cm.row_differences(a, {**b, "t_pga": 21.0, "collision": True}) == ["collision", "t_pga"]
+
+
+def test_verify_sample_draws_only_jobs_left_alone():
+    rows = [_row(i, "full", 20.0, risk_relaxed_cycles=int(i % 3 == 0)) for i in range(30)]
+    s = cm.verify_sample(rows, 5, seed=1)
+    assert len(s) == 5 and all(i % 3 != 0 for i, _ in s)
+    assert s == cm.verify_sample(rows, 5, seed=1)
+    assert len(cm.verify_sample(rows, 100)) == 20  # all there are
+
+
+def test_verify_reruns_jobs_left_alone_and_a_difference_stops_the_report(tmp_path, capsys):
+    """Episode 0's base row is a real one (run here), episode 2's is made up: the check finds
+    the first identical and the second different, and the report refuses; with only the
+    identical one it tabulates and says so."""
+    base, out = _base(tmp_path), tmp_path / "redo"
+    real = {**cm.run_job((0, 0, "full")), "code": "base"}
+    rows = cm.load_results(base / "results.jsonl")
+    rows[0] = real
+    (base / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    code, cap = _main(["campaign", "--redo-from", str(base), "--out", str(out), "--workers",
+                       "1", "--verify", "2"], capsys)  # fmt: skip
+    assert code == 0, cap.err
+    assert "verify: 2 jobs left alone run again, 1 differ" in " ".join(cap.out.split())
+    code, cap = _main(["campaign", "--report", "--redo-from", str(base), "--out", str(out)],
+                      capsys)  # fmt: skip
+    assert code == 2 and "1 of 2 verified jobs differ" in cap.err and "episode 2" in cap.err
+    vpath = out / "verify" / "results.jsonl"
+    kept = [r for r in cm.load_results(vpath) if r["index"] == 0]
+    vpath.write_text("".join(json.dumps(r) + "\n" for r in kept))
+    code, cap = _main(["campaign", "--report", "--redo-from", str(base), "--out", str(out),
+                       "--json"], capsys)  # fmt: skip
+    assert code == 0, cap.err
+    assert json.loads(cap.out)["verified_identical"] == 1
+
+
+def test_verify_needs_redo_from(capsys):
+    code, cap = _main(["campaign", "--verify", "3"], capsys)
+    assert code == 2 and "--verify goes with --redo-from" in cap.err

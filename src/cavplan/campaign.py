@@ -245,6 +245,24 @@ def redo_keys(base_rows: Iterable[dict]) -> set[tuple[int, str]]:
     return {_key(r) for r in base_rows if first_pass_failed(r)}
 
 
+# row fields that differ between two runs of the same job (the machine's timing, the code)
+ROW_TIMING = ("wall_s", "plan_p99_ms", "code")
+
+
+def row_differences(a: dict, b: dict) -> list[str]:
+    """The fields (but :data:`ROW_TIMING`) in which two rows of the same job differ."""
+    return sorted(k for k in set(a) | set(b) if k not in ROW_TIMING and a.get(k) != b.get(k))
+
+
+def verify_sample(base_rows: Iterable[dict], k: int, seed: int = 0) -> set[tuple[int, str]]:
+    """``k`` (index, planner) drawn at random (``seed``) from the base rows whose first pass
+    never failed: the jobs a redo leaves alone, to be run again as a check."""
+    keys = sorted(_key(r) for r in base_rows if not first_pass_failed(r))
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(keys), size=min(k, len(keys)), replace=False) if keys else []
+    return {keys[int(i)] for i in pick}
+
+
 def patched(base_rows: Iterable[dict], redo_rows: Iterable[dict]) -> list[dict]:
     """The base rows with each (index, planner) that ``redo_rows`` has replaced by its row."""
     new = {_key(r): r for r in redo_rows}

@@ -81,6 +81,13 @@ def campaign(
             "base's complete episodes with those rows replaced by OUT's",
         ),
     ] = None,
+    verify: Annotated[
+        int,
+        typer.Option(
+            help="with --redo-from: also run this many of the jobs it leaves alone (drawn at "
+            "random) and check that their rows come out as in the base"
+        ),
+    ] = 0,
 ) -> None:
     """Monte Carlo campaign: randomized traffic, speeds, turning share, link latency and loss,
     faults of the MEC, the link and the sensors; per planner the collision rate with its
@@ -103,9 +110,13 @@ def campaign(
     if code is not None and not (report or redo_from):
         raise CampaignArgumentError("--code goes with --report or --redo-from (a run uses the "
                                     "installed code)")  # fmt: skip
+    if verify and redo_from is None:
+        raise CampaignArgumentError("--verify goes with --redo-from")
+    if not 0 <= verify <= 100_000:
+        raise CampaignArgumentError("--verify must be between 0 and 100000")
     if redo_from is not None:
         _redo(redo_from, out, seed, code, episodes, planners, names, report, as_json, workers,
-              scheduler)  # fmt: skip
+              scheduler, verify)  # fmt: skip
         return
     if report:
         from cavplan.viz.campaign_report import complete
@@ -138,10 +149,12 @@ def campaign(
 
 def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | None,
           planners: str | None, names: tuple, report: bool, as_json: bool, workers: int,
-          scheduler: str | None) -> None:  # fmt: skip
+          scheduler: str | None, verify: int = 0) -> None:  # fmt: skip
     """``--redo-from BASE``: run the base's jobs whose first pass failed somewhere
-    (:func:`cavplan.campaign.redo_keys`) into OUT, or with ``report`` tabulate the base's
-    complete episodes with those rows replaced by OUT's (to OUT/report/)."""
+    (:func:`cavplan.campaign.redo_keys`) into OUT, and ``verify`` of the others into
+    OUT/verify/ (their rows must equal the base's); or with ``report`` tabulate the base's
+    complete episodes with those rows replaced by OUT's (to OUT/report/), refused if a
+    verified row differs."""
     from cavplan import campaign as cm
     from cavplan.viz.campaign_report import complete
 
@@ -163,6 +176,12 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
                         f"failed, {ran} run now in {time.perf_counter() - t0:.0f} s on code "
                         f"{cm.code_fingerprint()}, rows in {out / 'results.jsonl'}; tabulate "
                         "with --report")  # fmt: skip
+        if verify:
+            sample = cm.verify_sample(base_rows, verify, seed)
+            _run(out / "verify", n_ep, seed, names, workers, scheduler, only=sample)
+            checked, differ = _verified(base_rows, out)
+            Console().print(f"verify: {checked} jobs left alone run again, {len(differ)} "
+                            f"differ from the base{_differ_text(differ)}")  # fmt: skip
         return
     if not (out / "results.jsonl").is_file():
         raise CampaignArgumentError(f"--report: no redo in {out}: run --redo-from {base} "
@@ -174,16 +193,41 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
         raise CampaignArgumentError(f"--report: {len(missing)} of the {len(keys)} jobs to redo "
                                     f"have no row in {out}: run --redo-from {base} --out "
                                     f"{out} first")  # fmt: skip
+    checked, differ = _verified(base_rows, out)
+    if differ:
+        raise CampaignArgumentError(f"--report: {len(differ)} of {checked} verified jobs "
+                                    f"differ from the base{_differ_text(differ)}: the change "
+                                    "is not confined to the fall-back passes; rerun the "
+                                    "campaign")  # fmt: skip
     rows = cm.patched(base_rows, redo)
     label = f"{base_code}+{redo_code}"
     summary = {"episodes": len({r["index"] for r in rows}), "seed": seed,
                "planners": list(names), "ran_now": 0, "code": label, "base_code": base_code,
-               "redo_code": redo_code, "redone": len(keys), **cm.aggregate(rows)}  # fmt: skip
+               "redo_code": redo_code, "redone": len(keys), "verified_identical": checked,
+               **cm.aggregate(rows)}  # fmt: skip
     dest = out / "report"
     if not _write(dest, rows, summary, as_json, names):
         _print(summary, rows, dest, out, f"cavplan campaign report — {summary['episodes']} "
                f"complete episodes of {base} (code {base_code}), {len(keys)} jobs redone on "
                f"{redo_code}")  # fmt: skip
+
+
+def _verified(base_rows: list[dict], out: Path) -> tuple[int, list]:
+    """(rows in OUT/verify/ of jobs the redo left alone, those that differ from the base's
+    as (index, planner, fields))."""
+    from cavplan import campaign as cm
+
+    base = {cm._key(r): r for r in base_rows}
+    redo = cm.redo_keys(base_rows)
+    rows = cm.campaign_rows(cm.load_results(out / "verify" / "results.jsonl"),
+                            base_rows[0]["seed"], cm.code_fingerprint())  # fmt: skip
+    rows = [r for r in rows if cm._key(r) in base and cm._key(r) not in redo]
+    differ = [(*cm._key(r), d) for r in rows if (d := cm.row_differences(r, base[cm._key(r)]))]
+    return len(rows), differ
+
+
+def _differ_text(differ: list) -> str:
+    return "".join(f"; episode {i} {p}: {', '.join(d[:4])}" for i, p, d in differ[:3])
 
 
 def _run(
