@@ -14,9 +14,13 @@ from test_campaign_report import _row
 
 def test_first_pass_failed_reads_the_fallback_counts():
     assert not cm.first_pass_failed(_row(0, "full", 20.0))
-    for k in cm.FALLBACK_COUNTS:
+    for k in cm.FALLBACK_COUNTS:  # rows of code before fallback_cycles
         assert cm.first_pass_failed(_row(0, "full", 20.0, **{k: 2}))
-    assert not cm.first_pass_failed({"index": 0, "planner": "full"})  # old rows: no counts
+    # fallback_cycles counts every such cycle (the second chance shows in no other count)
+    assert cm.first_pass_failed(_row(0, "full", 20.0, fallback_cycles=1))
+    assert not cm.first_pass_failed(_row(0, "full", 20.0, fallback_cycles=0))
+    with pytest.raises(ValueError, match="no fall-back counts"):
+        cm.first_pass_failed({"index": 0, "planner": "full"})
 
 
 def test_patched_replaces_only_the_redone_rows():
@@ -123,7 +127,7 @@ def test_verify_reruns_jobs_left_alone_and_a_difference_stops_the_report(tmp_pat
     (base / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     code, cap = _main(["campaign", "--redo-from", str(base), "--out", str(out), "--workers",
                        "1", "--verify", "2"], capsys)  # fmt: skip
-    assert code == 0, cap.err
+    assert code == 2 and "1 of 2 jobs the redo leaves alone differ" in cap.err
     assert "verify: 2 jobs left alone run again, 1 differ" in " ".join(cap.out.split())
     code, cap = _main(["campaign", "--report", "--redo-from", str(base), "--out", str(out)],
                       capsys)  # fmt: skip
@@ -140,3 +144,10 @@ def test_verify_reruns_jobs_left_alone_and_a_difference_stops_the_report(tmp_pat
 def test_verify_needs_redo_from(capsys):
     code, cap = _main(["campaign", "--verify", "3"], capsys)
     assert code == 2 and "--verify goes with --redo-from" in cap.err
+
+
+def test_verify_is_not_for_the_report(tmp_path, capsys):
+    base = _base(tmp_path)
+    code, cap = _main(["campaign", "--report", "--redo-from", str(base), "--out",
+                       str(tmp_path / "o"), "--verify", "3"], capsys)  # fmt: skip
+    assert code == 2 and "not with --report" in cap.err

@@ -34,6 +34,7 @@ def test_the_cycles_found_are_those_the_campaign_row_counts(explained):
     if row["planned_jerk_max_nominal"] <= bound + 1e-6:
         pytest.skip("the episode no longer leaves the bound on this code")
     assert job.cycles, "a row above the bound must have a cycle above it"
+    assert job.unmatched == 0
     assert max(c.jerk_next for c in job.cycles) == pytest.approx(row["planned_jerk_max_nominal"])
     assert all(c.jerk_next > bound and c.behavior not in FAIL_SAFE for c in job.cycles)
     assert all(c.replay_matches for c in job.cycles)
@@ -86,12 +87,14 @@ def test_explain_from_a_results_file(tmp_path, capsys):
     """--from takes the episodes whose rows are above the bound, and only those."""
     src = tmp_path / "camp"
     src.mkdir()
+    common = {"seed": 0, "code": "x", "sampler": cm.SAMPLER}
     rows = [
-        {"index": EPISODE, "planner": "full", "seed": 0, "code": "x",
-         "planned_jerk_max_nominal": 2.8},
-        {"index": 3, "planner": "full", "seed": 0, "code": "x", "planned_jerk_max_nominal": 1.2},
-        {"index": 4, "planner": "oracle", "seed": 0, "code": "x",
-         "planned_jerk_max_nominal": 9.0},
+        {"index": EPISODE, "planner": "full", "planned_jerk_max_nominal": 2.8, **common},
+        {"index": 3, "planner": "full", "planned_jerk_max_nominal": 1.2, **common},
+        {"index": 4, "planner": "oracle", "planned_jerk_max_nominal": 9.0, **common},
+        # another sampler version draws other episodes: not replayed
+        {"index": 5, "planner": "full", "planned_jerk_max_nominal": 9.0, **common,
+         "sampler": cm.SAMPLER - 1},
     ]  # fmt: skip
     (src / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     out = tmp_path / "ex"

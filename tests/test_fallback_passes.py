@@ -14,7 +14,6 @@ from cavplan.behavior.options import release_options
 from cavplan.config import LimitParams, PlannerConfig
 from cavplan.environment.objects import EgoState, PlanningInput
 from cavplan.longitudinal.candidates import evaluate_batch
-from cavplan.metrics.episode import FAIL_SAFE
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.episode import run_episode
@@ -80,23 +79,70 @@ def test_second_chance_keeps_the_bound_after_the_switch_to_lane_keeping(monkeypa
     assert r0.jerk_relaxed and np.max(np.abs(r0.j)) > J
 
 
+def _recorded_inputs(index: int, planner: Planner):
+    """The planning inputs of campaign episode ``index`` (seed 0, full planner), in order."""
+    scn = cm.planner_scenario(cm.sample_scenario(0, index), "full")
+    calls, plan = [], planner.plan
+
+    def recording(inp, *a, **kw):
+        calls.append(inp)
+        return plan(inp, *a, **kw)
+
+    planner.plan = recording
+    try:
+        ep = run_episode(scn, index, planner, record_frames=False)
+    finally:
+        del planner.plan
+    return ep, calls
+
+
+@pytest.mark.parametrize("index", [56, 499])
+def test_the_changes_act_only_after_a_failed_first_pass(index, monkeypatch):
+    """The campaign's redo rests on this: on every planning input of an episode with a ghost
+    (56) and of one that switches to lane keeping while braking (499), the planner with the
+    fall-back passes of commit 8e224fd (no second chance, the bound dropped for every
+    candidate in the jerk-relaxed pass) gives the same plan wherever the first pass chose,
+    and where it did not, the first pass fails there too; and the episode's row counts the
+    cycles in which the driven plan came from a later pass."""
+    planner = Planner(JUNCTION, CFG)
+    ep, inputs = _recorded_inputs(index, planner)
+    old = Planner(JUNCTION, CFG)
+    monkeypatch.setattr(old, "_second_chance", lambda *a: [])
+    monkeypatch.setattr(old, "_keeps_bound_into_lane", lambda *a: False)
+    later = 0
+    for inp in inputs:
+        new, was = planner.plan(inp), old.plan(inp)
+        assert new.first_pass == was.first_pass
+        if new.first_pass:
+            assert new.behavior == was.behavior and np.array_equal(new.s, was.s)
+        else:
+            later += 1
+    assert later > 0  # both episodes reach the later passes
+    row = cm.run_job((0, index, "full"))
+    driven = sum(not p.first_pass for p in ep.plans)
+    assert row["fallback_cycles"] == driven > 0 and cm.first_pass_failed(row)
+    if index == 499:  # the second chance keeps the bound and shows in no other count
+        assert row["jerk_relaxed_cycles"] == row["risk_relaxed_cycles"] == 0
+        assert row["emergency_cycles"] == 3  # as in its 8e224fd row
+
+
 @pytest.mark.parametrize("index", [56, 199])
 def test_no_leaving_the_bound_into_the_lane_while_the_cav_can_stop(index):
     """Ghost episodes in which the CAV, braking hard after its view contradicted L_ext, used to
     turn the braking into a merge at up to 9.7 m/s³ while it could still stop short of the
-    lane: no plan of the episode is a jerk-relaxed one that leaves the stop set while not
-    committed in the merge context (those cycles brake instead), and the episode merges
-    without a collision."""
+    lane: they reach the fall-back passes there (their first pass fails before the CAV is
+    committed), but no plan is then a merge beyond the bound (those cycles brake instead),
+    and the episode merges without a collision."""
     scn = cm.planner_scenario(cm.sample_scenario(0, index), "full")
     assert cm.fault_class(cm.sample_scenario(0, index)) == "ghost"
     planner = Planner(JUNCTION, CFG)
     ep = run_episode(scn, index, planner, record_frames=False)
     assert ep.outcome == "merged" and not ep.collision
-    s_stop_ref = planner.s_stop_ref
-    for p in ep.plans:
-        if p.context == "merge" and p.jerk_relaxed and not p.past_pnr:
-            # a jerk-relaxed plan here may only be a stop: it stays before the lane
-            assert p.behavior not in ("merge", "follow_to_pga"), (p.t, p.behavior)
+    free = [p for p in ep.plans if p.context == "merge" and not p.past_pnr
+            and p.s < JUNCTION.s_pga and not p.first_pass]  # fmt: skip
+    assert free, "the episode no longer reaches the fall-back passes before committing"
+    for p in free:
+        assert not (p.jerk_relaxed and p.behavior in ("merge", "follow_to_pga")), p.t
+        if p.jerk_relaxed:  # a stop: it stays before the lane
             assert float(np.max(p.plan_s)) <= planner.s_hold_ref + 1e-6
-    braked = [p for p in ep.plans if p.behavior in FAIL_SAFE and p.s < s_stop_ref + 1.0]
-    assert braked  # it did brake after the contradiction
+    assert any(p.behavior == "fail_safe_emergency" for p in free)  # they brake

@@ -173,7 +173,7 @@ KEEP = (
     "outcome", "collision", "collision_with", "t_pga", "t_pga_context", "min_d_lane",
     "max_abs_jerk", "p95_abs_jerk", "planned_jerk_max", "planned_jerk_max_all",
     "planned_jerk_max_nominal", "fail_safe_cycles", "jerk_relaxed_cycles", "emergency_cycles",
-    "risk_relaxed_cycles",
+    "risk_relaxed_cycles", "fallback_cycles",
     "plan_p99_ms", "p_rel_min", "fallback_reaction_s", "decision_external", "wall_s",
 )  # fmt: skip
 
@@ -228,16 +228,24 @@ def campaign_rows(rows: Iterable[dict], seed: int, code: str) -> list[dict]:
 
 
 # row counts of the cycles in which Algorithm 1's first pass (every class with the comfort
-# bound) found no valid candidate, and the planner went on to a later pass (planning.planner)
+# bound) found no valid candidate, and the planner went on to a later pass (planning.planner):
+# ``fallback_cycles`` counts them all; rows of code before it (8e224fd and older, without the
+# second chance) show them as the cycles that were jerk-relaxed, risk-relaxed or emergency
 FALLBACK_COUNTS = ("jerk_relaxed_cycles", "risk_relaxed_cycles", "emergency_cycles")
 
 
 def first_pass_failed(row: dict) -> bool:
     """True if in some cycle of the row's episode Algorithm 1's first pass had no valid
-    candidate (:data:`FALLBACK_COUNTS`). Of a row where it is False every driven plan was the
-    first pass's choice: a change of the planner confined to what follows that pass drives
-    its episode exactly as before (the rows a redo, :func:`redo_keys`, may leave alone)."""
-    return any((row.get(k) or 0) > 0 for k in FALLBACK_COUNTS)
+    candidate (``fallback_cycles``, or of older rows :data:`FALLBACK_COUNTS`). Of a row where
+    it is False every driven plan was the first pass's choice: a change of the planner
+    confined to what follows that pass drives its episode exactly as before (the rows a redo,
+    :func:`redo_keys`, may leave alone). A row with neither raises ValueError."""
+    if row.get("fallback_cycles") is not None:
+        return row["fallback_cycles"] > 0
+    if any(row.get(k) is None for k in FALLBACK_COUNTS):
+        raise ValueError(f"row of episode {row.get('index')} {row.get('planner')} has no "
+                         "fall-back counts: cannot tell whether its first pass failed")  # fmt: skip
+    return any(row[k] > 0 for k in FALLBACK_COUNTS)
 
 
 def redo_keys(base_rows: Iterable[dict]) -> set[tuple[int, str]]:
@@ -250,8 +258,9 @@ ROW_TIMING = ("wall_s", "plan_p99_ms", "code")
 
 
 def row_differences(a: dict, b: dict) -> list[str]:
-    """The fields (but :data:`ROW_TIMING`) in which two rows of the same job differ."""
-    return sorted(k for k in set(a) | set(b) if k not in ROW_TIMING and a.get(k) != b.get(k))
+    """The fields (but :data:`ROW_TIMING`) in which two rows of the same job differ, of those
+    both have (a row of newer code may carry more)."""
+    return sorted(k for k in set(a) & set(b) if k not in ROW_TIMING and a[k] != b[k])
 
 
 def verify_sample(base_rows: Iterable[dict], k: int, seed: int = 0) -> set[tuple[int, str]]:

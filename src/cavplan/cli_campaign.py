@@ -160,7 +160,9 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
 
     if base.resolve() == out.resolve():
         raise CampaignArgumentError("--redo-from: the base and --out must differ")
-    base_rows, base_code = _report_rows(base, seed, code, episodes)
+    if verify and report:
+        raise CampaignArgumentError("--verify goes with a redo run, not with --report")
+    base_rows, base_code = _report_rows(base, seed, code, episodes, "--redo-from")
     if planners is None:
         names = tuple(dict.fromkeys(r["planner"] for r in base_rows))
     base_rows = complete(base_rows, list(names))
@@ -171,7 +173,11 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
     n_ep = max(r["index"] for r in base_rows) + 1
     if not report:
         t0 = time.perf_counter()
-        rows, ran, t_jobs = _run(out, n_ep, seed, names, workers, scheduler, only=keys)
+        here = cm.code_fingerprint()
+        if here == base_code:
+            Console(stderr=True).print(f"note: the installed code is the base's ({here}): "
+                                       "the redo reproduces it")  # fmt: skip
+        ran = _run(out, n_ep, seed, names, workers, scheduler, only=keys)[1] if keys else 0
         Console().print(f"redo of {base} (code {base_code}): {len(keys)} jobs whose first pass "
                         f"failed, {ran} run now in {time.perf_counter() - t0:.0f} s on code "
                         f"{cm.code_fingerprint()}, rows in {out / 'results.jsonl'}; tabulate "
@@ -179,9 +185,14 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
         if verify:
             sample = cm.verify_sample(base_rows, verify, seed)
             _run(out / "verify", n_ep, seed, names, workers, scheduler, only=sample)
-            checked, differ = _verified(base_rows, out)
+            checked, differ = _verified(base_rows, out, here)
             Console().print(f"verify: {checked} jobs left alone run again, {len(differ)} "
                             f"differ from the base{_differ_text(differ)}")  # fmt: skip
+            if differ:
+                msg = (f"--verify: {len(differ)} of {checked} jobs the redo leaves alone "
+                       "differ from the base: the change is not confined to the fall-back "
+                       "passes")  # fmt: skip
+                raise CampaignArgumentError(msg)
         return
     if not (out / "results.jsonl").is_file():
         raise CampaignArgumentError(f"--report: no redo in {out}: run --redo-from {base} "
@@ -193,7 +204,10 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
         raise CampaignArgumentError(f"--report: {len(missing)} of the {len(keys)} jobs to redo "
                                     f"have no row in {out}: run --redo-from {base} --out "
                                     f"{out} first")  # fmt: skip
-    checked, differ = _verified(base_rows, out)
+    checked, differ = _verified(base_rows, out, redo_code)
+    if not checked:
+        Console(stderr=True).print(f"note: not verified: no row of code {redo_code} in "
+                                   f"{out / 'verify'} (run the redo with --verify K)")  # fmt: skip
     if differ:
         raise CampaignArgumentError(f"--report: {len(differ)} of {checked} verified jobs "
                                     f"differ from the base{_differ_text(differ)}: the change "
@@ -212,15 +226,15 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
                f"{redo_code}")  # fmt: skip
 
 
-def _verified(base_rows: list[dict], out: Path) -> tuple[int, list]:
-    """(rows in OUT/verify/ of jobs the redo left alone, those that differ from the base's
-    as (index, planner, fields))."""
+def _verified(base_rows: list[dict], out: Path, code: str) -> tuple[int, list]:
+    """(rows of ``code`` in OUT/verify/ of jobs the redo left alone, those that differ from
+    the base's as (index, planner, fields))."""
     from cavplan import campaign as cm
 
     base = {cm._key(r): r for r in base_rows}
     redo = cm.redo_keys(base_rows)
     rows = cm.campaign_rows(cm.load_results(out / "verify" / "results.jsonl"),
-                            base_rows[0]["seed"], cm.code_fingerprint())  # fmt: skip
+                            base_rows[0]["seed"], code)  # fmt: skip
     rows = [r for r in rows if cm._key(r) in base and cm._key(r) not in redo]
     differ = [(*cm._key(r), d) for r in rows if (d := cm.row_differences(r, base[cm._key(r)]))]
     return len(rows), differ
@@ -334,19 +348,20 @@ def _done(out: Path, seed: int, names: tuple, episodes: int, only: set | None = 
                 and (only is None or (r["index"], r["planner"]) in only)})  # fmt: skip
 
 
-def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None) -> tuple:
-    """The rows of OUT/results.jsonl for ``--report``: this seed and sampler version, the code
-    fingerprint ``code`` (default: the installed code's if present, else the only one), and
-    index < ``episodes`` if given; returns (rows, code)."""
+def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None,
+                 opt: str = "--report") -> tuple:  # fmt: skip
+    """The rows of OUT/results.jsonl for ``--report`` (errors name the option ``opt``): this
+    seed and sampler version, the code fingerprint ``code`` (default: the installed code's if
+    present, else the only one), and index < ``episodes`` if given; returns (rows, code)."""
     from cavplan import campaign as cm
 
     path = out / "results.jsonl"
     if not path.is_file():
-        raise CampaignArgumentError(f"--report: no results in {out} ({path.name} is missing)")
+        raise CampaignArgumentError(f"{opt}: no results in {out} ({path.name} is missing)")
     rows = [r for r in cm.load_results(path) if r.get("seed") == seed
             and r.get("sampler") == cm.SAMPLER]  # fmt: skip
     if not rows:
-        raise CampaignArgumentError(f"--report: no rows of seed {seed} and sampler version "
+        raise CampaignArgumentError(f"{opt}: no rows of seed {seed} and sampler version "
                                     f"{cm.SAMPLER} in {path}")  # fmt: skip
     codes = list(dict.fromkeys(str(r.get("code")) for r in rows))
     if code is None:
@@ -354,7 +369,7 @@ def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None) -
         if here in codes or len(codes) == 1:
             code = here if here in codes else codes[0]
         else:
-            raise CampaignArgumentError(f"--report: rows of several code fingerprints in "
+            raise CampaignArgumentError(f"{opt}: rows of several code fingerprints in "
                                         f"{path} ({', '.join(codes)}); choose one with "
                                         "--code")  # fmt: skip
     elif code not in codes:

@@ -48,8 +48,8 @@ def _from_results(src: Path, seed: int, planner: str) -> tuple[list[int], set[st
     path = src / "results.jsonl"
     if not path.is_file():
         raise ExplainArgumentError(f"--from: no results in {src} ({path.name} is missing)")
-    rows = [r for r in cm.load_results(path)
-            if r.get("seed") == seed and r.get("planner") == planner]  # fmt: skip
+    rows = [r for r in cm.load_results(path) if r.get("seed") == seed
+            and r.get("planner") == planner and r.get("sampler") == cm.SAMPLER]  # fmt: skip
     over = [r for r in rows if cm.jerk_over([r])]
     return sorted({int(r["index"]) for r in over}), {str(r.get("code")) for r in over}
 

@@ -15,7 +15,9 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
   (``planned_jerk_max_all``: with them; their ramp is ``jerk_emergency`` by design;
   ``planned_jerk_max_nominal``: the plans with I ≥ 1 only, which the comfort bound
   ``LimitParams.jerk_max`` covers, unless no candidate within it was valid
-  (``jerk_relaxed_cycles``); ``fail_safe_cycles``: cycles that chose a fail-safe stop (I = 0)
+  (``jerk_relaxed_cycles``); ``fallback_cycles``: cycles whose plan was not the choice of
+  Algorithm 1's first pass (every class within the bound) but of a later pass or the
+  emergency brake; ``fail_safe_cycles``: cycles that chose a fail-safe stop (I = 0)
   or the emergency brake);
   ``max_abs_a`` [m/s²]; ``max_lat_acc`` [m/s²] =
   max |δ v² / (l (1 + (v/v_char)²))| (eq. 13);
@@ -154,6 +156,7 @@ def episode_metrics(
         "emergency_cycles": int(behaviours.get("fail_safe_emergency", 0)),
         "risk_relaxed_cycles": int(sum(p.risk_relaxed for p in ep.plans)),
         "jerk_relaxed_cycles": int(sum(p.jerk_relaxed for p in ep.plans)),
+        "fallback_cycles": int(sum(not p.first_pass for p in ep.plans)),
         "plan_p50_ms": float(np.percentile(times, 50)) if times.size else None,
         "plan_p99_ms": float(np.percentile(times, 99)) if times.size else None,
         "controller": ep.scenario.controller,

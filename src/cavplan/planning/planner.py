@@ -233,7 +233,7 @@ class Planner:
         return rel.leaders.mu[i], rel.leaders.v[i], float(rel.leaders.length[i])
 
     def _recovery_target(self, ctx: SituationContext, x0: np.ndarray, lead) -> tuple:
-        """(v_target, entry) of the back-up options (I = 1) outside the merge context: the
+        """(v_target, entry) of the back-up options (I = 1) of the lane and curve contexts: the
         speed valid now — or the next lower limit, if it lies within the horizon's reach, with
         entry = (s, v) of that limit to be timed into from the current state (else None) —
         and no faster than the leader."""
@@ -311,6 +311,11 @@ class Planner:
         if jerk:
             self._jerk_check(traj, reason, groups[0].importance if groups else 0)
         return traj, reason, Passageway(leaves, reaches, i_pnr, i_pga)
+
+    def _keeps_bound_into_lane(self, x0: np.ndarray, ctx: SituationContext, committed: bool):
+        """True where the jerk-relaxed pass keeps the comfort bound on candidates that leave
+        the stop set: in the merge context before the PGA, while the CAV is not committed."""
+        return ctx.kind == "merge" and float(x0[0]) < self.junction.s_pga and not committed
 
     def _jerk_check(
         self, traj: Trajectories, reason: np.ndarray, importance: int, only=None
@@ -426,7 +431,7 @@ class Planner:
         committed = self.committed(x0, ctx)
         # before the PGA in the merge context a CAV that can still stop short of the lane does
         # not leave the comfort bound to merge: it brakes (module docstring)
-        can_stop = ctx.kind == "merge" and float(x0[0]) < self.junction.s_pga and not committed
+        can_stop = self._keeps_bound_into_lane(x0, ctx, committed)
         risk_relaxed = False
         levels = sorted({g.importance for g in groups}, reverse=True)
         # Algorithm 1; past the PNR a second pass takes the least risky merge, but only if no
@@ -441,8 +446,9 @@ class Planner:
         if committed and merge_level is not None:
             passes.append((merge_level, True, True, False))
         jerk_relaxed = False
+        first_pass = False
         evaluated_levels: dict[tuple, tuple] = {}
-        for level, relax, no_jerk, extra in passes:
+        for n_pass, (level, relax, no_jerk, extra) in enumerate(passes):
             if chosen is not None:
                 break
             if extra:
@@ -468,7 +474,7 @@ class Planner:
                 reason = self._contact_check(x0, traj, reason, rel)
             t4 = time.perf_counter()
             t_traj, t_risk = t_traj + t2 - t1, t_risk + t4 - t3
-            if not (relax or no_jerk):
+            if not (relax or no_jerk or extra):
                 evaluated += traj.size
                 for r in reason:
                     if r not in ("", "feasible"):
@@ -479,7 +485,12 @@ class Planner:
             rows = np.concatenate([np.arange(g.batch.size) for g in lv])
             gidx = np.concatenate([np.full(g.batch.size, i) for i, g in enumerate(lv)])
             if keep_candidates:
-                stage = "risk" if relax else "jerk" if no_jerk else "second" if extra else ""
+                if relax:
+                    stage = "risk"
+                elif no_jerk:
+                    stage = "jerk"
+                else:
+                    stage = "second" if extra else ""
                 sets.append(
                     CandidateSet(
                         kinds, np.full(traj.size, level), traj, reason, cost, p_risk, stage
@@ -502,6 +513,7 @@ class Planner:
                 jerk_relaxed = no_jerk and not (np.max(np.abs(traj.j[k])) <= cfg.limits.jerk_max)
                 g = lv[gidx[k]]
                 chosen = (g, int(rows[k]), traj, k, float(cost[k]), float(p_risk[k]), passage)
+                first_pass = n_pass < len(levels)
         timings.update(trajectories_and_constraints_ms=t_traj * 1e3, risk_ms=t_risk * 1e3)
         result = self._result(chosen, x0, ctx, rel, total_options, evaluated, rejections)
         timings["total_ms"] = (time.perf_counter() - tick) * 1e3
@@ -510,6 +522,7 @@ class Planner:
             cands = tuple(sets)
         return replace(
             result, past_pnr=committed, risk_relaxed=risk_relaxed, jerk_relaxed=jerk_relaxed,
+            first_pass=first_pass,
             timings_ms=timings, candidates=cands,
         )  # fmt: skip
 

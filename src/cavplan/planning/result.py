@@ -65,6 +65,9 @@ class PlanResult:
     past_pnr: bool = False
     risk_relaxed: bool = False
     jerk_relaxed: bool = False  # no candidate within the comfort bound: the cheapest without it
+    # chosen by Algorithm 1's first pass (every class within the comfort bound); False for a
+    # choice of a later pass (second chance, jerk- or risk-relaxed) and the emergency brake
+    first_pass: bool = True
     timings_ms: dict[str, float] = field(default_factory=dict)
     candidates: tuple[CandidateSet, ...] | None = None
 

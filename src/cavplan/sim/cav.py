@@ -74,6 +74,7 @@ class PlanInfo:
     candidates_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     candidates_kind: tuple[str, ...] = ()
     candidates_status: tuple[str, ...] = ()
+    first_pass: bool = True  # chosen by Algorithm 1's first pass (PlanResult.first_pass)
 
 
 @dataclass
@@ -153,7 +154,8 @@ class CavStack:
         if held is not None:  # the plan used the held list
             ext_objs = tuple(o for o in held.objects if o.source == "external")
         cand_s, cand_kind, cand_status = np.zeros((0, 0)), (), ()
-        sets = [c for c in plan.candidates or () if not c.relaxed]  # Algorithm 1's own pass
+        # Algorithm 1's own pass, and its second chance (other options, within the bound)
+        sets = [c for c in plan.candidates or () if c.relaxed in ("", "second")]
         if sets:
             cand_s = np.concatenate([c.trajectories.s[:, ::CANDIDATE_STRIDE] for c in sets])
             cand_kind = tuple(str(k) for c in sets for k in c.kind)
@@ -167,7 +169,7 @@ class CavStack:
             plan.context, len(ego_objs), len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
             np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
             np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence, jerk_next,
-            plan.jerk_relaxed, held is not None, cand_s, cand_kind, cand_status,
+            plan.jerk_relaxed, held is not None, cand_s, cand_kind, cand_status, plan.first_pass,
         )  # fmt: skip
 
     def _hold(self, plan, inp: PlanningInput, ego_objs: tuple):

@@ -6,7 +6,8 @@ episode), and records every planning input. Each cycle whose chosen plan has I �
 planned |jerk| above ``LimitParams.jerk_max`` on its driven part (what the campaign's
 ``planned_jerk_max_nominal`` counts) is planned again with ``exhaustive=True`` (every candidate
 through the risk model) and summarised (:class:`CycleExplanation`): the ego's state, p_rel and
-the source used, whether the CAV was committed (its emergency brake ends past the yield line),
+the source used, whether the CAV was committed (even its emergency brake would end past the
+hold limit, in the priority lane),
 the time since the ego's view first contradicted L_ext, and, of the candidates with I ≥ 1 that
 keep the comfort bound over the whole horizon, how many there were, why Algorithm 1's pass
 rejected them, and the least p_risk of those that failed only the risk constraint — the risk
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from cavplan.metrics.episode import FAIL_SAFE
+from cavplan.planning import constraints as cc
 
 CONTRADICTION = ("ghosts", "missed", "offset", "implausible")  # Evidence counts that contradict
 
@@ -75,6 +77,7 @@ class JobExplanation:
     outcome: str
     planned_jerk_max_nominal: float
     cycles: list[CycleExplanation]
+    unmatched: int = 0  # cycles above the bound whose planning call was not found (a bug)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -110,8 +113,10 @@ def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1
         return res
 
     planner.plan = recording  # the instance's attribute shadows the method
-    ep = run_episode(scn, index, planner, record_frames=False)
-    del planner.plan
+    try:
+        ep = run_episode(scn, index, planner, record_frames=False)
+    finally:
+        del planner.plan
     m = episode_metrics(ep, planner)
     cfg = planner.config
     jmax = cfg.limits.jerk_max
@@ -120,20 +125,19 @@ def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1
     for inp, res in calls:
         by_t.setdefault(round(inp.t_now, 9), []).append((inp, res))
     t_contra = None
-    cycles, kept = [], []
+    cycles, kept, unmatched = [], [], 0
     for info in ep.plans:
         if t_contra is None and _contradicted(info.evidence):
             t_contra = info.t  # the first contradiction
         if info.behavior in FAIL_SAFE or not info.jerk_next > bound + 1e-6:
             continue
-        # the call whose plan was driven (a held re-plan comes second)
-        cands = [
-            (inp, res) for inp, res in by_t.get(round(info.t, 9), [])
-            if res.behavior == info.behavior and np.allclose(res.s, info.plan_s)
-        ]  # fmt: skip
-        if not cands:
+        # the call whose plan was driven: the cycle's first, or its held re-plan (the second)
+        at = by_t.get(round(info.t, 9), [])
+        i_call = 1 if info.held else 0
+        if len(at) <= i_call or not np.allclose(at[i_call][1].s, info.plan_s):
+            unmatched += 1
             continue
-        inp, res = cands[-1]
+        inp, res = at[i_call]
         full = planner.plan(inp, exhaustive=True, keep_candidates=True)
         comfy_status: Counter = Counter()
         risk_only, jerks, n = [], [], 0
@@ -141,7 +145,7 @@ def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1
             if c.relaxed not in ("", "second") or int(np.max(c.importance, initial=0)) < 1:
                 continue
             jk = np.max(np.abs(c.trajectories.j), axis=1)
-            ok = jk <= bound + 1e-9
+            ok = ~cc.jerk_violation(c.trajectories.j, bound)  # the planner's own tolerance
             n += c.status.size
             jerks.extend(jk[np.isin(c.status, ("feasible", "risk", "jerk"))].tolist())
             comfy_status.update(str(r) for r in c.status[ok])
@@ -170,7 +174,7 @@ def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1
     job = JobExplanation(
         seed, index, planner_name, fault,
         scn.fault_start if fault not in ("none", "noise5") else None, ep.outcome,
-        float(m["planned_jerk_max_nominal"]), cycles,
+        float(m["planned_jerk_max_nominal"]), cycles, unmatched,
     )  # fmt: skip
     return job, kept, planner
 
@@ -198,6 +202,10 @@ def markdown(jobs: list[JobExplanation]) -> str:
                 f"{c.candidates} | {_f(c.least_jerk)} | {c.comfortable} | {st or '–'} | "
                 f"{_f(c.comfortable_min_p_risk, 3)} | {c.p_risk_max:.2f} |"
             )
+        if job.unmatched:
+            lines.append(f"| {job.index} | {job.fault} | {job.unmatched} cycles above the "
+                         "bound not matched to their planning call "
+                         "| | | | | | | | | | | | | | |")  # fmt: skip
         if not job.cycles:
             lines.append(f"| {job.index} | {job.fault} | no cycle above the bound "
                          "| | | | | | | | | | | | | | |")  # fmt: skip
