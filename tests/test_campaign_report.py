@@ -198,3 +198,22 @@ def test_incidents_list_collisions_and_episodes_without_a_merge():
     assert "| full | 3 | missing | collision | target0 | 32 | 0 | 0 |" in text
     clean = cr.report_markdown([_row(i, p, 20.0) for i in range(2) for p in ("full", "oracle")])
     assert "None: every planner merged in every episode" in clean
+
+
+def test_fallback_table_against_hand_counted_rows():
+    """full: 4 episodes, two with fall-back cycles (one new-style count, one old), one of them
+    above the bound; one row without any counts is reported as unknown, not as unaffected."""
+    rows = [
+        _row(0, "full", 20.0),
+        _row(1, "full", 20.0, fallback_cycles=2, planned_jerk_max_nominal=3.0),
+        _row(2, "full", 20.0, emergency_cycles=1),
+        {**_row(3, "full", 20.0), "jerk_relaxed_cycles": None, "risk_relaxed_cycles": None,
+         "emergency_cycles": None},
+        _row(0, "oracle", 18.0),
+    ]  # fmt: skip
+    t = {r["planner"]: r for r in cr.fallback_table(rows)}
+    assert t["full"] == {"planner": "full", "episodes": 4, "known": 3, "first_pass_failed": 2,
+                         "jerk_over": 1, "jerk_over_all_rows": 1}  # fmt: skip
+    assert t["oracle"]["first_pass_failed"] == 0
+    md = cr.report_markdown(rows[:3] + [_row(i, "oracle", 18.0) for i in range(3)])
+    assert "## Fall-back passes" in md and "| full | 3 | 2 | 1 | 1 |" in md

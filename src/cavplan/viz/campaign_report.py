@@ -9,6 +9,8 @@ The planners of a campaign drive the same episodes, so they compare episode by e
   excess time [s] (mean, standard deviation, standard error, median, share above 5 s);
 * :func:`fault_table`: the same per fault class, with the episodes where the planned jerk
   exceeded the comfort bound, had risk-relaxed cycles, or p_rel fell below 0.95;
+* :func:`fallback_table`: per planner the episodes whose first pass of Algorithm 1 failed
+  somewhere, and of them those above the comfort bound;
 * :func:`report_markdown`: all of it as Markdown.
 
 Pure functions of the rows (JSON-ready dicts as in ``results.jsonl``); not part of the code
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavplan.campaign import JERK_BOUND, jerk_over
+from cavplan.campaign import FALLBACK_COUNTS, JERK_BOUND, first_pass_failed, jerk_over
 
 N_BOOT = 2000  # bootstrap resamples
 BOOT_CHUNK = 2_000_000  # resampled episodes held in memory at a time
@@ -203,5 +205,37 @@ def report_markdown(rows: list[dict], planner: str | None = None) -> str:
                        f"| {_f(r and r['ratio_of_means'])} | {_ci(r, 3)} "
                        f"| {t['jerk_over']} / {t['jerk_over_all']} "
                        f"| {t['risk_relaxed']} | {t['p_rel_low']} |")  # fmt: skip
+    out += _fallback_lines(rows)
     out += _incident_lines(rows)
     return "\n".join(out) + "\n"
+
+
+def fallback_table(rows: list[dict]) -> list[dict]:
+    """Per planner: episodes, those in which Algorithm 1's first pass failed in some cycle
+    (:func:`cavplan.campaign.first_pass_failed`; rows without the counts are left out), and
+    of those the ones above the comfort bound (planned, I ≥ 1)."""
+    out = []
+    for p in dict.fromkeys(r["planner"] for r in rows):
+        sub = [r for r in rows if r["planner"] == p]
+        known = [r for r in sub if r.get("fallback_cycles") is not None
+                 or all(r.get(k) is not None for k in FALLBACK_COUNTS)]  # fmt: skip
+        failed = [r for r in known if first_pass_failed(r)]
+        out.append({"planner": p, "episodes": len(sub), "known": len(known),
+                    "first_pass_failed": len(failed), "jerk_over": jerk_over(failed),
+                    "jerk_over_all_rows": jerk_over(sub)})  # fmt: skip
+    return out
+
+
+def _fallback_lines(rows: list[dict]) -> list[str]:
+    out = ["", "## Fall-back passes", "",
+           "Episodes in which the first pass of Algorithm 1 (every class within the comfort "
+           "bound) had no valid candidate in some cycle, so that a later pass or the emergency "
+           "brake planned it; only those can leave the bound.", "",
+           "| planner | episodes | with fall-back cycles | of them above the bound "
+           "| above the bound in all |", "|---|---|---|---|---|"]  # fmt: skip
+    for t in fallback_table(rows):
+        unknown = t["episodes"] - t["known"]
+        note = f" ({unknown} rows without the counts)" if unknown else ""
+        out.append(f"| {t['planner']} | {t['episodes']} | {t['first_pass_failed']}{note} "
+                   f"| {t['jerk_over']} | {t['jerk_over_all_rows']} |")  # fmt: skip
+    return out
