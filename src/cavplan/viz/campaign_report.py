@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cavplan.campaign import FALLBACK_COUNTS, JERK_BOUND, first_pass_failed, jerk_over
+from cavplan.campaign import JERK_BOUND, first_pass_failed, jerk_over
 
 N_BOOT = 2000  # bootstrap resamples
 BOOT_CHUNK = 2_000_000  # resampled episodes held in memory at a time
@@ -217,10 +217,15 @@ def fallback_table(rows: list[dict]) -> list[dict]:
     out = []
     for p in dict.fromkeys(r["planner"] for r in rows):
         sub = [r for r in rows if r["planner"] == p]
-        known = [r for r in sub if r.get("fallback_cycles") is not None
-                 or all(r.get(k) is not None for k in FALLBACK_COUNTS)]  # fmt: skip
-        failed = [r for r in known if first_pass_failed(r)]
-        out.append({"planner": p, "episodes": len(sub), "known": len(known),
+        failed, known = [], 0
+        for r in sub:
+            try:
+                if first_pass_failed(r):
+                    failed.append(r)
+            except ValueError:  # a row without the counts
+                continue
+            known += 1
+        out.append({"planner": p, "episodes": len(sub), "known": known,
                     "first_pass_failed": len(failed), "jerk_over": jerk_over(failed),
                     "jerk_over_all_rows": jerk_over(sub)})  # fmt: skip
     return out
