@@ -179,9 +179,16 @@ def _hang(job):
 
 
 def test_a_hung_worker_is_restarted_and_its_jobs_run_again(tmp_path, monkeypatch, capsys):
-    """The first job hangs: after the stall time (2 s here) the workers are restarted with
+    """The first job hangs: after the stall time (10 s here) the workers are restarted with
     one line on stderr and the jobs in flight run again; every job is recorded once. A
-    worker that always hangs stops the campaign after MAX_RESTARTS (1 here) stalls."""
+    worker that always hangs stops the campaign at the first stall past MAX_RESTARTS (0
+    here), and its job is cancelled.
+
+    The stall times leave a restarted worker room to start and take its first job on a
+    loaded machine (at 2 s, with the test processes beside it, a fresh worker's first job
+    counted as another stall). The give-up needs no second restart: on a loaded machine
+    distributed's nanny at times closed instead of bringing a second restarted worker back
+    (the campaign then stops with "did not restart; rerun to resume")."""
     import sys
 
     import cloudpickle
@@ -191,12 +198,12 @@ def test_a_hung_worker_is_restarted_and_its_jobs_run_again(tmp_path, monkeypatch
     with _one_worker() as client:
         rows: list[dict] = []
         todo = [(i, str(tmp_path / f"m{i}")) for i in range(4)]
-        cm._run_windowed(client, todo, rows.append, fn=me._hang_first, stall_s=2.0)
+        cm._run_windowed(client, todo, rows.append, fn=me._hang_first, stall_s=10.0)
         assert sorted(r["index"] for r in rows) == [0, 1, 2, 3]
         assert "restarting the workers (1/3)" in capsys.readouterr().err
-        monkeypatch.setattr(cm, "MAX_RESTARTS", 1)
-        with pytest.raises(RuntimeError, match="stalled 2 times"):
-            cm._run_windowed(client, [(0, "x")], rows.append, fn=me._hang, stall_s=1.0)
+        monkeypatch.setattr(cm, "MAX_RESTARTS", 0)
+        with pytest.raises(RuntimeError, match="stalled 1 times"):
+            cm._run_windowed(client, [(0, "x")], rows.append, fn=me._hang, stall_s=5.0)
         for _ in range(50):  # the hung job was cancelled, not left behind
             if not client.futures:
                 break

@@ -175,19 +175,19 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
         t0 = time.perf_counter()
         here = cm.code_fingerprint()
         if here == base_code:
-            Console(stderr=True).print(f"note: the installed code is the base's ({here}): "
-                                       "the redo reproduces it")  # fmt: skip
+            _say(f"note: the installed code is the base's ({here}): the redo reproduces it",
+                 err=True)  # fmt: skip
         ran = _run(out, n_ep, seed, names, workers, scheduler, only=keys)[1] if keys else 0
-        Console().print(f"redo of {base} (code {base_code}): {len(keys)} jobs whose first pass "
-                        f"failed, {ran} run now in {time.perf_counter() - t0:.0f} s on code "
-                        f"{cm.code_fingerprint()}, rows in {out / 'results.jsonl'}; tabulate "
-                        "with --report")  # fmt: skip
+        _say(f"redo of {base} (code {base_code}): {len(keys)} jobs whose first pass "
+             f"failed, {ran} run now in {time.perf_counter() - t0:.0f} s on code "
+             f"{cm.code_fingerprint()}, rows in {out / 'results.jsonl'}; tabulate "
+             "with --report")  # fmt: skip
         if verify:
             sample = cm.verify_sample(base_rows, verify, seed)
             _run(out / "verify", n_ep, seed, names, workers, scheduler, only=sample)
             checked, differ = _verified(base_rows, out, here)
-            Console().print(f"verify: {checked} jobs left alone run again, {len(differ)} "
-                            f"differ from the base{_differ_text(differ)}")  # fmt: skip
+            _say(f"verify: {checked} jobs left alone run again, {len(differ)} "
+                 f"differ from the base{_differ_text(differ)}")  # fmt: skip
             if differ:
                 msg = (f"--verify: {len(differ)} of {checked} jobs the redo leaves alone "
                        "differ from the base: the change is not confined to the fall-back "
@@ -206,11 +206,11 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
                                     f"{out} first")  # fmt: skip
     checked, differ = _verified(base_rows, out, redo_code)
     if not checked:
-        Console(stderr=True).print(f"note: not verified: no row of code {redo_code} in "
-                                   f"{out / 'verify'} (run the redo with --verify K)")  # fmt: skip
+        _say(f"note: not verified: no row of code {redo_code} in {out / 'verify'} (run the "
+             "redo with --verify K)", err=True)  # fmt: skip
     if differ:
         raise CampaignArgumentError(f"--report: {len(differ)} of {checked} verified jobs "
-                                    f"differ from the base{_differ_text(differ)}: the change "
+                         f"differ from the base{_differ_text(differ)}: the change "
                                     "is not confined to the fall-back passes; rerun the "
                                     "campaign")  # fmt: skip
     rows = cm.patched(base_rows, redo)
@@ -238,6 +238,11 @@ def _verified(base_rows: list[dict], out: Path, code: str) -> tuple[int, list]:
     rows = [r for r in rows if cm._key(r) in base and cm._key(r) not in redo]
     differ = [(*cm._key(r), d) for r in rows if (d := cm.row_differences(r, base[cm._key(r)]))]
     return len(rows), differ
+
+
+def _say(msg: str, err: bool = False) -> None:
+    """One message line on stdout (stderr with ``err``), never wrapped (it may hold paths)."""
+    Console(stderr=err, soft_wrap=True).print(msg)
 
 
 def _differ_text(differ: list) -> str:

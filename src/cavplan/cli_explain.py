@@ -82,7 +82,9 @@ def explain(
     if source is not None:
         idx, codes = _from_results(source, seed, planner)
         if not idx:
-            Console().print(f"no {planner} episode of seed {seed} in {source} is above the bound")
+            Console(soft_wrap=True).print(
+                f"no {planner} episode of seed {seed} in {source} is above the bound"
+            )
             return
     else:
         idx = _indices(indices)

@@ -33,7 +33,7 @@ def export(
         ids = export_lanelet2(load_builtin("occluded_yield_junction"), out, lat_lon)
     except (MapError, OSError, RuntimeError) as e:
         raise SimulationArgumentError(f"cannot write {out}: {e}") from None
-    Console().print(
+    Console(soft_wrap=True).print(
         f"wrote {out}; run it with: cavplan simulate --map {out} --route {ids['ego']} "
         f"{ids['main_east']} --origin {origin}"
     )
