@@ -217,3 +217,76 @@ def test_fallback_table_against_hand_counted_rows():
     assert t["oracle"]["first_pass_failed"] == 0
     md = cr.report_markdown(rows[:3] + [_row(i, "oracle", 18.0) for i in range(3)])
     assert "## Fall-back passes" in md and "| full | 3 | 2 | 1 | 1 |" in md
+
+
+def _cycle(t, past_pnr=True, least_jerk=4.0, risk=None):
+    return {"t": t, "past_pnr": past_pnr, "least_jerk": least_jerk,
+            "comfortable_min_p_risk": risk, "p_risk_max": 0.05}  # fmt: skip
+
+
+def _job(index, cycles, fault="ghost", start=10.0):
+    return {"index": index, "fault": fault, "fault_start": start, "cycles": cycles}
+
+
+def test_job_verdict_against_hand_made_cycles():
+    """Committed after the fault only if every cycle above the bound is past the PNR and at or
+    after the fault's start; the bound is out of reach if the first such cycle's least S_C-valid
+    jerk is above it (or nothing passed S_C)."""
+    from cavplan.viz.explain import job_verdict
+
+    v = job_verdict(_job(1, [_cycle(10.0), _cycle(10.1, least_jerk=1.0)]), 1.5)
+    assert v["committed_after_fault"] and v["out_of_reach"] and v["cycles"] == 2
+    assert not job_verdict(_job(2, [_cycle(9.9)]), 1.5)["committed_after_fault"]  # before it
+    assert not job_verdict(_job(3, [_cycle(11.0), _cycle(11.1, past_pnr=False)]), 1.5)[
+        "committed_after_fault"
+    ]
+    assert not job_verdict(_job(4, [_cycle(11.0)], fault="none", start=None), 1.5)[
+        "committed_after_fault"
+    ]
+    v = job_verdict(_job(5, [_cycle(11.0, least_jerk=0.6, risk=0.56)]), 1.5)
+    assert not v["out_of_reach"] and v["risk_needed"] == 0.56
+    assert job_verdict(_job(6, [_cycle(11.0, least_jerk=None)]), 1.5)["out_of_reach"]
+    assert not job_verdict(_job(7, []), 1.5)["committed_after_fault"]
+
+
+def test_explained_lines_count_the_replayed_episodes_of_the_rows():
+    """Rows: full episodes 0-3, 1 and 2 above the bound (3 is above it but incomplete: no
+    oracle row); explain.json replayed 1 (committed, out of reach) and 9 (not in the rows)."""
+    rows = [_row(i, p, 20.0, planned_jerk_max_nominal=3.0 if i in (1, 2) else 1.0)
+            for i in range(3) for p in ("full", "oracle")]  # fmt: skip
+    rows.append(_row(3, "full", 20.0, planned_jerk_max_nominal=3.0))
+    explained = {"planner": "full", "code": cm.code_fingerprint(), "jerk_max": 1.5,
+                 "jobs": [_job(1, [_cycle(11.0)]), _job(9, [_cycle(11.0)])]}  # fmt: skip
+    text = "\n".join(cr.explained_lines(rows, explained))
+    assert "1 of the 2 full episodes above the bound; in 1 of them" in text
+    assert "in 1 no candidate that passes S_C" in text
+    assert "Not replayed: 2 (run" in text and "other code" not in text
+    other = {**explained, "code": "0123456789ab"}
+    assert "the replay ran on other code" in "\n".join(cr.explained_lines(rows, other))
+    md = cr.report_markdown(rows, explained=explained)
+    assert md.index("## Fall-back passes") < md.index("Replayed with `cavplan explain`")
+
+
+def test_report_reads_explain_json_and_notes_a_broken_one(tmp_path, capsys):
+    code = cm.code_fingerprint()
+    rows = [_row(i, p, 20.0, planned_jerk_max_nominal=3.0 if i == 1 else 1.0, code=code)
+            for i in range(2) for p in ("full", "oracle")]  # fmt: skip
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    argv = ["campaign", "--report", "--out", str(tmp_path), "--code", code]
+    explained = {"planner": "full", "code": code, "jobs": [_job(1, [_cycle(11.0)])]}
+    (tmp_path / "explain.json").write_text(json.dumps(explained))
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 0
+    assert (
+        "1 of the 1 full episodes above the bound"
+        in (tmp_path / "report" / "report.md").read_text()
+    )
+    capsys.readouterr()
+    (tmp_path / "explain.json").write_text(json.dumps({"jobs": [{"index": 1}]}))
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 0
+    err = capsys.readouterr().err
+    assert "is not a readable explain.json" in err and "Traceback" not in err
+    assert "Replayed with" not in (tmp_path / "report" / "report.md").read_text()

@@ -105,7 +105,11 @@ def test_explain_from_a_results_file(tmp_path, capsys):
     data = json.loads(cap.out)
     assert [j["index"] for j in data["jobs"]] == [EPISODE]
     assert "replayed on" in cap.err  # the rows' code is not the installed one
-    assert (out / "explain.md").read_text().count(f"| {EPISODE} |") >= 1
+    md = (out / "explain.md").read_text()
+    assert md.count(f"| {EPISODE} |") >= 2  # its verdict, and a row per cycle above the bound
+    (v,) = data["verdicts"]
+    assert v["index"] == EPISODE and v["cycles"] == len(data["jobs"][0]["cycles"])
+    assert f"1 episodes above the bound ({data['jerk_max']:g} m/s³" in md
     assert (out / f"st-{EPISODE}.png").stat().st_size > 0
 
 

@@ -131,7 +131,7 @@ def campaign(
         summary = {"episodes": n_ep, "seed": seed, "planners": list(names), "ran_now": 0,
                    "code": code, **cm.aggregate(rows)}  # fmt: skip
         dest = out / "report"
-        if not _write(dest, rows, summary, as_json, names):
+        if not _write(dest, rows, summary, as_json, names, out / "explain.json"):
             _print(summary, rows, dest, out, f"cavplan campaign report — {n_ep} complete "
                    f"episodes × {len(names)} planners, code {code}")  # fmt: skip
         return
@@ -142,7 +142,7 @@ def campaign(
                "wall_s": time.perf_counter() - t0, "jobs_wall_s": t_jobs,
                "workers": workers if scheduler is None
                else None, "code": cm.code_fingerprint(), **cm.aggregate(rows)}  # fmt: skip
-    if not _write(out, rows, summary, as_json, names):
+    if not _write(out, rows, summary, as_json, names, out / "explain.json"):
         _print(summary, rows, out, out, f"cavplan campaign — {episodes} episodes × {len(names)} "
                f"planners, {ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
 
@@ -220,7 +220,7 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
                "redo_code": redo_code, "redone": len(keys), "verified_identical": checked,
                **cm.aggregate(rows)}  # fmt: skip
     dest = out / "report"
-    if not _write(dest, rows, summary, as_json, names):
+    if not _write(dest, rows, summary, as_json, names, out / "explain.json"):
         _print(summary, rows, dest, out, f"cavplan campaign report — {summary['episodes']} "
                f"complete episodes of {base} (code {base_code}), {len(keys)} jobs redone on "
                f"{redo_code}")  # fmt: skip
@@ -386,20 +386,40 @@ def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None,
     return rows, code
 
 
-def _write(out: Path, rows: list[dict], summary: dict, as_json: bool, names: tuple) -> bool:
+def _write(out: Path, rows: list[dict], summary: dict, as_json: bool, names: tuple,
+           explain: Path) -> bool:  # fmt: skip
     """OUT/summary.json, table.md, report.md (paired comparison of the planners ``names``,
-    on the episodes all of them ran), t_pga.png, faults.png; the summary on stdout with
-    ``as_json`` (returns ``as_json``). An unwritable OUT is a :class:`CampaignArgumentError`."""
+    on the episodes all of them ran, with the `cavplan explain` file ``explain`` summed up if
+    it exists), t_pga.png, faults.png; the summary on stdout with ``as_json`` (returns
+    ``as_json``). An unwritable OUT is a :class:`CampaignArgumentError`."""
     try:
         out.mkdir(parents=True, exist_ok=True)
-        return _write_files(out, rows, summary, as_json, names)
+        return _write_files(out, rows, summary, as_json, names, _explained(explain))
     except OSError as exc:
         raise CampaignArgumentError(
             f"--out: cannot write to {out} ({exc.strerror or exc})"
         ) from None
 
 
-def _write_files(out: Path, rows: list[dict], summary: dict, as_json: bool, names) -> bool:
+def _explained(path: Path) -> dict | None:
+    """The content of a `cavplan explain` explain.json at ``path`` (None if there is none;
+    one note on stderr and None if it is unreadable or not of that form)."""
+    from cavplan.viz.explain import job_verdict
+
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        for job in data["jobs"]:
+            job_verdict(job, 1.5)  # every key the report reads
+        return data
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+        _say(f"note: {path} is not a readable explain.json ({exc!r}); left out", err=True)
+        return None
+
+
+def _write_files(out: Path, rows: list[dict], summary: dict, as_json: bool, names,
+                 explained: dict | None) -> bool:  # fmt: skip
     from cavplan import campaign as cm
     from cavplan.io.jsonable import jsonable
     from cavplan.viz.campaign_plots import faults_by_planner, t_pga_by_planner
@@ -407,7 +427,9 @@ def _write_files(out: Path, rows: list[dict], summary: dict, as_json: bool, name
 
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=1))
     (out / "table.md").write_text(cm.table_markdown(jsonable(summary)))
-    (out / "report.md").write_text(report_markdown([r for r in rows if r["planner"] in names]))
+    (out / "report.md").write_text(
+        report_markdown([r for r in rows if r["planner"] in names], explained=explained)
+    )
     t_pga_by_planner(rows, out / "t_pga.png")
     faults_by_planner(jsonable(summary), out / "faults.png")
     if as_json:

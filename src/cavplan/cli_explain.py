@@ -5,10 +5,11 @@ row in DIR/results.jsonl has a planned |jerk| with I ≥ 1 above the bound) with
 again, here, on the installed code (:mod:`cavplan.viz.explain`), and prints per cycle above the
 bound: the ego's state, p_rel and source, whether it was committed, the time since its view
 first contradicted L_ext, the candidates, and the least risk a candidate within the bound would
-have needed. Writes OUT/explain.md, OUT/explain.json and, per episode, the s–t diagram of its
-first such cycle (OUT/st-INDEX.png). Rows of other code replay on the installed code: a note
-says so (the episode may then differ). User errors raise :class:`ExplainArgumentError`
-(exit code 2).
+have needed; above that, per episode, whether every such cycle came after the fault with the
+CAV committed, and whether the bound was within reach at all. Writes OUT/explain.md,
+OUT/explain.json and, per episode, the s–t diagram of its first such cycle (OUT/st-INDEX.png).
+Rows of other code replay on the installed code: a note says so (the episode may then differ).
+User errors raise :class:`ExplainArgumentError` (exit code 2).
 """
 
 from __future__ import annotations
@@ -71,7 +72,14 @@ def explain(
     comfort bound on jerk: state, reliability, commitment, and the least risk a plan within
     the bound would have needed."""
     from cavplan import campaign as cm
-    from cavplan.viz.explain import explain_job, markdown, plot_cycle
+    from cavplan.config import LimitParams
+    from cavplan.viz.explain import (
+        explain_job,
+        job_verdict,
+        markdown,
+        plot_cycle,
+        verdict_markdown,
+    )
 
     if planner not in cm.PLANNERS:
         raise ExplainArgumentError(f"--planner: unknown {planner!r} (known: "
@@ -111,10 +119,12 @@ def explain(
             bar.advance(task)
     from cavplan.io.jsonable import jsonable
 
-    data = jsonable({"seed": seed, "planner": planner, "code": here,
-                     "jobs": [j.to_dict() for j in jobs]})  # fmt: skip
+    bound = LimitParams().jerk_max
+    verdicts = [job_verdict(j.to_dict(), bound) for j in jobs]
+    data = jsonable({"seed": seed, "planner": planner, "code": here, "jerk_max": bound,
+                     "jobs": [j.to_dict() for j in jobs], "verdicts": verdicts})  # fmt: skip
     (out / "explain.json").write_text(json.dumps(data, indent=1))
-    md = markdown(jobs)
+    md = verdict_markdown(verdicts, bound) + "\n## Cycles above the bound\n\n" + markdown(jobs)
     (out / "explain.md").write_text(f"# cavplan explain: {planner}, seed {seed}, code {here}\n\n"
                                     + md)  # fmt: skip
     if as_json:

@@ -11,6 +11,8 @@ The planners of a campaign drive the same episodes, so they compare episode by e
   exceeded the comfort bound, had risk-relaxed cycles, or p_rel fell below 0.95;
 * :func:`fallback_table`: per planner the episodes whose first pass of Algorithm 1 failed
   somewhere, and of them those above the comfort bound;
+* :func:`explained_lines`: the episodes above the bound that `cavplan explain` replayed, and
+  how many of them were committed after the fault in every such cycle;
 * :func:`report_markdown`: all of it as Markdown.
 
 Pure functions of the rows (JSON-ready dicts as in ``results.jsonl``); not part of the code
@@ -152,12 +154,16 @@ def _incident_lines(rows: list[dict]) -> list[str]:
     return out
 
 
-def report_markdown(rows: list[dict], planner: str | None = None) -> str:
+def report_markdown(
+    rows: list[dict], planner: str | None = None, explained: dict | None = None
+) -> str:
     """The paired comparison of ``planner`` (default: ``full`` if present, else the first
     planner that is neither the oracle nor the creeper) with the oracle and the creeper
     (where present), from the episode's start and from entering the merge context, and per
     fault class against the oracle, over the complete episodes of ``rows``; last the
-    collisions and episodes without a merge (:func:`incidents`)."""
+    collisions and episodes without a merge (:func:`incidents`). ``explained``: the content
+    of a `cavplan explain` explain.json, summed up under the fall-back passes
+    (:func:`explained_lines`)."""
     rows = complete(rows)
     names = list(dict.fromkeys(r["planner"] for r in rows))
     n_ep = len({r["index"] for r in rows})
@@ -206,6 +212,8 @@ def report_markdown(rows: list[dict], planner: str | None = None) -> str:
                        f"| {t['jerk_over']} / {t['jerk_over_all']} "
                        f"| {t['risk_relaxed']} | {t['p_rel_low']} |")  # fmt: skip
     out += _fallback_lines(rows)
+    if explained is not None:
+        out += explained_lines(rows, explained)
     out += _incident_lines(rows)
     return "\n".join(out) + "\n"
 
@@ -243,4 +251,35 @@ def _fallback_lines(rows: list[dict]) -> list[str]:
         note = f" ({unknown} rows without the counts)" if unknown else ""
         out.append(f"| {t['planner']} | {t['episodes']} | {t['first_pass_failed']}{note} "
                    f"| {t['jerk_over']} | {t['jerk_over_all_rows']} |")  # fmt: skip
+    return out
+
+
+def explained_lines(rows: list[dict], explained: dict) -> list[str]:
+    """The replayed episodes above the comfort bound (``explained``: a `cavplan explain`
+    explain.json) against the rows' own: how many of the rows' episodes above the bound were
+    replayed, and in how many of those every cycle above it came after the fault with the CAV
+    committed, or no candidate passing S_C kept the bound (:func:`cavplan.viz.explain.
+    job_verdict`)."""
+    from cavplan.viz.explain import job_verdict
+
+    planner = explained.get("planner", "full")
+    bound = explained.get("jerk_max", JERK_BOUND)
+    over = [r for r in complete(rows) if r["planner"] == planner and jerk_over([r])]
+    idx = sorted({int(r["index"]) for r in over})
+    verdicts = {v["index"]: v for v in (job_verdict(j, bound) for j in explained["jobs"])}
+    seen = [verdicts[i] for i in idx if i in verdicts]
+    missing = [i for i in idx if i not in verdicts]
+    codes = sorted({str(r.get("code")) for r in over} - {str(explained.get("code"))})
+    committed = sum(v["committed_after_fault"] for v in seen)
+    reach = sum(v["out_of_reach"] for v in seen)
+    out = ["", f"Replayed with `cavplan explain` (explain.json, code {explained.get('code')}): "
+           f"{len(seen)} of the {len(idx)} {planner} episodes above the bound; in {committed} "
+           "of them every cycle above the bound came after the fault began, with the CAV "
+           f"committed; in {reach} no candidate that passes S_C kept the bound at the first "
+           "such cycle."]  # fmt: skip
+    if missing:
+        shown = ", ".join(map(str, missing[:20])) + (" …" if len(missing) > 20 else "")
+        out.append(f"Not replayed: {shown} (run `cavplan explain --from DIR`).")
+    if codes:
+        out.append(f"The rows are of code {', '.join(codes)}: the replay ran on other code.")
     return out

@@ -11,8 +11,10 @@ hold limit, in the priority lane),
 the time since the ego's view first contradicted L_ext, and, of the candidates with I ≥ 1 that
 keep the comfort bound over the whole horizon, how many there were, why Algorithm 1's pass
 rejected them, and the least p_risk of those that failed only the risk constraint — the risk
-the CAV would have had to accept to stay within the bound. :func:`markdown` tabulates them;
-:func:`plot_cycle` draws the first such cycle's s–t diagram.
+the CAV would have had to accept to stay within the bound. :func:`markdown` tabulates them,
+:func:`job_verdict` and :func:`verdict_markdown` sum up each job (committed after the fault,
+the bound out of reach, or the risk a plan within it needed); :func:`plot_cycle`
+draws the first such cycle's s–t diagram.
 
 Nothing here changes how an episode runs (the module is outside the campaign's code
 fingerprint).
@@ -181,6 +183,58 @@ def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1
 
 def _f(v, d: int = 2) -> str:
     return "–" if v is None else f"{v:.{d}f}"
+
+
+def job_verdict(job: dict, jerk_max: float) -> dict:
+    """What a replayed job (:meth:`JobExplanation.to_dict`, or its entry in explain.json)
+    shows about its cycles above the comfort bound ``jerk_max`` [m/s³]:
+
+    * ``committed_after_fault``: every such cycle came at or after the fault's start, with the
+      CAV committed (even its emergency brake would end past the hold limit);
+    * ``out_of_reach``: at the first such cycle no candidate with I ≥ 1 that passes S_C kept
+      the bound over the horizon (its least jerk ``least_jerk`` is above ``jerk_max``);
+    * ``risk_needed``: else the least p_risk of the candidates within the bound that failed
+      only the risk constraint (None if there were none), against ``p_risk_max``.
+    """
+    cycles = job["cycles"]
+    start = job.get("fault_start")
+    first = cycles[0] if cycles else {}
+    least = first.get("least_jerk")
+    return {
+        "index": job["index"],
+        "fault": job["fault"],
+        "cycles": len(cycles),
+        "committed_after_fault": bool(cycles)
+        and start is not None
+        and all(c["past_pnr"] and c["t"] >= start for c in cycles),
+        "out_of_reach": bool(cycles) and (least is None or least > jerk_max + 1e-9),
+        "least_jerk": least,
+        "risk_needed": first.get("comfortable_min_p_risk"),
+        "p_risk_max": first.get("p_risk_max"),
+    }
+
+
+def verdict_markdown(verdicts: list[dict], jerk_max: float) -> str:
+    """A line of counts and a row per job of :func:`job_verdict`."""
+    n = len(verdicts)
+    committed = sum(v["committed_after_fault"] for v in verdicts)
+    reach = sum(v["out_of_reach"] for v in verdicts)
+    lines = [
+        f"{n} episodes above the bound ({jerk_max:g} m/s³, I ≥ 1); in {committed} every cycle "
+        "above it came after the fault began, with the CAV committed; in "
+        f"{reach} no candidate that passes S_C kept the bound at the first such cycle.",
+        "",
+        "| episode | fault | cycles above | committed after the fault | first cycle: least jerk "
+        "S_C-valid [m/s³] | least p_risk within the bound | p_risk,max |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for v in verdicts:
+        lines.append(
+            f"| {v['index']} | {v['fault']} | {v['cycles']} | "
+            f"{'yes' if v['committed_after_fault'] else 'no'} | {_f(v['least_jerk'])} | "
+            f"{_f(v['risk_needed'], 3)} | {_f(v['p_risk_max'])} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def markdown(jobs: list[JobExplanation]) -> str:
