@@ -263,6 +263,8 @@ def test_explained_lines_count_the_replayed_episodes_of_the_rows():
     assert "Not replayed: 2 (run" in text and "other code" not in text
     other = {**explained, "code": "0123456789ab"}
     assert "the replay ran on other code" in "\n".join(cr.explained_lines(rows, other))
+    seed9 = "\n".join(cr.explained_lines(rows, {**explained, "seed": 9}))
+    assert "of seed 9, the rows of seed 0: left out" in seed9 and "Replayed" not in seed9
     md = cr.report_markdown(rows, explained=explained)
     assert md.index("## Fall-back passes") < md.index("Replayed with `cavplan explain`")
 

@@ -264,6 +264,10 @@ def explained_lines(rows: list[dict], explained: dict) -> list[str]:
 
     planner = explained.get("planner", "full")
     bound = explained.get("jerk_max", JERK_BOUND)
+    seeds = {r.get("seed") for r in rows}
+    if explained.get("seed", 0) not in seeds:
+        return ["", f"explain.json is of seed {explained.get('seed')}, the rows of seed "
+                f"{', '.join(map(str, sorted(seeds)))}: left out."]  # fmt: skip
     over = [r for r in complete(rows) if r["planner"] == planner and jerk_over([r])]
     idx = sorted({int(r["index"]) for r in over})
     verdicts = {v["index"]: v for v in (job_verdict(j, bound) for j in explained["jobs"])}
