@@ -210,7 +210,7 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
              "redo with --verify K)", err=True)  # fmt: skip
     if differ:
         raise CampaignArgumentError(f"--report: {len(differ)} of {checked} verified jobs "
-                         f"differ from the base{_differ_text(differ)}: the change "
+                                    f"differ from the base{_differ_text(differ)}: the change "
                                     "is not confined to the fall-back passes; rerun the "
                                     "campaign")  # fmt: skip
     rows = cm.patched(base_rows, redo)
