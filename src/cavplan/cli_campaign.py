@@ -411,7 +411,7 @@ def _explained(path: Path) -> dict | None:
     try:
         data = json.loads(path.read_text())
         for job in data["jobs"]:
-            job_verdict(job, 1.5)  # every key the report reads
+            job_verdict(job, 0.0)  # reads every key the report reads
         return data
     except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
         _say(f"note: {path} is not a readable explain.json ({exc!r}); left out", err=True)

@@ -260,7 +260,7 @@ def explained_lines(rows: list[dict], explained: dict) -> list[str]:
     replayed, and in how many of those every cycle above it came after the fault with the CAV
     committed, or no candidate passing S_C kept the bound (:func:`cavplan.viz.explain.
     job_verdict`)."""
-    from cavplan.viz.explain import job_verdict
+    from cavplan.viz.explain import job_verdict, verdict_counts
 
     planner = explained.get("planner", "full")
     bound = explained.get("jerk_max", JERK_BOUND)
@@ -274,13 +274,9 @@ def explained_lines(rows: list[dict], explained: dict) -> list[str]:
     seen = [verdicts[i] for i in idx if i in verdicts]
     missing = [i for i in idx if i not in verdicts]
     codes = sorted({str(r.get("code")) for r in over} - {str(explained.get("code"))})
-    committed = sum(v["committed_after_fault"] for v in seen)
-    reach = sum(v["out_of_reach"] for v in seen)
     out = ["", f"Replayed with `cavplan explain` (explain.json, code {explained.get('code')}): "
-           f"{len(seen)} of the {len(idx)} {planner} episodes above the bound; in {committed} "
-           "of them every cycle above the bound came after the fault began, with the CAV "
-           f"committed; in {reach} no candidate that passes S_C kept the bound at the first "
-           "such cycle."]  # fmt: skip
+           f"{len(seen)} of the {len(idx)} {planner} episodes above the bound; "
+           f"{verdict_counts(seen)}."]  # fmt: skip
     if missing:
         shown = ", ".join(map(str, missing[:20])) + (" …" if len(missing) > 20 else "")
         out.append(f"Not replayed: {shown} (run `cavplan explain --from DIR`).")

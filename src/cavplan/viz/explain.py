@@ -214,15 +214,21 @@ def job_verdict(job: dict, jerk_max: float) -> dict:
     }
 
 
-def verdict_markdown(verdicts: list[dict], jerk_max: float) -> str:
-    """A line of counts and a row per job of :func:`job_verdict`."""
-    n = len(verdicts)
+def verdict_counts(verdicts: list[dict]) -> str:
+    """How many verdicts (:func:`job_verdict`) were committed after the fault, and how many had
+    the bound out of reach, as the clause both this tool and the campaign report print."""
     committed = sum(v["committed_after_fault"] for v in verdicts)
     reach = sum(v["out_of_reach"] for v in verdicts)
+    return (f"in {committed} of them every cycle above the bound came after the fault began, "
+            f"with the CAV committed; in {reach} no candidate that passes S_C kept the bound "
+            "at the first such cycle")  # fmt: skip
+
+
+def verdict_markdown(verdicts: list[dict], jerk_max: float) -> str:
+    """A line of counts and a row per job of :func:`job_verdict`."""
     lines = [
-        f"{n} episodes above the bound ({jerk_max:g} m/s³, I ≥ 1); in {committed} every cycle "
-        "above it came after the fault began, with the CAV committed; in "
-        f"{reach} no candidate that passes S_C kept the bound at the first such cycle.",
+        f"{len(verdicts)} episodes above the bound ({jerk_max:g} m/s³, I ≥ 1); "
+        f"{verdict_counts(verdicts)}.",
         "",
         "| episode | fault | cycles above | committed after the fault | first cycle: least jerk "
         "S_C-valid [m/s³] | least p_risk within the bound | p_risk,max |",
