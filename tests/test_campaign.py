@@ -132,15 +132,50 @@ def test_rows_of_other_code_are_neither_resumed_nor_aggregated(tmp_path):
 
 @contextlib.contextmanager
 def _one_worker():
-    """A client of a 1-worker LocalCluster on loopback (closed on exit)."""
-    from distributed import Client, LocalCluster
+    """A client of the campaign's 1-worker LocalCluster on loopback (closed on exit)."""
+    from distributed import Client
 
-    with (
-        LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
-                     dashboard_address=None) as cluster,
-        Client(cluster) as client,
-    ):  # fmt: skip
+    from cavplan.cli_campaign import local_cluster
+
+    with local_cluster(1) as cluster, Client(cluster) as client:
         yield client
+
+
+def test_local_cluster_serves_only_health_on_a_free_loopback_port():
+    """The campaign's cluster: scheduler and HTTP server on 127.0.0.1, the HTTP server not on
+    8787 (taken here by a socket, so a default port would warn "already in use"), /health
+    answers and the bokeh dashboard (/status) does not exist; profiler off on the worker."""
+    import socket
+    import urllib.error
+    import urllib.request
+    import warnings
+
+    from distributed import Client
+
+    from cavplan.cli_campaign import local_cluster
+
+    with contextlib.ExitStack() as stack:
+        s = stack.enter_context(socket.socket())
+        with contextlib.suppress(OSError):  # 8787 may be taken already: then it stays taken
+            s.bind(("127.0.0.1", 8787))
+            s.listen()
+        with warnings.catch_warnings():
+            warnings.filterwarnings("error", message=".*already in use")
+            cluster = stack.enter_context(local_cluster(1))
+        client = stack.enter_context(Client(cluster))
+        http = cluster.scheduler.http_server
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        assert http.address == "127.0.0.1" and http.port != 8787
+        base = f"http://127.0.0.1:{http.port}"
+        with urllib.request.urlopen(base + "/health", timeout=5) as r:
+            assert r.status == 200
+        with pytest.raises(urllib.error.HTTPError, match="404"):
+            urllib.request.urlopen(base + "/status", timeout=5)
+        import dask
+
+        assert client.run(lambda: dask.config.get("distributed.worker.profile.enabled")) == {
+            w: False for w in client.scheduler_info()["workers"]
+        }
 
 
 def test_campaign_keeps_few_jobs_in_flight_and_releases_them(tmp_path):

@@ -1,8 +1,8 @@
 """`cavplan campaign`: randomized closed-loop episodes on Dask (:mod:`cavplan.campaign`).
 
-A LocalCluster of ``--workers`` processes on loopback (dashboard and the workers' profiler off;
-the scheduler's HTTP health endpoint listens on 127.0.0.1) by default, or an
-existing scheduler (``--scheduler tcp://HOST:PORT``). Results are appended to
+A LocalCluster of ``--workers`` processes on loopback (:func:`local_cluster`: dashboard and the
+workers' profiler off; the scheduler's HTTP health endpoint on a free port of 127.0.0.1) by
+default, or an existing scheduler (``--scheduler tcp://HOST:PORT``). Results are appended to
 OUT/results.jsonl; a rerun with the same OUT and seed runs only what is missing. Writes
 OUT/summary.json (per planner and per fault class; ``wall_s`` with the cluster's start,
 ``jobs_wall_s`` from the first submission to the last result), OUT/table.md (the comparison
@@ -249,6 +249,23 @@ def _differ_text(differ: list) -> str:
     return "".join(f"; episode {i} {p}: {', '.join(d[:4])}" for i, p, d in differ[:3])
 
 
+def local_cluster(workers: int):
+    """A LocalCluster of ``workers`` one-thread processes on loopback.
+
+    The workers' statistical profiler (a 10 ms sampling thread) costs the jobs time and grows
+    with a long campaign: off. The scheduler always starts an HTTP server (health and metrics
+    routes; distributed 2026.11 has no switch for it): it listens on a free port of 127.0.0.1,
+    not on 8787 (no "Port 8787 is already in use" warning beside another cluster), and the
+    bokeh dashboard on it is off."""
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                            scheduler_kwargs={"dashboard": False})  # fmt: skip
+
+
 def _run(
     out: Path,
     episodes: int,
@@ -260,8 +277,7 @@ def _run(
 ) -> tuple[list[dict], int, float]:
     """Run the campaign's missing jobs (those in ``only``, if given) on a LocalCluster or the
     scheduler, with the progress bar; returns (rows, number run, wall time of the jobs)."""
-    import dask
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     from cavplan import campaign as cm
 
@@ -270,11 +286,7 @@ def _run(
             client = Client(scheduler, timeout="10s")
             cluster = None
         else:
-            # The workers' statistical profiler (a 10 ms sampling thread) costs the jobs time
-            # and grows with a long campaign: off for the local cluster.
-            with dask.config.set({"distributed.worker.profile.enabled": False}):
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None)  # fmt: skip
+            cluster = local_cluster(workers)
             client = Client(cluster)
     except (OSError, TimeoutError) as exc:
         raise CampaignArgumentError(f"--scheduler: cannot connect ({exc})") from None
