@@ -123,9 +123,26 @@ def _check_plot_path(plot: Path) -> None:
         raise CliError(
             f"--plot: unsupported format '{plot.suffix}' (use {', '.join(PLOT_SUFFIXES)})"
         )
+    if plot.is_dir():
+        raise CliError(f"--plot: {plot} is a directory")
     parent = plot.resolve().parent
     if not parent.is_dir():
         raise CliError(f"--plot: directory {parent} does not exist")
+
+
+def _load(path: Path):
+    """The snapshot at ``path``; a file that is no regular file (a FIFO would block), or one
+    the YAML/JSON parser cannot take (nested too deep, a recursive alias, an integer too long)
+    is a :class:`CliError`."""
+    if path.exists() and not path.is_file() and not path.is_dir():
+        raise CliError(f"{path}: not a regular file")
+    try:
+        return load_snapshot(path)
+    except SnapshotError:
+        raise
+    except (RecursionError, ValueError) as exc:
+        reason = "nested too deep" if isinstance(exc, RecursionError) else str(exc)
+        raise CliError(f"{path}: cannot parse: {reason}") from None
 
 
 # ---------------------------------------------------------------------------- commands
@@ -148,7 +165,7 @@ def plan(
     if plot is not None:
         _check_plot_path(plot)
     path = resolve(snapshot)
-    snap = load_snapshot(path)
+    snap = _load(path)
     junction = snap.build_junction()
     planner = Planner(junction, snap.planner_config())
     inp = snap.to_planning_input(junction)
@@ -162,7 +179,10 @@ def plan(
         from cavplan.viz.st_plot import plot_st
 
         rel = extract_relevant_objects(junction, float(result.s[0]), inp, planner.t, planner.config)
-        plot_st(result, junction, plot, objects=rel.risk_objects)
+        try:
+            plot_st(result, junction, plot, objects=rel.risk_objects)
+        except OSError as exc:
+            raise CliError(f"--plot: cannot write {plot} ({exc.strerror or exc})") from None
 
     if as_json:
         sys.stdout.write(json.dumps(jsonable(result.to_dict()), allow_nan=False) + "\n")

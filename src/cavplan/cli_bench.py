@@ -13,6 +13,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
 
+from cavplan.cli_util import endpoint_error
+
 
 class BenchArgumentError(ValueError):
     """Bad --options / --cycles values (exit code 2)."""
@@ -83,6 +85,24 @@ def bench(
     """
     from cavplan import bench as bench_mod
 
+    if target not in ("planner", "lateral", "link", "peers"):
+        raise BenchArgumentError(f"unknown bench target {target!r} (planner, lateral, link, peers)")
+    # every option is checked whichever target runs: a bad value is never ignored silently
+    counts = _parse_options(options)
+    _parse_options(candidates, "--candidates", "1000,10000", 100_000)
+    for option, value, lo, hi in (
+        ("--cycles", cycles, 1, 1_000_000), ("--memory-cycles", memory_cycles, 0, 1_000_000),
+        ("--sim-episodes", sim_episodes, 0, 100), ("--every", every, 1, 1000),
+        ("--messages", messages, 100, 100_000), ("--fault-seeds", fault_seeds, 0, 100),
+        ("--repeats", repeats, 1, 1000),
+    ):  # fmt: skip
+        if not lo <= value <= hi:
+            raise BenchArgumentError(f"{option} must be between {lo} and {hi}")
+    host = endpoint.split("/")[-1].rsplit(":", 1)[0].strip("[]")
+    if host not in ("127.0.0.1", "::1", "localhost"):
+        raise BenchArgumentError("--endpoint must be a loopback address (127.0.0.1 or ::1)")
+    if (why := endpoint_error(endpoint, parse=target == "link")) is not None:
+        raise BenchArgumentError(f"--endpoint: {why}")
     if target == "lateral":
         _bench_lateral(as_json, every, all_solvers)
         return
@@ -92,16 +112,6 @@ def bench(
     if target == "peers":
         _bench_peers(as_json, candidates, repeats)
         return
-    if target != "planner":
-        raise BenchArgumentError(f"unknown bench target {target!r} (planner, lateral, link, peers)")
-
-    counts = _parse_options(options)
-    if not 1 <= cycles <= 1_000_000:
-        raise BenchArgumentError("--cycles must be between 1 and 1000000")
-    if not 0 <= memory_cycles <= 1_000_000:
-        raise BenchArgumentError("--memory-cycles must be between 0 and 1000000")
-    if not 0 <= sim_episodes <= 100:
-        raise BenchArgumentError("--sim-episodes must be between 0 and 100")
     total = cycles * len(counts) + memory_cycles + sim_episodes
     with Progress(
         "[progress.description]{task.description}",
@@ -156,13 +166,6 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
     from cavplan.v2x.codec import CodecError
     from cavplan.v2x.link import LinkError
 
-    if not 100 <= messages <= 100_000:
-        raise BenchArgumentError("--messages must be between 100 and 100000")
-    if not 0 <= seeds <= 100:
-        raise BenchArgumentError("--fault-seeds must be between 0 and 100")
-    host = endpoint.split("/")[-1].rsplit(":", 1)[0].strip("[]")
-    if host not in ("127.0.0.1", "::1", "localhost"):
-        raise BenchArgumentError("--endpoint must be a loopback address (127.0.0.1 or ::1)")
     console = Console(stderr=True)
     with Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
@@ -226,8 +229,6 @@ def _bench_peers(as_json: bool, candidates: str, repeats: int) -> None:
     from cavplan import bench_peers as bp
 
     counts = _parse_options(candidates, "--candidates", "1000,10000", 100_000)
-    if not 1 <= repeats <= 1000:
-        raise BenchArgumentError("--repeats must be between 1 and 1000")
     with Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
         TimeElapsedColumn(), console=Console(stderr=True), transient=True,
@@ -274,8 +275,6 @@ def _bench_lateral(as_json: bool, every: int, all_solvers: bool) -> None:
     from cavplan.bench_lateral import collect_problems, run_lateral
     from cavplan.control.nmpc import NmpcParams
 
-    if not 1 <= every <= 1000:
-        raise BenchArgumentError("--every must be between 1 and 1000")
     console = Console(stderr=True)
     if sys.stderr.isatty():
         console.print("recording the OCPs of 4 closed-loop episodes …")

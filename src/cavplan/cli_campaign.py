@@ -38,6 +38,92 @@ class CampaignArgumentError(ValueError):
     """Bad arguments of `cavplan campaign` (exit code 2)."""
 
 
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+# fields of a result row (cavplan.campaign.run_job) and their types, checked before a row is
+# aggregated or replayed; numbers must be finite (a missing value is null)
+ROW_STRINGS = ("planner", "fault", "outcome")
+ROW_NUMBERS = ("t_pga", "t_pga_context", "min_d_lane", "max_abs_jerk", "p95_abs_jerk",
+               "planned_jerk_max", "planned_jerk_max_all", "planned_jerk_max_nominal",
+               "fail_safe_cycles", "jerk_relaxed_cycles", "emergency_cycles",
+               "risk_relaxed_cycles", "fallback_cycles", "plan_p99_ms", "p_rel_min",
+               "fallback_reaction_s", "wall_s")  # fmt: skip
+REPORT_FIELDS = ("index", "planner", "fault", "outcome", "collision", "t_pga")
+
+
+def scheduler_error(address: str) -> str | None:
+    """Why ``address`` is not the address of a Dask scheduler (SCHEME://HOST:PORT), None if it
+    is one."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, location = parse_address(address)
+        host, port = parse_host_port(location) if scheme in SCHEDULER_SCHEMES else ("", 0)
+    except (ValueError, TypeError):
+        scheme, host, port = "", "", 0
+    if scheme not in SCHEDULER_SCHEMES or not host or not 1 <= int(port) <= 65535:
+        return (f"{address!r} is not a scheduler address (tcp://HOST:PORT, port 1-65535; "
+                f"schemes {', '.join(SCHEDULER_SCHEMES)})")  # fmt: skip
+    return None
+
+
+def _row_error(row, required: tuple[str, ...]) -> str | None:
+    """Why ``row`` (a parsed line of results.jsonl) is not a result row: not an object, or a
+    row of this sampler version with a field of ``required`` missing or a field of the wrong
+    type (None if it is one). Rows of other sampler versions are never used: not checked."""
+    import math
+
+    from cavplan import campaign as cm
+
+    if not isinstance(row, dict):
+        return f"not a JSON object but {type(row).__name__}"
+    if row.get("sampler") != cm.SAMPLER:
+        return None
+    missing = [k for k in required if k not in row]
+    if missing:
+        return f"no {', '.join(missing)}"
+    index = row.get("index")
+    if "index" in row and (type(index) is not int or index < 0):
+        return f"index {index!r} is not an integer >= 0"
+    for k in ROW_STRINGS:
+        if k in row and not isinstance(row[k], str):
+            return f"{k} {row[k]!r} is not a string"
+    if "collision" in row and not isinstance(row["collision"], bool):
+        return f"collision {row['collision']!r} is not true or false"
+    for k in ROW_NUMBERS:
+        v = row.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                              or not math.isfinite(v)):  # fmt: skip
+            return f"{k} {v!r} is not a finite number or null"
+    return None
+
+
+def load_rows(path: Path, opt: str, required: tuple[str, ...] = REPORT_FIELDS,
+              error: type[Exception] = CampaignArgumentError) -> list[dict]:  # fmt: skip
+    """The rows of a results.jsonl at ``path`` as :func:`cavplan.campaign.load_results` reads
+    them (no file: none; a line that is not JSON, such as the torn last line of an
+    interrupted run, is skipped), but an unreadable file or a malformed row (:func:`_row_error`)
+    raise ``error`` naming the option ``opt``, the file and the line."""
+    import json
+
+    if not path.exists():
+        return []
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{opt}: cannot read {path} ({getattr(exc, 'strerror', None) or exc})"
+                    ) from None  # fmt: skip
+    rows = []
+    for n, line in enumerate(text.splitlines(), 1):
+        try:
+            row = json.loads(line)
+        except (ValueError, RecursionError):
+            continue
+        if (why := _row_error(row, required)) is not None:
+            raise error(f"{opt}: {path} line {n} is not a result row: {why}")
+        rows.append(row)
+    return rows
+
+
 def campaign(
     episodes: Annotated[
         int | None, typer.Option(help="episodes, each run once per planner (default 100)")
@@ -99,12 +185,19 @@ def campaign(
         raise CampaignArgumentError("--episodes must be between 1 and 1000000")
     if not 1 <= workers <= 256:
         raise CampaignArgumentError("--workers must be between 1 and 256")
+    if seed < 0:
+        raise CampaignArgumentError(f"--seed must be an integer >= 0, not {seed}")
     given = ",".join(cm.PLANNERS) if planners is None else planners
     names = tuple(p.strip() for p in given.split(",") if p.strip())
     bad = [p for p in names if p not in cm.PLANNERS]
     if not names or bad:
         raise CampaignArgumentError(f"--planners: unknown {bad or planners!r} (known: "
                                     f"{', '.join(cm.PLANNERS)})")  # fmt: skip
+    twice = sorted({p for p in names if names.count(p) > 1})
+    if twice:
+        raise CampaignArgumentError(f"--planners: {', '.join(twice)} given twice")
+    if scheduler is not None and (why := scheduler_error(scheduler)) is not None:
+        raise CampaignArgumentError(f"--scheduler: {why}")
     if out.exists() and not out.is_dir():
         raise CampaignArgumentError(f"--out: {out} is not a directory")
     if code is not None and not (report or redo_from):
@@ -136,6 +229,7 @@ def campaign(
                    f"episodes × {len(names)} planners, code {code}")  # fmt: skip
         return
     episodes = 100 if episodes is None else episodes
+    _check_out(out)
     t0 = time.perf_counter()
     rows, ran, t_jobs = _run(out, episodes, seed, names, workers, scheduler)
     summary = {"episodes": episodes, "seed": seed, "planners": list(names), "ran_now": ran,
@@ -172,6 +266,9 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
     keys = cm.redo_keys(base_rows)
     n_ep = max(r["index"] for r in base_rows) + 1
     if not report:
+        _check_out(out)
+        if verify:
+            _check_out(out / "verify")
         t0 = time.perf_counter()
         here = cm.code_fingerprint()
         if here == base_code:
@@ -226,6 +323,16 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
                f"{redo_code}")  # fmt: skip
 
 
+def _check_out(out: Path) -> None:
+    """Before a run starts a cluster: OUT is a directory that can be written to, and the
+    rows already in OUT/results.jsonl (a run resumes them) are readable result rows."""
+    from cavplan.cli_util import writable_dir_error
+
+    if (why := writable_dir_error(out)) is not None:
+        raise CampaignArgumentError(f"--out: cannot write to {out} ({why})")
+    load_rows(out / "results.jsonl", "--out")
+
+
 def _verified(base_rows: list[dict], out: Path, code: str) -> tuple[int, list]:
     """(rows of ``code`` in OUT/verify/ of jobs the redo left alone, those that differ from
     the base's as (index, planner, fields))."""
@@ -233,7 +340,7 @@ def _verified(base_rows: list[dict], out: Path, code: str) -> tuple[int, list]:
 
     base = {cm._key(r): r for r in base_rows}
     redo = cm.redo_keys(base_rows)
-    rows = cm.campaign_rows(cm.load_results(out / "verify" / "results.jsonl"),
+    rows = cm.campaign_rows(load_rows(out / "verify" / "results.jsonl", "--verify"),
                             base_rows[0]["seed"], code)  # fmt: skip
     rows = [r for r in rows if cm._key(r) in base and cm._key(r) not in redo]
     differ = [(*cm._key(r), d) for r in rows if (d := cm.row_differences(r, base[cm._key(r)]))]
@@ -290,6 +397,10 @@ def _run(
             client = Client(cluster)
     except (OSError, TimeoutError) as exc:
         raise CampaignArgumentError(f"--scheduler: cannot connect ({exc})") from None
+    except ValueError as exc:  # an address distributed cannot parse
+        if scheduler is None:
+            raise
+        raise CampaignArgumentError(f"--scheduler: {exc}") from None
     try:
         tty = sys.stderr.isatty()
         with Progress(
@@ -375,7 +486,7 @@ def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None,
     path = out / "results.jsonl"
     if not path.is_file():
         raise CampaignArgumentError(f"{opt}: no results in {out} ({path.name} is missing)")
-    rows = [r for r in cm.load_results(path) if r.get("seed") == seed
+    rows = [r for r in load_rows(path, opt) if r.get("seed") == seed
             and r.get("sampler") == cm.SAMPLER]  # fmt: skip
     if not rows:
         raise CampaignArgumentError(f"{opt}: no rows of seed {seed} and sampler version "

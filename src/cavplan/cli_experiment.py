@@ -20,6 +20,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
 
+from cavplan.cli_util import writable_dir_error
+
 
 class ExperimentArgumentError(ValueError):
     """Bad arguments of `cavplan experiment` (exit code 2)."""
@@ -56,6 +58,8 @@ def experiment(
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ExperimentArgumentError(f"--out: cannot create {out_dir}: {e.strerror}") from None
+    if (why := writable_dir_error(out_dir)) is not None:
+        raise ExperimentArgumentError(f"--out: cannot write to {out_dir}: {why}")
     jobs = ex.jobs()
     groups: dict[str, list] = {}
     for fig, scn, seed in jobs:

@@ -28,6 +28,7 @@ class ExplainArgumentError(ValueError):
 
 
 MAX_EPISODES = 1000
+MAX_INDEX = 1_000_000  # episode indices of a campaign (at most 1,000,000 episodes) are below it
 
 
 def _indices(text: str) -> list[int]:
@@ -36,8 +37,9 @@ def _indices(text: str) -> list[int]:
     except ValueError:
         raise ExplainArgumentError(f"INDICES: not a comma-separated list of episode "
                                    f"indices: {text!r}") from None  # fmt: skip
-    if not out or min(out) < 0:
-        raise ExplainArgumentError(f"INDICES: need episode indices >= 0, got {text!r}")
+    if not out or min(out) < 0 or max(out) >= MAX_INDEX:
+        raise ExplainArgumentError(f"INDICES: need episode indices from 0 to {MAX_INDEX - 1}, "
+                                   f"got {text!r}")  # fmt: skip
     return list(dict.fromkeys(out))
 
 
@@ -45,11 +47,13 @@ def _from_results(src: Path, seed: int, planner: str) -> tuple[list[int], set[st
     """Episodes of ``planner`` and ``seed`` above the comfort bound in SRC/results.jsonl, and
     the code fingerprints of their rows."""
     from cavplan import campaign as cm
+    from cavplan.cli_campaign import load_rows
 
     path = src / "results.jsonl"
     if not path.is_file():
         raise ExplainArgumentError(f"--from: no results in {src} ({path.name} is missing)")
-    rows = [r for r in cm.load_results(path) if r.get("seed") == seed
+    rows = [r for r in load_rows(path, "--from", ("index", "planner"), ExplainArgumentError)
+            if r.get("seed") == seed
             and r.get("planner") == planner and r.get("sampler") == cm.SAMPLER]  # fmt: skip
     over = [r for r in rows if cm.jerk_over([r])]
     return sorted({int(r["index"]) for r in over}), {str(r.get("code")) for r in over}
@@ -86,6 +90,8 @@ def explain(
                                    f"{', '.join(cm.PLANNERS)})")  # fmt: skip
     if (indices is None) == (source is None):
         raise ExplainArgumentError("give either INDICES or --from DIR")
+    if seed < 0:
+        raise ExplainArgumentError(f"--seed must be an integer >= 0, not {seed}")
     codes: set[str] = set()
     if source is not None:
         idx, codes = _from_results(source, seed, planner)

@@ -15,6 +15,23 @@ from typing import Annotated
 
 import typer
 
+from cavplan.cli_util import endpoint_error, positive_seconds_error, prefix_error
+
+
+def _check_link(endpoints: dict[str, list[str]], prefix: str, times: dict[str, tuple]) -> None:
+    """The endpoints (per option), the key prefix and the times [s] (per option: value, and
+    whether 0 is allowed) of `cavplan mec` / `cavplan vehicle`: a :class:`typer.BadParameter`
+    for the first bad one, before a Zenoh session opens."""
+    for option, values in endpoints.items():
+        for endpoint in values:
+            if (why := endpoint_error(endpoint)) is not None:
+                raise typer.BadParameter(why, param_hint=option)
+    if (why := prefix_error(prefix)) is not None:
+        raise typer.BadParameter(why, param_hint="--prefix")
+    for option, (value, zero) in times.items():
+        if (why := positive_seconds_error(value, zero)) is not None:
+            raise typer.BadParameter(why, param_hint=option)
+
 
 def mec(
     connect: Annotated[
@@ -49,10 +66,18 @@ def mec(
     from cavplan.v2x.keys import KeyFileError, load_private_key
     from cavplan.v2x.link import LinkError
     from cavplan.v2x.mec_service import MecServiceParams, serve
+    from cavplan.v2x.security import check_signer_id
     from cavplan.v2x.zenoh_link import DEFAULT_ENDPOINT, ZenohParams
 
     if fault not in ("none", "outage", "offset", "ghost", "missing"):
         raise typer.BadParameter(f"unknown fault {fault!r}", param_hint="--fault")
+    _check_link({"--connect": connect or [], "--listen": listen or []}, prefix,
+                {"--fault-start": (fault_start, True), "--idle-timeout": (idle_timeout, False),
+                 "--max-runtime": (max_runtime, False)})  # fmt: skip
+    try:
+        check_signer_id(signer_id)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--signer-id") from None
     if not connect and not listen:
         connect = [DEFAULT_ENDPOINT]
     try:
@@ -99,6 +124,11 @@ def vehicle(
     from cavplan.v2x.vehicle_service import serve_vehicle
     from cavplan.v2x.zenoh_link import DEFAULT_ENDPOINT, ZenohParams
 
+    _check_link(
+        {"--connect": connect or []},
+        prefix,
+        {"--idle-timeout": (idle_timeout, False), "--max-runtime": (max_runtime, False)},
+    )
     params = ZenohParams(connect=tuple(connect or [DEFAULT_ENDPOINT]), prefix=prefix)
     try:
         stats = serve_vehicle(params, load_builtin("occluded_yield_junction"), idle_timeout,

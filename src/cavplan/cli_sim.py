@@ -14,6 +14,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
 
+from cavplan.cli_util import endpoint_error, writable_dir_error
+
 
 class SimulationArgumentError(ValueError):
     """Bad scenario names, scenario parameters or options (exit code 2)."""
@@ -41,6 +43,15 @@ def _parse_animate(text: str, names: list[str], seeds: list[int]) -> tuple[str, 
     if s not in seeds:
         raise SimulationArgumentError(f"--animate: seed {s} is not in this run")
     return name, s
+
+
+def _check_parameters(text: str) -> None:
+    """A scenario parameter given twice in NAME:key=value,... (the last would win silently)."""
+    keys = [item.partition("=")[0].strip() for item in text.partition(":")[2].split(",")]
+    twice = sorted({k for k in keys if k and keys.count(k) > 1})
+    if twice:
+        raise SimulationArgumentError(f"scenario {text!r}: parameter {', '.join(twice)} given "
+                                      "twice")  # fmt: skip
 
 
 def parse_origin(text: str) -> tuple[float, float]:
@@ -253,6 +264,8 @@ def simulate(
                                           "names and no --map with it")  # fmt: skip
         case, scns = _commonroad_case(commonroad)
     else:
+        for s in scenario or ():
+            _check_parameters(s)
         try:
             scns = [parse_scenario(s) for s in (scenario or list(BUILTIN))]
         except ValueError as e:
@@ -264,6 +277,8 @@ def simulate(
         raise SimulationArgumentError("a scenario is given twice")
     if link not in ("inprocess", "zenoh"):
         raise SimulationArgumentError(f"--link must be 'inprocess' or 'zenoh', not {link!r}")
+    if link == "zenoh" and (why := endpoint_error(endpoint)) is not None:
+        raise SimulationArgumentError(f"--endpoint: {why}")
     if link == "inprocess" and (keys is not None or asn1 is not None or vehicle_process):
         raise SimulationArgumentError("--keys, --asn1 and --vehicle-process need --link zenoh")
     if vehicle_process is None:
@@ -299,6 +314,8 @@ def simulate(
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise SimulationArgumentError(f"--out: cannot create {out_dir}: {e.strerror}") from None
+    if (why := writable_dir_error(out_dir)) is not None:
+        raise SimulationArgumentError(f"--out: cannot write to {out_dir}: {why}")
 
     err = Console(stderr=True)
     with Progress(
