@@ -237,7 +237,7 @@ def test_a_hung_worker_is_restarted_and_its_jobs_run_again(tmp_path, monkeypatch
         assert sorted(r["index"] for r in rows) == [0, 1, 2, 3]
         assert "restarting the workers (1/3)" in capsys.readouterr().err
         monkeypatch.setattr(cm, "MAX_RESTARTS", 0)
-        with pytest.raises(RuntimeError, match="stalled 1 times"):
+        with pytest.raises(RuntimeError, match="stalled once"):
             cm._run_windowed(client, [(0, "x")], rows.append, fn=me._hang, stall_s=5.0)
         for _ in range(50):  # the hung job was cancelled, not left behind
             if not client.futures:

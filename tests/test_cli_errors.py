@@ -32,7 +32,7 @@ UNPARSABLE = {
     "alias.yaml": ("a: &a [*a]\n", "nested too deep"),  # a recursive alias
     "deep.yaml": ("x: " + "[" * 5000 + "]" * 5000 + "\n", "nested too deep"),
     "deep.json": ('{"x": ' + "[" * 100_000 + "]" * 100_000 + "}", "nested too deep"),
-    "long.yaml": ("ego: {s: " + "9" * 5000 + ", v: 4}\n", "cannot parse"),  # 5000 digits
+    "long.yaml": ("ego: {s: " + "9" * 5000 + ", v: 4}\n", "invalid YAML"),  # 5000 digits
 }
 
 

@@ -196,3 +196,22 @@ def test_shipped_snapshots_load_and_resolve() -> None:
     with pytest.raises(SnapshotError, match="known: .*merge_empty"):
         resolve("builtin:nope")
     assert resolve("some/file.yaml") == Path("some/file.yaml")
+
+
+@pytest.mark.parametrize(
+    "name,text,needle",
+    [
+        ("alias.yaml", "a: &a [*a]\n", "nested too deep"),  # a recursive alias
+        ("deep.yaml", "x: " + "[" * 5000 + "]" * 5000 + "\n", "nested too deep"),
+        ("deep.json", '{"x": ' + "[" * 100_000 + "]" * 100_000 + "}", "nested too deep"),
+        ("long.yaml", "ego: {s: " + "9" * 5000 + ", v: 4}\n", "invalid YAML"),
+    ],
+)
+def test_files_the_parsers_cannot_take_are_snapshot_errors(tmp_path, name, text, needle):
+    """What the YAML/JSON parsers raise on them (RecursionError, ValueError) becomes one
+    SnapshotError naming the file, for any caller of load_snapshot."""
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(SnapshotError, match=needle) as e:
+        load_snapshot(path)
+    assert str(path) in str(e.value) and "\n" not in str(e.value)

@@ -259,3 +259,51 @@ def test_vehicle_process_plans_with_the_configuration_it_is_sent():
         RemoteCav(world, scn, {}, None, config)
         (reset,) = world.sent
         assert _Episode(PLANNER.junction, reset).cav.planner.config == expected
+
+
+def test_a_retried_reset_builds_the_episode_once():
+    """RemoteCav retries a reset whose answer is late (here: the first answer is lost, as if it
+    came after the try's 1 s): the vehicle loop answers the retry without building or counting
+    the episode again. A new RemoteCav (another token) is a new episode; steps go on."""
+    import queue
+    from types import SimpleNamespace
+
+    import msgspec
+
+    from cavplan.v2x.vehicle_service import RemoteCav, VehicleLoop
+
+    loop = VehicleLoop(PLANNER.junction)
+    built = []
+
+    class World:  # delivers each message to the loop; drops the answer to the first one
+        params = SimpleNamespace(step_timeout=5.0, startup_timeout=30.0)
+
+        def __init__(self):
+            self.cav_out, self.sent = queue.Queue(), []
+            self.pub_cav = SimpleNamespace(put=self._put)
+
+        def _put(self, data):
+            self.sent.append(msgspec.msgpack.decode(data))
+            before = loop.episode
+            reply = loop.handle(data)
+            built.append(loop.episode is not before)
+            if len(self.sent) > 1:
+                self.cav_out.put(reply)
+
+    scn = parse_scenario("gap:duration=10")
+    world = World()
+    cav = RemoteCav(world, scn, {}, None)
+    assert [m["kind"] for m in world.sent] == ["reset", "reset"]
+    assert world.sent[0]["episode"] == world.sent[1]["episode"]
+    assert built == [True, False] and loop.stats == {"episodes": 1, "steps": 0}
+    first = loop.episode
+    RemoteCav(world, scn, {}, None)
+    assert loop.stats["episodes"] == 2 and loop.episode is not first
+    cav.finish()  # the loop answers for the episode in hand and drops it
+    assert world.sent[-1]["kind"] == "finish" and loop.episode is None
+    assert cav.stats()["verifier"]["accepted"] == 0
+    # a reset without a token (an older world) is always a new episode
+    old = {k: v for k, v in world.sent[0].items() if k != "episode"}
+    for _ in range(2):
+        loop.handle(msgspec.msgpack.encode(old))
+    assert loop.stats["episodes"] == 4

@@ -350,7 +350,8 @@ def _run_windowed(
             client.cancel(list(in_flight))
             in_flight.clear()
             if restarts > MAX_RESTARTS:
-                raise RuntimeError(f"campaign stalled {restarts} times (no job finished in "
+                times = "once" if restarts == 1 else f"{restarts} times"
+                raise RuntimeError(f"campaign stalled {times} (no job finished in "
                                    f"{stall_s:.0f} s); rerun to resume") from None  # fmt: skip
             print(f"campaign: no job finished in {stall_s:.0f} s; restarting the workers "
                   f"({restarts}/{MAX_RESTARTS})", file=sys.stderr, flush=True)  # fmt: skip

@@ -130,21 +130,6 @@ def _check_plot_path(plot: Path) -> None:
         raise CliError(f"--plot: directory {parent} does not exist")
 
 
-def _load(path: Path):
-    """The snapshot at ``path``; a file that is no regular file (a FIFO would block), or one
-    the YAML/JSON parser cannot take (nested too deep, a recursive alias, an integer too long)
-    is a :class:`CliError`."""
-    if path.exists() and not path.is_file() and not path.is_dir():
-        raise CliError(f"{path}: not a regular file")
-    try:
-        return load_snapshot(path)
-    except SnapshotError:
-        raise
-    except (RecursionError, ValueError) as exc:
-        reason = "nested too deep" if isinstance(exc, RecursionError) else str(exc)
-        raise CliError(f"{path}: cannot parse: {reason}") from None
-
-
 # ---------------------------------------------------------------------------- commands
 
 
@@ -165,7 +150,7 @@ def plan(
     if plot is not None:
         _check_plot_path(plot)
     path = resolve(snapshot)
-    snap = _load(path)
+    snap = load_snapshot(path)
     junction = snap.build_junction()
     planner = Planner(junction, snap.planner_config())
     inp = snap.to_planning_input(junction)

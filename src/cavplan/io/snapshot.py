@@ -361,6 +361,8 @@ def _parse(text: str, suffix: str, source: str) -> Any:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         what = getattr(exc, "problem", None) or str(exc)
         raise SnapshotError(f"{source}: invalid YAML{where}: {_one_line(str(what))}") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise SnapshotError(f"{source}: invalid YAML: {_one_line(str(exc))}") from None
 
 
 def parse_snapshot(data: Any, source: str = "<snapshot>") -> Snapshot:
@@ -386,7 +388,10 @@ def parse_snapshot(data: Any, source: str = "<snapshot>") -> Snapshot:
 
 
 def load_snapshot(path: str | Path) -> Snapshot:
-    """Read, parse and validate a snapshot file (format by extension: .yaml, .yml or .json)."""
+    """Read, parse and validate a snapshot file (format by extension: .yaml, .yml or .json).
+
+    A path that is no regular file (a FIFO would block the read) and data nested deeper than
+    the parsers recurse (a recursive YAML alias too) are :class:`SnapshotError` as well."""
     p = Path(path)
     source = str(path)
     suffix = p.suffix.lower()
@@ -394,13 +399,18 @@ def load_snapshot(path: str | Path) -> Snapshot:
         raise SnapshotError(
             f"{source}: unsupported extension '{p.suffix}' (use {', '.join(SUFFIXES)})"
         )
+    if p.exists() and not p.is_file() and not p.is_dir():
+        raise SnapshotError(f"{source}: not a regular file")
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise SnapshotError(f"{source}: file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise SnapshotError(f"{source}: cannot read: {_one_line(str(exc))}") from None
-    return parse_snapshot(_parse(text, suffix, source), source)
+    try:
+        return parse_snapshot(_parse(text, suffix, source), source)
+    except RecursionError:
+        raise SnapshotError(f"{source}: cannot parse: nested too deep") from None
 
 
 # ---------------------------------------------------------------------------- shipped files

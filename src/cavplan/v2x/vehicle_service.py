@@ -6,9 +6,10 @@ traffic, sensor models, the radio link's latency), the MEC (``cavplan mec``) and
 own verifier and decoder, p_rel, the planner and the lateral NMPC). Lock-stepped over Zenoh:
 
 - ``P/cav/in`` (world → vehicle): ``reset`` (the scenario as JSON, the trusted public keys as
-  PEM, the ASN.1 directory or none), ``step`` (time t [s], ego state x, its Frenet pose, the ego
-  sensors' detections at a planning tick, and the L_ext envelopes the radio link delivered —
-  verified here, on the vehicle, at t), ``finish``;
+  PEM, the ASN.1 directory or none, the planner configuration or none, and a token of the
+  episode: a retried reset is answered, not built again), ``step`` (time t [s], ego state x,
+  its Frenet pose, the ego sensors' detections at a planning tick, and the L_ext envelopes the
+  radio link delivered — verified here, on the vehicle, at t), ``finish``;
 - ``P/cav/out`` (vehicle → world): the answer to each (for ``step``: the commands δ [rad],
   a [m/s²] and, at a planning tick, the plan record).
 
@@ -20,6 +21,7 @@ input, or after ``max_runtime`` [s].
 from __future__ import annotations
 
 import queue
+import secrets
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -90,6 +92,7 @@ class _Episode:
         self.verifier = Verifier(trust)
         self.codec = make_codec(Path(msg["asn1"]) if msg.get("asn1") else None)
         self.decode_errors = 0
+        self.token = msg.get("episode")
 
     def step(self, m: dict) -> dict:
         msgs = []
@@ -118,6 +121,46 @@ class _Episode:
         return {"kind": "finish", "log": log, "stats": stats}
 
 
+class VehicleLoop:
+    """The vehicle process's answers: :meth:`handle` takes a message of ``P/cav/in`` and gives
+    the answer for ``P/cav/out``; ``stats`` counts the episodes and steps.
+
+    A ``reset`` carries its episode's token: a reset with the token of the episode in hand (a
+    retry by :class:`RemoteCav`, whose first attempt was answered too late) is answered
+    again, without building the episode twice or counting it twice."""
+
+    def __init__(self, junction: Junction) -> None:
+        self.junction = junction
+        self.episode: _Episode | None = None
+        self.stats = {"episodes": 0, "steps": 0}
+
+    def handle(self, data: bytes) -> bytes:
+        m = None
+        try:
+            m = msgspec.msgpack.decode(data)
+            kind = m["kind"]
+            if kind == "reset":
+                token = m.get("episode")
+                if token is None or self.episode is None or self.episode.token != token:
+                    self.episode = _Episode(self.junction, m)
+                    self.stats["episodes"] += 1
+                reply = {"kind": "ack"}
+            elif self.episode is None:
+                reply = {"kind": "error", "msg": "no episode (send reset first)"}
+            elif kind == "step":
+                reply = self.episode.step(m)
+                self.stats["steps"] += 1
+            elif kind == "finish":
+                reply, self.episode = self.episode.finish(), None
+            else:
+                reply = {"kind": "error", "msg": f"unknown message kind {kind!r}"}
+        except Exception as exc:  # report to the world, keep serving
+            reply = {"kind": "error", "msg": f"{type(exc).__name__}: {exc}"[:300]}
+        if isinstance(m, dict) and "id" in m:
+            reply["id"] = m["id"]
+        return _enc.encode(reply)
+
+
 def serve_vehicle(p: ZenohParams, junction: Junction, idle_timeout: float = 60.0,
                   max_runtime: float = 3600.0) -> dict:  # fmt: skip
     """Run the vehicle loop (module docstring) until it ends; returns counters."""
@@ -125,49 +168,28 @@ def serve_vehicle(p: ZenohParams, junction: Junction, idle_timeout: float = 60.0
     sub_in, inbox = queue_subscriber(session, f"{p.prefix}/cav/in")
     sub_ctl, control = queue_subscriber(session, f"{p.prefix}/control")
     pub = session.declare_publisher(f"{p.prefix}/cav/out")
-    episode: _Episode | None = None
-    stats = {"episodes": 0, "steps": 0, "reason": "max_runtime"}
+    loop = VehicleLoop(junction)
+    reason = "max_runtime"
     t0 = last = time.monotonic()
     try:
         while time.monotonic() - t0 < max_runtime:
             if not control.empty() and control.get_nowait() == b"shutdown":
-                stats["reason"] = "shutdown"
+                reason = "shutdown"
                 break
             try:
                 data = inbox.get(timeout=0.05)
             except queue.Empty:
                 if time.monotonic() - last > idle_timeout:
-                    stats["reason"] = "idle"
+                    reason = "idle"
                     break
                 continue
             last = time.monotonic()
-            m = None
-            try:
-                m = msgspec.msgpack.decode(data)
-                kind = m["kind"]
-                if kind == "reset":
-                    episode = _Episode(junction, m)
-                    stats["episodes"] += 1
-                    reply = {"kind": "ack"}
-                elif episode is None:
-                    reply = {"kind": "error", "msg": "no episode (send reset first)"}
-                elif kind == "step":
-                    reply = episode.step(m)
-                    stats["steps"] += 1
-                elif kind == "finish":
-                    reply, episode = episode.finish(), None
-                else:
-                    reply = {"kind": "error", "msg": f"unknown message kind {kind!r}"}
-            except Exception as exc:  # report to the world, keep serving
-                reply = {"kind": "error", "msg": f"{type(exc).__name__}: {exc}"[:300]}
-            if isinstance(m, dict) and "id" in m:
-                reply["id"] = m["id"]
-            pub.put(_enc.encode(reply))
+            pub.put(loop.handle(data))
     finally:
         for sub in (sub_in, sub_ctl):
             sub.undeclare()
         session.close()
-    return stats
+    return {**loop.stats, "reason": reason}
 
 
 class RemoteCav:
@@ -187,9 +209,12 @@ class RemoteCav:
         self._id = 0
         reset = {"kind": "reset", "scenario": scn.model_dump_json(), "trust": trust_pem,
                  "asn1": None if asn1 is None else str(asn1),
-                 "config": None if config is None else config.model_dump_json()}  # fmt: skip
+                 "config": None if config is None else config.model_dump_json(),
+                 "episode": secrets.token_hex(8)}  # fmt: skip
         deadline = time.monotonic() + world.params.startup_timeout
-        while True:  # the vehicle process may still be starting: ask until it answers
+        # The vehicle process may still be starting, or building the episode for longer than
+        # a try waits: ask until it answers (a retry carries the same episode token).
+        while True:
             try:
                 self._call(reset, timeout=1.0)
                 return
