@@ -307,3 +307,26 @@ def test_a_retried_reset_builds_the_episode_once():
     for _ in range(2):
         loop.handle(msgspec.msgpack.encode(old))
     assert loop.stats["episodes"] == 4
+
+
+@pytest.mark.parametrize(
+    "fields,needle",
+    [
+        ({"connect": ("garbage",)}, "PROTOCOL/ADDRESS"),
+        ({"listen": ("tcp/127.0.0.1:99999",)}, "port between 1 and 65535"),
+        ({"connect": ("tcp/127.0.0.1:7447", "tcp/127.0.0.1")}, "port between"),
+        ({"prefix": ""}, "must not be empty"),
+        ({"prefix": "a//b"}, "empty chunks"),
+        ({"prefix": "a/**"}, "wildcards"),
+        ({"step_timeout": float("inf")}, "finite"),
+        ({"startup_timeout": 0.0}, "greater than 0"),
+    ],
+)
+def test_zenoh_params_refuse_what_zenoh_would_fail_on(fields, needle):
+    """Bad endpoints, key prefixes and time-outs fail when the parameters are made, not when
+    a session opens (the CLI reports the same reasons in one line)."""
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match=needle):
+        ZenohParams(**fields)
+    assert ZenohParams(connect=(ENDPOINT,), prefix="cavplan/test").prefix == "cavplan/test"

@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass, field
 
 import msgspec
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from cavplan.sim.mec import ExternalMessage, SimulatedLink
 from cavplan.v2x.codec import Codec, CodecError
@@ -35,6 +35,46 @@ from cavplan.v2x.security import Verifier
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
+PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")  # Zenoh locators of the form HOST:PORT
+
+
+def endpoint_error(endpoint: str, parse: bool = True) -> str | None:
+    """Why ``endpoint`` is not a Zenoh endpoint PROTOCOL/ADDRESS (a port 1-65535 for the
+    HOST:PORT protocols, and with ``parse`` what zenoh itself accepts), None if it is one."""
+    locator = endpoint.split("#", 1)[0].split("?", 1)[0]
+    proto, slash, address = locator.partition("/")
+    if not slash or not proto or not address:
+        return f"{endpoint!r} is not of the form PROTOCOL/ADDRESS (e.g. tcp/127.0.0.1:7447)"
+    if proto in PORT_PROTOCOLS:
+        host, colon, port = address.rpartition(":")
+        if not colon or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            return f"{endpoint!r}: expected {proto}/HOST:PORT with a port between 1 and 65535"
+    if not parse:
+        return None
+    try:
+        import zenoh
+    except ImportError:  # pragma: no cover - zenoh is a dependency
+        return None
+    try:
+        zenoh.Config().insert_json5("connect/endpoints", json.dumps([endpoint]))
+    except Exception:  # zenoh raises its own error type (with a Rust source location)
+        return f"{endpoint!r} is not a Zenoh endpoint (PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447)"
+    return None
+
+
+def prefix_error(prefix: str) -> str | None:
+    """Why ``prefix`` cannot start the Zenoh key expressions of the services (non-empty
+    chunks separated by '/', no wildcards, no '#' or '?'), None if it can."""
+    if not prefix:
+        return "the key-expression prefix must not be empty"
+    if any(not chunk for chunk in prefix.split("/")):
+        return f"{prefix!r}: empty chunks and leading or trailing '/' are not allowed"
+    bad = sorted(set(prefix) & set("*$#?"))
+    if bad or any(c.isspace() for c in prefix):
+        return f"{prefix!r}: wildcards, '$', '#', '?' and white space are not allowed"
+    return None
+
+
 class ZenohParams(BaseModel):
     """Endpoints, key prefix and time-outs of the Zenoh transport."""
 
@@ -42,23 +82,40 @@ class ZenohParams(BaseModel):
 
     listen: tuple[str, ...] = Field((), description="endpoints this session listens on")
     connect: tuple[str, ...] = Field((), description="endpoints this session connects to")
-    prefix: str = Field("cavplan", min_length=1, description="key-expression prefix")
-    startup_timeout: float = Field(60.0, gt=0, description="wait for the MEC to answer [s]")
-    step_timeout: float = Field(5.0, gt=0, description="wait for one MEC answer [s]")
+    prefix: str = Field("cavplan", description="key-expression prefix")
+    startup_timeout: float = Field(60.0, gt=0, allow_inf_nan=False,
+                                   description="wait for the MEC to answer [s]")  # fmt: skip
+    step_timeout: float = Field(5.0, gt=0, allow_inf_nan=False,
+                                description="wait for one MEC answer [s]")  # fmt: skip
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        for endpoint in v:
+            if (why := endpoint_error(endpoint)) is not None:
+                raise ValueError(why)
+        return v
+
+    @field_validator("prefix")
+    @classmethod
+    def _prefix(cls, v: str) -> str:
+        if (why := prefix_error(v)) is not None:
+            raise ValueError(why)
+        return v
 
 
 def open_session(p: ZenohParams):
     """A Zenoh session with scouting off and the explicit endpoints of ``p``."""
     import zenoh
 
-    conf = zenoh.Config()
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    if p.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(p.listen)))
-    if p.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(p.connect)))
     try:
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/gossip/enabled", "false")
+        if p.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(p.listen)))
+        if p.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(p.connect)))
         return zenoh.open(conf)
     except Exception as exc:  # zenoh raises its own error type for bad endpoints
         raise LinkError(f"cannot open a Zenoh session ({exc})") from None
