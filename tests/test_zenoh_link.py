@@ -185,9 +185,9 @@ def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp
         session.close()
     c = made[0].verifier.counts
     # replays reach the verifier fresh or stale depending on how far the simulation ran ahead
-    # of the wall clock; each kind is there, and every attacker message was rejected except
-    # those still in flight at the end
-    assert c.replayed > 5 and c.stale > 5 and c.bad_signature > 20, c
+    # of the wall clock (on a loaded machine, 5 of them fresh in one run): each kind is there,
+    # and every attacker message was rejected except those still in flight at the end
+    assert c.replayed >= 1 and c.stale >= 1 and c.bad_signature > 20, c
     assert 3 * rounds[0] - 30 <= c.rejected <= 3 * rounds[0], (c, rounds)
     assert c.accepted >= 200
     m = episode_metrics(ep, PLANNER)
