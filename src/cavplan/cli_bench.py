@@ -89,7 +89,7 @@ def bench(
         raise BenchArgumentError(f"unknown bench target {target!r} (planner, lateral, link, peers)")
     # every option is checked whichever target runs: a bad value is never ignored silently
     counts = _parse_options(options)
-    _parse_options(candidates, "--candidates", "1000,10000", 100_000)
+    peer_counts = _parse_options(candidates, "--candidates", "1000,10000", 100_000)
     for option, value, lo, hi in (
         ("--cycles", cycles, 1, 1_000_000), ("--memory-cycles", memory_cycles, 0, 1_000_000),
         ("--sim-episodes", sim_episodes, 0, 100), ("--every", every, 1, 1000),
@@ -110,7 +110,7 @@ def bench(
         _bench_link(as_json, asn1, endpoint, messages, fault_seeds)
         return
     if target == "peers":
-        _bench_peers(as_json, candidates, repeats)
+        _bench_peers(as_json, peer_counts, repeats)
         return
     total = cycles * len(counts) + memory_cycles + sim_episodes
     with Progress(
@@ -225,10 +225,9 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
     console.print(f"machine: {out['machine']}")
 
 
-def _bench_peers(as_json: bool, candidates: str, repeats: int) -> None:
+def _bench_peers(as_json: bool, counts: tuple[int, ...], repeats: int) -> None:
     from cavplan import bench_peers as bp
 
-    counts = _parse_options(candidates, "--candidates", "1000,10000", 100_000)
     with Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
         TimeElapsedColumn(), console=Console(stderr=True), transient=True,
