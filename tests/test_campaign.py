@@ -130,6 +130,44 @@ def test_rows_of_other_code_are_neither_resumed_nor_aggregated(tmp_path):
         cm.run_job((0, 0, "full", "000000000000"))
 
 
+def test_a_second_campaign_on_the_same_results_is_refused(tmp_path, capsys):
+    """While one campaign holds results.jsonl (its lock), another neither runs nor appends:
+    run_campaign raises CampaignBusy, the CLI exits 2 before it starts a cluster. Once the
+    first lets go, a run goes ahead."""
+    import fcntl
+
+    path = tmp_path / "results.jsonl"
+    with path.open("a") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(cm.CampaignBusy, match="another campaign"):
+            cm.run_campaign(tmp_path, 1, 0, ("ego_only",))
+        with pytest.raises(SystemExit) as e:
+            main(["campaign", "--episodes", "1", "--planners", "ego_only", "--out",
+                  str(tmp_path)])  # fmt: skip
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: --out: another campaign is writing to") and "\n" == err[-1]
+    assert path.read_text() == ""
+    rows, ran = cm.run_campaign(tmp_path, 1, 0, ("ego_only",))
+    assert ran == 1 and len(cm.load_results(path)) == 1
+
+
+def test_load_results_names_the_line_of_a_malformed_row(tmp_path):
+    """A torn line is skipped; a row of this sampler with a NaN or a missing key is an error
+    naming the line; a row of another sampler version is not checked."""
+    path = tmp_path / "results.jsonl"
+    good = {"index": 0, "planner": "full", "sampler": cm.SAMPLER, "t_pga": 20.0}
+    lines = [json.dumps(good), '{"index": 1, "plan', json.dumps({**good, "sampler": -1,
+             "t_pga": "soon"})]  # fmt: skip
+    path.write_text("\n".join(lines) + "\n")
+    assert cm.load_results(path) == [good, {**good, "sampler": -1, "t_pga": "soon"}]
+    for bad, why in (({**good, "t_pga": float("nan")}, "t_pga nan is not a finite number"),
+                     ({"sampler": cm.SAMPLER, "planner": "full"}, "no index")):  # fmt: skip
+        path.write_text("\n".join([*lines, json.dumps(bad)]) + "\n")
+        with pytest.raises(cm.ResultsError, match=f"line 4 is not a result row: {why}"):
+            cm.load_results(path)
+
+
 @contextlib.contextmanager
 def _one_worker():
     """A client of the campaign's 1-worker LocalCluster on loopback (closed on exit)."""

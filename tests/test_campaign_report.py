@@ -111,6 +111,23 @@ def test_report_aggregates_the_complete_episodes_without_running(tmp_path, capsy
     assert len(cm.load_results(tmp_path / "results.jsonl")) == 7  # nothing ran
 
 
+def test_report_counts_a_job_written_twice_once_with_its_last_row(tmp_path, capsys):
+    """Two processes that appended to one file (or rows concatenated by hand): episode 0 of
+    ``full`` is there twice, at 40 s and then at 22 s. The report sees 2 episodes and full's
+    mean (22 + 23) / 2 = 22.5 s, not three rows with a mean of 85/3 s."""
+    rows = [_row(0, "full", 40.0)]
+    rows += [_row(i, p, 20.0 + i + 2 * (p == "full")) for i in range(2) for p in ("full", "oracle")]
+    _write(tmp_path / "results.jsonl", rows)
+    with pytest.raises(SystemExit) as e:
+        main(["campaign", "--report", "--out", str(tmp_path), "--json"])
+    assert e.value.code == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["episodes"] == 2 and s["planners"]["full"]["episodes"] == 2
+    assert s["planners"]["full"]["t_pga_mean"] == pytest.approx(22.5)
+    assert s["ratios"]["full/oracle"]["ratio_of_means"] == pytest.approx(45 / 41)
+    assert [r["t_pga"] for r in cm.unique_rows(rows)] == [22.0, 20.0, 23.0, 21.0]
+
+
 def test_report_of_other_code_and_its_errors(tmp_path, capsys):
     rows = [_row(0, p, 20.0, code="aaaaaaaaaaaa") for p in ("full", "oracle")]
     _write(tmp_path / "results.jsonl", rows)

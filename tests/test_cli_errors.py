@@ -115,6 +115,7 @@ def test_mec_and_vehicle_bad_link_arguments(argv, needle, capsys):
     "argv,needle",
     [
         (["simulate", "gap:duration=5,duration=6"], "duration given twice"),
+        (["simulate", "gap:"], "no parameters after ':'"),
         (["simulate", "--link", "zenoh", "--endpoint", "garbage"], "--endpoint"),
         (["simulate", "--link", "zenoh", "--endpoint", "tcp/127.0.0.1:0"], "--endpoint"),
         (["bench", "lateral", "--cycles", "0"], "--cycles"),

@@ -114,14 +114,23 @@ def test_explain_from_a_results_file(tmp_path, capsys):
 
 
 def test_explain_from_results_without_a_violation(tmp_path, capsys):
-    (tmp_path / "results.jsonl").write_text(
-        json.dumps({"index": 1, "planner": "full", "seed": 0, "planned_jerk_max_nominal": 1.0})
-        + "\n"
-    )
+    """Rows of the planner within the bound: nothing to replay (exit 0). No row of the
+    planner and seed asked for (a wrong --planner or --seed): exit 2 naming what is there."""
+    from cavplan import campaign as cm
+
+    row = {"index": 1, "planner": "full", "seed": 0, "sampler": cm.SAMPLER,
+           "planned_jerk_max_nominal": 1.0}  # fmt: skip
+    (tmp_path / "results.jsonl").write_text(json.dumps(row) + "\n")
     with pytest.raises(SystemExit) as e:
         main(["explain", "--from", str(tmp_path), "--out", str(tmp_path / "o")])
     assert e.value.code == 0
-    assert "is above the bound" in capsys.readouterr().out
+    assert "none of the 1 full episodes of seed 0" in capsys.readouterr().out
+    for argv in (["--planner", "oracle"], ["--seed", "3"]):
+        with pytest.raises(SystemExit) as e:
+            main(["explain", "--from", str(tmp_path), "--out", str(tmp_path / "o"), *argv])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and "present: full (seed 0)" in err, err
+    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize(

@@ -39,14 +39,6 @@ class CampaignArgumentError(ValueError):
 
 
 SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
-# fields of a result row (cavplan.campaign.run_job) and their types, checked before a row is
-# aggregated or replayed; numbers must be finite (a missing value is null)
-ROW_STRINGS = ("planner", "fault", "outcome")
-ROW_NUMBERS = ("t_pga", "t_pga_context", "min_d_lane", "max_abs_jerk", "p95_abs_jerk",
-               "planned_jerk_max", "planned_jerk_max_all", "planned_jerk_max_nominal",
-               "fail_safe_cycles", "jerk_relaxed_cycles", "emergency_cycles",
-               "risk_relaxed_cycles", "fallback_cycles", "plan_p99_ms", "p_rel_min",
-               "fallback_reaction_s", "wall_s")  # fmt: skip
 REPORT_FIELDS = ("index", "planner", "fault", "outcome", "collision", "t_pga")
 
 
@@ -66,62 +58,17 @@ def scheduler_error(address: str) -> str | None:
     return None
 
 
-def _row_error(row, required: tuple[str, ...]) -> str | None:
-    """Why ``row`` (a parsed line of results.jsonl) is not a result row: not an object, or a
-    row of this sampler version with a field of ``required`` missing or a field of the wrong
-    type (None if it is one). Rows of other sampler versions are never used: not checked."""
-    import math
-
-    from cavplan import campaign as cm
-
-    if not isinstance(row, dict):
-        return f"not a JSON object but {type(row).__name__}"
-    if row.get("sampler") != cm.SAMPLER:
-        return None
-    missing = [k for k in required if k not in row]
-    if missing:
-        return f"no {', '.join(missing)}"
-    index = row.get("index")
-    if "index" in row and (type(index) is not int or index < 0):
-        return f"index {index!r} is not an integer >= 0"
-    for k in ROW_STRINGS:
-        if k in row and not isinstance(row[k], str):
-            return f"{k} {row[k]!r} is not a string"
-    if "collision" in row and not isinstance(row["collision"], bool):
-        return f"collision {row['collision']!r} is not true or false"
-    for k in ROW_NUMBERS:
-        v = row.get(k)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
-                              or not math.isfinite(v)):  # fmt: skip
-            return f"{k} {v!r} is not a finite number or null"
-    return None
-
-
 def load_rows(path: Path, opt: str, required: tuple[str, ...] = REPORT_FIELDS,
               error: type[Exception] = CampaignArgumentError) -> list[dict]:  # fmt: skip
-    """The rows of a results.jsonl at ``path`` as :func:`cavplan.campaign.load_results` reads
-    them (no file: none; a line that is not JSON, such as the torn last line of an
-    interrupted run, is skipped), but an unreadable file or a malformed row (:func:`_row_error`)
-    raise ``error`` naming the option ``opt``, the file and the line."""
-    import json
+    """The rows of a results.jsonl at ``path`` (:func:`cavplan.campaign.load_results`: no file,
+    none; a line that is not JSON, such as a torn last line, skipped); an unreadable file or a
+    malformed row raise ``error`` naming the option ``opt``, the file and the line."""
+    from cavplan import campaign as cm
 
-    if not path.exists():
-        return []
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error(f"{opt}: cannot read {path} ({getattr(exc, 'strerror', None) or exc})"
-                    ) from None  # fmt: skip
-    rows = []
-    for n, line in enumerate(text.splitlines(), 1):
-        try:
-            row = json.loads(line)
-        except (ValueError, RecursionError):
-            continue
-        if (why := _row_error(row, required)) is not None:
-            raise error(f"{opt}: {path} line {n} is not a result row: {why}")
-        rows.append(row)
-    return rows
+        return cm.load_results(path, required)
+    except cm.ResultsError as exc:
+        raise error(f"{opt}: {exc}") from None
 
 
 def campaign(
@@ -324,13 +271,20 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
 
 
 def _check_out(out: Path) -> None:
-    """Before a run starts a cluster: OUT is a directory that can be written to, and the
-    rows already in OUT/results.jsonl (a run resumes them) are readable result rows."""
+    """Before a run starts a cluster: OUT is a directory that can be written to, the rows
+    already in OUT/results.jsonl (a run resumes them) are readable result rows, and no other
+    campaign is appending to it."""
+    from cavplan import campaign as cm
     from cavplan.cli_util import writable_dir_error
 
     if (why := writable_dir_error(out)) is not None:
         raise CampaignArgumentError(f"--out: cannot write to {out} ({why})")
     load_rows(out / "results.jsonl", "--out")
+    try:
+        with cm.appending(out / "results.jsonl"):
+            pass
+    except cm.CampaignBusy as exc:
+        raise CampaignArgumentError(f"--out: {exc}") from None
 
 
 def _verified(base_rows: list[dict], out: Path, code: str) -> tuple[int, list]:
@@ -419,8 +373,11 @@ def _run(
                     log.row()
 
             t_jobs = time.perf_counter()
-            rows, ran = cm.run_campaign(out, episodes, seed, names, client, progress=on_row,
-                                        only=only)  # fmt: skip
+            try:
+                rows, ran = cm.run_campaign(out, episodes, seed, names, client,
+                                            progress=on_row, only=only)  # fmt: skip
+            except (cm.CampaignBusy, cm.ResultsError) as exc:  # since _check_out
+                raise CampaignArgumentError(f"--out: {exc}") from None
             t_jobs = time.perf_counter() - t_jobs
     finally:
         client.close()
@@ -470,7 +427,8 @@ def _done(out: Path, seed: int, names: tuple, episodes: int, only: set | None = 
     ``only`` if given) already in OUT/results.jsonl."""
     from cavplan import campaign as cm
 
-    rows = cm.campaign_rows(cm.load_results(out / "results.jsonl"), seed, cm.code_fingerprint())
+    rows = cm.campaign_rows(load_rows(out / "results.jsonl", "--out"), seed,
+                            cm.code_fingerprint())  # fmt: skip
     return len({(r["index"], r["planner"]) for r in rows
                 if r.get("planner") in names and r.get("index", episodes) < episodes
                 and (only is None or (r["index"], r["planner"]) in only)})  # fmt: skip
@@ -503,7 +461,7 @@ def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None,
     elif code not in codes:
         raise CampaignArgumentError(f"--code {code}: not in {path} (present: "
                                     f"{', '.join(codes)})")  # fmt: skip
-    rows = [r for r in rows if str(r.get("code")) == code]
+    rows = cm.unique_rows(r for r in rows if str(r.get("code")) == code)
     if episodes is not None:
         rows = [r for r in rows if r["index"] < episodes]
     return rows, code

@@ -43,9 +43,11 @@ def _indices(text: str) -> list[int]:
     return list(dict.fromkeys(out))
 
 
-def _from_results(src: Path, seed: int, planner: str) -> tuple[list[int], set[str]]:
-    """Episodes of ``planner`` and ``seed`` above the comfort bound in SRC/results.jsonl, and
-    the code fingerprints of their rows."""
+def _from_results(src: Path, seed: int, planner: str) -> tuple[list[int], set[str], int]:
+    """Episodes of ``planner`` and ``seed`` above the comfort bound in SRC/results.jsonl, the
+    code fingerprints of their rows, and the number of rows of ``planner`` and ``seed`` (none
+    at all is an error: a wrong --planner or --seed would otherwise look like a clean
+    campaign)."""
     from cavplan import campaign as cm
     from cavplan.cli_campaign import load_rows
 
@@ -53,10 +55,15 @@ def _from_results(src: Path, seed: int, planner: str) -> tuple[list[int], set[st
     if not path.is_file():
         raise ExplainArgumentError(f"--from: no results in {src} ({path.name} is missing)")
     rows = [r for r in load_rows(path, "--from", ("index", "planner"), ExplainArgumentError)
-            if r.get("seed") == seed
-            and r.get("planner") == planner and r.get("sampler") == cm.SAMPLER]  # fmt: skip
-    over = [r for r in rows if cm.jerk_over([r])]
-    return sorted({int(r["index"]) for r in over}), {str(r.get("code")) for r in over}
+            if r.get("sampler") == cm.SAMPLER]  # fmt: skip
+    mine = cm.unique_rows(r for r in rows
+                          if r.get("seed") == seed and r.get("planner") == planner)  # fmt: skip
+    if not mine:
+        present = sorted({f"{r.get('planner')} (seed {r.get('seed')})" for r in rows})
+        raise ExplainArgumentError(f"--from: no rows of {planner} and seed {seed} in {path} "
+                                   f"(present: {', '.join(present) or 'none'})")  # fmt: skip
+    over = [r for r in mine if cm.jerk_over([r])]
+    return sorted({int(r["index"]) for r in over}), {str(r.get("code")) for r in over}, len(mine)
 
 
 def explain(
@@ -94,10 +101,10 @@ def explain(
         raise ExplainArgumentError(f"--seed must be an integer >= 0, not {seed}")
     codes: set[str] = set()
     if source is not None:
-        idx, codes = _from_results(source, seed, planner)
+        idx, codes, n = _from_results(source, seed, planner)
         if not idx:
             Console(soft_wrap=True).print(
-                f"no {planner} episode of seed {seed} in {source} is above the bound"
+                f"none of the {n} {planner} episodes of seed {seed} in {source} is above the bound"
             )
             return
     else:

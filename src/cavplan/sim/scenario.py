@@ -190,11 +190,14 @@ def parse_scenario(text: str) -> Scenario:
 
     Raises ValueError with a one-line message for an unknown name or a bad parameter.
     """
-    name, _, rest = text.partition(":")
+    name, colon, rest = text.partition(":")
     if name not in BUILTIN:
         raise ValueError(f"unknown scenario '{name}'; known: {', '.join(BUILTIN)}")
     base = BUILTIN[name]
     if not rest:
+        if colon:
+            raise ValueError(f"scenario '{text}': no parameters after ':' (NAME or "
+                             "NAME:key=value,...)")  # fmt: skip
         return base
     updates: dict[str, str] = {}
     for item in rest.split(","):
