@@ -155,6 +155,9 @@ def test_unwritable_out_is_refused_before_the_episodes(command, capsys):
         (["--scheduler", "http://127.0.0.1:8786"], "--scheduler"),
         (["--scheduler", "tcp://127.0.0.1:99999"], "--scheduler"),
         (["--seed", "-1"], "--seed"),
+        (["--workers", "1", "--scheduler", "tcp://127.0.0.1:8786"], "not with --scheduler"),
+        (["--report", "--workers", "2"], "--workers goes with a run"),
+        (["--report", "--scheduler", "tcp://127.0.0.1:8786"], "--scheduler goes with a run"),
     ],
 )
 def test_campaign_bad_arguments(argv, needle, tmp_path, capsys):

@@ -75,7 +75,9 @@ def campaign(
     episodes: Annotated[
         int | None, typer.Option(help="episodes, each run once per planner (default 100)")
     ] = None,
-    workers: Annotated[int, typer.Option(help="local Dask worker processes")] = 2,
+    workers: Annotated[
+        int | None, typer.Option(help="local Dask worker processes (default 2)")
+    ] = None,
     scheduler: Annotated[
         str | None, typer.Option(help="address of an existing Dask scheduler (instead)")
     ] = None,
@@ -130,8 +132,16 @@ def campaign(
 
     if episodes is not None and not 1 <= episodes <= 1_000_000:
         raise CampaignArgumentError("--episodes must be between 1 and 1000000")
-    if not 1 <= workers <= 256:
+    if workers is not None and not 1 <= workers <= 256:
         raise CampaignArgumentError("--workers must be between 1 and 256")
+    if workers is not None and scheduler is not None:
+        raise CampaignArgumentError("--workers goes with a local cluster, not with --scheduler "
+                                    "(the scheduler's workers run the jobs)")  # fmt: skip
+    if report and (workers is not None or scheduler is not None):
+        opt = "--workers" if workers is not None else "--scheduler"
+        raise CampaignArgumentError(f"{opt} goes with a run, not with --report (it runs "
+                                    "nothing)")  # fmt: skip
+    workers = 2 if workers is None else workers
     if seed < 0:
         raise CampaignArgumentError(f"--seed must be an integer >= 0, not {seed}")
     given = ",".join(cm.PLANNERS) if planners is None else planners
