@@ -13,6 +13,7 @@ from scipy.stats import binom
 
 from cavplan import campaign as cm
 from cavplan.cli import main
+from cavplan.io.results import locked
 
 
 def test_sampling_is_reproducible_and_varied():
@@ -102,6 +103,7 @@ def test_code_fingerprint_follows_the_sources_but_not_the_cli(tmp_path):
     src = Path(cm.__file__).resolve().parent
     copies = {}
     for name, rel, text in (("same", None, None), ("cli", "cli_sim.py", "# another CLI\n"),
+                            ("results", "io/results.py", "# another reader\n"),
                             ("planner", "planning/planner.py", "# another planner\n")):  # fmt: skip
         root = tmp_path / name
         shutil.copytree(src, root, ignore=shutil.ignore_patterns("__pycache__"))
@@ -109,7 +111,7 @@ def test_code_fingerprint_follows_the_sources_but_not_the_cli(tmp_path):
             (root / rel).write_text(text)
         copies[name] = cm.code_fingerprint(root)
     assert copies["same"] == cm.code_fingerprint(src)
-    assert copies["cli"] == copies["same"]
+    assert copies["cli"] == copies["same"] == copies["results"]
     assert copies["planner"] != copies["same"]
 
 
@@ -136,9 +138,16 @@ def test_a_second_campaign_on_the_same_results_is_refused(tmp_path, capsys):
     first lets go, a run goes ahead."""
     import fcntl
 
+    import cavplan.cli_campaign as cc
+
+    def no_cluster(workers):
+        raise AssertionError("a cluster was started")
+
     path = tmp_path / "results.jsonl"
-    with path.open("a") as held:
+    with path.open("a") as held, pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cc, "local_cluster", no_cluster)
         fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        assert locked(path)
         with pytest.raises(cm.CampaignBusy, match="another campaign"):
             cm.run_campaign(tmp_path, 1, 0, ("ego_only",))
         with pytest.raises(SystemExit) as e:
@@ -147,9 +156,23 @@ def test_a_second_campaign_on_the_same_results_is_refused(tmp_path, capsys):
         assert e.value.code == 2
         err = capsys.readouterr().err
         assert err.startswith("error: --out: another campaign is writing to") and "\n" == err[-1]
-    assert path.read_text() == ""
+    assert path.read_text() == "" and not locked(path)
     rows, ran = cm.run_campaign(tmp_path, 1, 0, ("ego_only",))
     assert ran == 1 and len(cm.load_results(path)) == 1
+    assert not locked(tmp_path / "none.jsonl")
+    assert not (tmp_path / "none.jsonl").exists()  # the check creates no file
+
+
+def test_a_row_after_a_torn_line_starts_a_line_of_its_own(tmp_path):
+    """An interrupted run left half a row without its newline: the next run's first row is
+    not glued to it (and lost with it) but read back, and the job is not run a third time."""
+    path = tmp_path / "results.jsonl"
+    path.write_text('{"index": 0, "planner": "ego_only", "se')
+    rows, ran = cm.run_campaign(tmp_path, 1, 0, ("ego_only",))
+    assert ran == 1
+    lines = path.read_text().splitlines()
+    assert len(lines) == 2 and lines[0].endswith('"se') and json.loads(lines[1])["index"] == 0
+    assert cm.run_campaign(tmp_path, 1, 0, ("ego_only",))[1] == 0
 
 
 def test_load_results_names_the_line_of_a_malformed_row(tmp_path):

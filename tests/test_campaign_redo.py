@@ -75,6 +75,25 @@ def test_redo_runs_only_the_failed_jobs_and_the_report_patches_them(tmp_path, ca
     assert (out / "report" / "table.md").is_file()
 
 
+def test_a_redo_with_nothing_to_redo_reports_the_base(tmp_path, capsys):
+    """No base row failed its first pass: the redo runs nothing and writes no rows; its
+    --report is the base's figures (full's mean t_PGA (20 + 21 + 22) / 3 = 21 s)."""
+    base, out = tmp_path / "base", tmp_path / "redo"
+    base.mkdir()
+    rows = [_row(i, "full", 20.0 + i, code="base") for i in range(3)]
+    (base / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    code, cap = _main(["campaign", "--redo-from", str(base), "--out", str(out)], capsys)
+    assert code == 0, cap.err
+    assert "0 jobs whose first pass failed, 0 run now" in cap.out
+    assert not (out / "results.jsonl").exists()
+    code, cap = _main(["campaign", "--report", "--redo-from", str(base), "--out", str(out),
+                       "--json"], capsys)  # fmt: skip
+    assert code == 0, cap.err
+    s = json.loads(cap.out)
+    assert s["redone"] == 0 and s["episodes"] == 3
+    assert s["planners"]["full"]["t_pga_mean"] == pytest.approx(21.0)
+
+
 def test_redo_report_refuses_while_jobs_are_missing(tmp_path, capsys):
     base, out = _base(tmp_path), tmp_path / "redo"
     out.mkdir()

@@ -129,7 +129,7 @@ def test_explain_from_results_without_a_violation(tmp_path, capsys):
         with pytest.raises(SystemExit) as e:
             main(["explain", "--from", str(tmp_path), "--out", str(tmp_path / "o"), *argv])
         err = capsys.readouterr().err
-        assert e.value.code == 2 and "present: full (seed 0)" in err, err
+        assert e.value.code == 2 and "present: 'full' (seed 0)" in err, err
     assert not (tmp_path / "o").exists()
 
 

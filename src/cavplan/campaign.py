@@ -35,12 +35,9 @@ ratio of its time to the PGA to the oracle's and the creeper's on the same episo
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import functools
 import hashlib
 import json
-import math
 from collections.abc import Callable, Iterable
 from itertools import islice
 from pathlib import Path
@@ -49,6 +46,17 @@ import numpy as np
 from scipy.stats import beta
 
 from cavplan.config import LimitParams
+from cavplan.io.results import (  # noqa: F401  (the campaign's results file, re-exported)
+    KEY_FIELDS,
+    REPORT_FIELDS,
+    CampaignBusy,
+    ResultsError,
+    appending,
+    load_results,
+    row_error,
+    unique_rows,
+)
+from cavplan.io.results import job_key as _key
 from cavplan.sim.faults import LINK_FAULTS, MEC_FAULTS
 from cavplan.sim.scenario import BUILTIN, EGO_FREE_MERGE_TIME, MainRoadVehicle, Scenario
 
@@ -60,8 +68,9 @@ NO_FAULT_SHARE = 0.4
 _WITHOUT_MEC = ("ego_only", "creeper", "oracle")
 
 
-# what does not change how an episode runs: the command line, plots, benchmarks
-_NOT_IN_FINGERPRINT = ("cli", "viz/", "bench")
+# what does not change how an episode runs: the command line, plots, benchmarks, the reader
+# and writer of results.jsonl
+_NOT_IN_FINGERPRINT = ("cli", "viz/", "bench", "io/results.py")
 
 
 def code_fingerprint(root: Path | None = None) -> str:
@@ -207,110 +216,11 @@ def run_job(job: tuple[int, int, str] | tuple[int, int, str, str]) -> dict:
     return row
 
 
-def _key(row: dict) -> tuple[int, str]:
-    return int(row["index"]), str(row["planner"])
-
-
-class ResultsError(ValueError):
-    """A results.jsonl that cannot be read, or a line of it that is not a result row."""
-
-
-class CampaignBusy(RuntimeError):
-    """Another campaign process is appending to the same results.jsonl."""
-
-
-# fields of a result row (:func:`run_job`) and their types, checked before a row is resumed,
-# aggregated or replayed; numbers must be finite (a missing value is null)
-ROW_STRINGS = ("planner", "fault", "outcome")
-ROW_NUMBERS = ("t_pga", "t_pga_context", "min_d_lane", "max_abs_jerk", "p95_abs_jerk",
-               "planned_jerk_max", "planned_jerk_max_all", "planned_jerk_max_nominal",
-               "fail_safe_cycles", "jerk_relaxed_cycles", "emergency_cycles",
-               "risk_relaxed_cycles", "fallback_cycles", "plan_p99_ms", "p_rel_min",
-               "fallback_reaction_s", "wall_s")  # fmt: skip
-KEY_FIELDS = ("index", "planner")
-REPORT_FIELDS = ("index", "planner", "fault", "outcome", "collision", "t_pga")
-
-
-def row_error(row, required: tuple[str, ...] = KEY_FIELDS) -> str | None:
-    """Why ``row`` (a parsed line of results.jsonl) is not a result row: not an object, or a
-    row of this :data:`SAMPLER` version with a field of ``required`` missing or a field of the
-    wrong type (None if it is one). Rows of other sampler versions are never used: not
-    checked."""
-    if not isinstance(row, dict):
-        return f"not a JSON object but {type(row).__name__}"
-    if row.get("sampler") != SAMPLER:
-        return None
-    missing = [k for k in required if k not in row]
-    if missing:
-        return f"no {', '.join(missing)}"
-    index = row.get("index")
-    if "index" in row and (type(index) is not int or index < 0):
-        return f"index {index!r} is not an integer >= 0"
-    for k in ROW_STRINGS:
-        if k in row and not isinstance(row[k], str):
-            return f"{k} {row[k]!r} is not a string"
-    if "collision" in row and not isinstance(row["collision"], bool):
-        return f"collision {row['collision']!r} is not true or false"
-    for k in ROW_NUMBERS:
-        v = row.get(k)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
-                              or not math.isfinite(v)):  # fmt: skip
-            return f"{k} {v!r} is not a finite number or null"
-    return None
-
-
-def load_results(path: Path, required: tuple[str, ...] = KEY_FIELDS) -> list[dict]:
-    """The rows of ``results.jsonl`` at ``path`` (none if there is no file). A line that is
-    not JSON, such as the torn last line of an interrupted run, is skipped; an unreadable file
-    or a malformed row (:func:`row_error`, with the fields ``required``) raise
-    :class:`ResultsError` naming the file and the line."""
-    if not path.exists():
-        return []
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ResultsError(f"cannot read {path} ({getattr(exc, 'strerror', None) or exc})"
-                           ) from None  # fmt: skip
-    rows = []
-    for n, line in enumerate(text.splitlines(), 1):
-        try:
-            row = json.loads(line)
-        except (ValueError, RecursionError):
-            continue
-        if (why := row_error(row, required)) is not None:
-            raise ResultsError(f"{path} line {n} is not a result row: {why}")
-        rows.append(row)
-    return rows
-
-
-def unique_rows(rows: Iterable[dict]) -> list[dict]:
-    """One row per (index, planner): the last one of each (two processes that appended to
-    the same file, or rows concatenated by hand, would otherwise count a job twice), in the
-    order of the first."""
-    last = {}
-    for r in rows:
-        last[_key(r)] = r
-    return list(last.values())
-
-
 def campaign_rows(rows: Iterable[dict], seed: int, code: str) -> list[dict]:
     """The rows of the campaign with ``seed``, this sampler version and code fingerprint, one
     per job (:func:`unique_rows`)."""
     return unique_rows(r for r in rows if r.get("seed") == seed and r.get("sampler") == SAMPLER
                        and r.get("code") == code)  # fmt: skip
-
-
-@contextlib.contextmanager
-def appending(path: Path):
-    """``path`` opened for appending, with an exclusive lock (:class:`CampaignBusy` if another
-    process holds it; released when the file is closed, also if the process dies)."""
-    with path.open("a") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise CampaignBusy(f"another campaign is writing to {path}; wait for it or stop "
-                               "it") from None  # fmt: skip
-        yield f
 
 
 # row counts of the cycles in which Algorithm 1's first pass (every class with the comfort

@@ -33,13 +33,14 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from cavplan.io.results import REPORT_FIELDS
+
 
 class CampaignArgumentError(ValueError):
     """Bad arguments of `cavplan campaign` (exit code 2)."""
 
 
 SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
-REPORT_FIELDS = ("index", "planner", "fault", "outcome", "collision", "t_pga")
 
 
 def scheduler_error(address: str) -> str | None:
@@ -60,14 +61,14 @@ def scheduler_error(address: str) -> str | None:
 
 def load_rows(path: Path, opt: str, required: tuple[str, ...] = REPORT_FIELDS,
               error: type[Exception] = CampaignArgumentError) -> list[dict]:  # fmt: skip
-    """The rows of a results.jsonl at ``path`` (:func:`cavplan.campaign.load_results`: no file,
-    none; a line that is not JSON, such as a torn last line, skipped); an unreadable file or a
-    malformed row raise ``error`` naming the option ``opt``, the file and the line."""
-    from cavplan import campaign as cm
+    """The rows of a results.jsonl at ``path`` (:func:`cavplan.io.results.load_results`: no
+    file, none; a line that is not JSON, such as a torn last line, skipped); an unreadable file
+    or a malformed row raise ``error`` naming the option ``opt``, the file and the line."""
+    from cavplan.io.results import ResultsError, load_results
 
     try:
-        return cm.load_results(path, required)
-    except cm.ResultsError as exc:
+        return load_results(path, required)
+    except ResultsError as exc:
         raise error(f"{opt}: {exc}") from None
 
 
@@ -189,6 +190,7 @@ def campaign(
     _check_out(out)
     t0 = time.perf_counter()
     rows, ran, t_jobs = _run(out, episodes, seed, names, workers, scheduler)
+    rows = [r for r in rows if r["planner"] in names]  # (OUT may hold others: --report)
     summary = {"episodes": episodes, "seed": seed, "planners": list(names), "ran_now": ran,
                "wall_s": time.perf_counter() - t0, "jobs_wall_s": t_jobs,
                "workers": workers if scheduler is None
@@ -248,10 +250,11 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
                        "passes")  # fmt: skip
                 raise CampaignArgumentError(msg)
         return
-    if not (out / "results.jsonl").is_file():
+    if keys and not (out / "results.jsonl").is_file():
         raise CampaignArgumentError(f"--report: no redo in {out}: run --redo-from {base} "
                                     f"--out {out} first")  # fmt: skip
-    redo, redo_code = _report_rows(out, seed, None, None)
+    # nothing to redo: the base's rows stand as they are
+    redo, redo_code = _report_rows(out, seed, None, None) if keys else ([], cm.code_fingerprint())
     redo = [r for r in redo if cm._key(r) in keys]
     missing = keys - {cm._key(r) for r in redo}
     if missing:
@@ -284,17 +287,20 @@ def _check_out(out: Path) -> None:
     """Before a run starts a cluster: OUT is a directory that can be written to, the rows
     already in OUT/results.jsonl (a run resumes them) are readable result rows, and no other
     campaign is appending to it."""
-    from cavplan import campaign as cm
     from cavplan.cli_util import writable_dir_error
+    from cavplan.io.results import CampaignBusy, locked
 
     if (why := writable_dir_error(out)) is not None:
         raise CampaignArgumentError(f"--out: cannot write to {out} ({why})")
-    load_rows(out / "results.jsonl", "--out")
+    path = out / "results.jsonl"
+    load_rows(path, "--out")
     try:
-        with cm.appending(out / "results.jsonl"):
-            pass
-    except cm.CampaignBusy as exc:
-        raise CampaignArgumentError(f"--out: {exc}") from None
+        busy = locked(path)  # (creates no file)
+    except OSError as exc:
+        raise CampaignArgumentError(f"--out: cannot write to {path} ({exc.strerror or exc})"
+                                    ) from None  # fmt: skip
+    if busy:
+        raise CampaignArgumentError(f"--out: {CampaignBusy(path)}")
 
 
 def _verified(base_rows: list[dict], out: Path, code: str) -> tuple[int, list]:
@@ -444,6 +450,25 @@ def _done(out: Path, seed: int, names: tuple, episodes: int, only: set | None = 
                 and (only is None or (r["index"], r["planner"]) in only)})  # fmt: skip
 
 
+def choose_code(rows: list[dict], code: str | None, opt: str, path: Path,
+                error: type[Exception] = CampaignArgumentError) -> str:  # fmt: skip
+    """The code fingerprint of ``rows`` (of ``path``) to use: ``code`` if given (``error`` if
+    no row has it), else the installed code's if a row has it, else the only one present
+    (several, none of them the installed code's: ``error`` naming the option ``opt``)."""
+    from cavplan import campaign as cm
+
+    codes = list(dict.fromkeys(str(r.get("code")) for r in rows))
+    if code is not None:
+        if code not in codes:
+            raise error(f"--code {code}: not in {path} (present: {', '.join(codes)})")
+        return code
+    here = cm.code_fingerprint()
+    if here in codes or len(codes) == 1:
+        return here if here in codes else codes[0]
+    raise error(f"{opt}: rows of several code fingerprints in {path} ({', '.join(codes)}); "
+                "choose one with --code")  # fmt: skip
+
+
 def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None,
                  opt: str = "--report") -> tuple:  # fmt: skip
     """The rows of OUT/results.jsonl for ``--report`` (errors name the option ``opt``): this
@@ -459,18 +484,7 @@ def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None,
     if not rows:
         raise CampaignArgumentError(f"{opt}: no rows of seed {seed} and sampler version "
                                     f"{cm.SAMPLER} in {path}")  # fmt: skip
-    codes = list(dict.fromkeys(str(r.get("code")) for r in rows))
-    if code is None:
-        here = cm.code_fingerprint()
-        if here in codes or len(codes) == 1:
-            code = here if here in codes else codes[0]
-        else:
-            raise CampaignArgumentError(f"{opt}: rows of several code fingerprints in "
-                                        f"{path} ({', '.join(codes)}); choose one with "
-                                        "--code")  # fmt: skip
-    elif code not in codes:
-        raise CampaignArgumentError(f"--code {code}: not in {path} (present: "
-                                    f"{', '.join(codes)})")  # fmt: skip
+    code = choose_code(rows, code, opt, path)
     rows = cm.unique_rows(r for r in rows if str(r.get("code")) == code)
     if episodes is not None:
         rows = [r for r in rows if r["index"] < episodes]

@@ -43,27 +43,35 @@ def _indices(text: str) -> list[int]:
     return list(dict.fromkeys(out))
 
 
-def _from_results(src: Path, seed: int, planner: str) -> tuple[list[int], set[str], int]:
-    """Episodes of ``planner`` and ``seed`` above the comfort bound in SRC/results.jsonl, the
-    code fingerprints of their rows, and the number of rows of ``planner`` and ``seed`` (none
-    at all is an error: a wrong --planner or --seed would otherwise look like a clean
-    campaign)."""
+def _from_results(src: Path, seed: int, planner: str,
+                  code: str | None) -> tuple[list[int], str, int]:  # fmt: skip
+    """Episodes of ``planner`` and ``seed`` above the comfort bound in SRC/results.jsonl, of
+    one code fingerprint (``code``, else the installed code's, else the only one:
+    :func:`cavplan.cli_campaign.choose_code`), that fingerprint, and the number of rows of
+    ``planner`` and ``seed`` it has (none at all is an error: a wrong --planner or --seed
+    would otherwise look like a clean campaign)."""
     from cavplan import campaign as cm
-    from cavplan.cli_campaign import load_rows
+    from cavplan.cli_campaign import choose_code, load_rows
 
     path = src / "results.jsonl"
     if not path.is_file():
         raise ExplainArgumentError(f"--from: no results in {src} ({path.name} is missing)")
-    rows = [r for r in load_rows(path, "--from", ("index", "planner"), ExplainArgumentError)
-            if r.get("sampler") == cm.SAMPLER]  # fmt: skip
-    mine = cm.unique_rows(r for r in rows
-                          if r.get("seed") == seed and r.get("planner") == planner)  # fmt: skip
+    rows = load_rows(path, "--from", ("index", "planner"), ExplainArgumentError)
+    ours = [r for r in rows if r.get("sampler") == cm.SAMPLER]
+    mine = [r for r in ours if r.get("seed") == seed and r.get("planner") == planner]
     if not mine:
-        present = sorted({f"{r.get('planner')} (seed {r.get('seed')})" for r in rows})
-        raise ExplainArgumentError(f"--from: no rows of {planner} and seed {seed} in {path} "
-                                   f"(present: {', '.join(present) or 'none'})")  # fmt: skip
+        present = sorted({f"{r.get('planner')!r} (seed {r.get('seed')!r})" for r in ours})
+        other = len(rows) - len(ours)
+        raise ExplainArgumentError(
+            f"--from: no rows of {planner!r} and seed {seed} in {path} (present: "
+            f"{', '.join(present) or 'none'}"
+            + (f"; {other} rows of other sampler versions" if other else "")
+            + ")"
+        )
+    code = choose_code(mine, code, "--from", path, ExplainArgumentError)
+    mine = cm.unique_rows(r for r in mine if str(r.get("code")) == code)
     over = [r for r in mine if cm.jerk_over([r])]
-    return sorted({int(r["index"]) for r in over}), {str(r.get("code")) for r in over}, len(mine)
+    return sorted({int(r["index"]) for r in over}), code, len(mine)
 
 
 def explain(
@@ -75,6 +83,13 @@ def explain(
     source: Annotated[
         Path | None,
         typer.Option("--from", help="take every episode above the bound from DIR/results.jsonl"),
+    ] = None,
+    code: Annotated[
+        str | None,
+        typer.Option(
+            help="with --from: the code fingerprint of the rows (default: the "
+            "installed code's, else the only one present)"
+        ),
     ] = None,
     out: Annotated[Path, typer.Option(help="output directory")] = Path("runs/explain"),
     as_json: Annotated[bool, typer.Option("--json", help="print explain.json")] = False,
@@ -99,14 +114,17 @@ def explain(
         raise ExplainArgumentError("give either INDICES or --from DIR")
     if seed < 0:
         raise ExplainArgumentError(f"--seed must be an integer >= 0, not {seed}")
-    codes: set[str] = set()
+    row_code = None
     if source is not None:
-        idx, codes, n = _from_results(source, seed, planner)
+        idx, row_code, n = _from_results(source, seed, planner, code)
         if not idx:
             Console(soft_wrap=True).print(
-                f"none of the {n} {planner} episodes of seed {seed} in {source} is above the bound"
+                f"none of the {n} {planner} episodes of seed {seed} (code {row_code}) in "
+                f"{source} is above the bound"
             )
             return
+    elif code is not None:
+        raise ExplainArgumentError("--code goes with --from")
     else:
         idx = _indices(indices)
     if len(idx) > MAX_EPISODES:
@@ -119,8 +137,8 @@ def explain(
         ) from None
     console = Console(stderr=True)
     here = cm.code_fingerprint()
-    if codes - {here}:
-        console.print(f"note: rows of code {', '.join(sorted(codes))}, replayed on {here}")
+    if row_code is not None and row_code != here:
+        console.print(f"note: rows of code {row_code}, replayed on {here}")
     jobs = []
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task("episodes", total=len(idx))
