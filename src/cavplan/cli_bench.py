@@ -35,12 +35,36 @@ def _parse_options(
     return vals
 
 
+TARGETS = ("planner", "lateral", "link", "peers", "campaign")
+
+
+def _campaign_options(workers: str, planners: str) -> tuple[tuple[int, ...], tuple[str, ...]]:
+    """--workers (distinct counts, 1–256) and --planners (known, each once) of the campaign
+    target."""
+    from cavplan.campaign import PLANNERS
+
+    try:
+        counts = tuple(int(x) for x in workers.split(",") if x.strip())
+    except ValueError:
+        raise BenchArgumentError(f"--workers: expected integers like 1,2, got {workers!r}"
+                                 ) from None  # fmt: skip
+    if not counts or any(not 1 <= c <= 256 for c in counts) or len(set(counts)) < len(counts):
+        raise BenchArgumentError("--workers: distinct worker counts between 1 and 256")
+    names = tuple(p.strip() for p in planners.split(",") if p.strip())
+    bad = [p for p in names if p not in PLANNERS]
+    if not names or bad or len(set(names)) < len(names):
+        raise BenchArgumentError(f"--planners: each once, of {', '.join(PLANNERS)} (got "
+                                 f"{planners!r})")  # fmt: skip
+    return counts, names
+
+
 def bench(
     target: Annotated[
         str,
         typer.Argument(
             help="planner (default): planning cycles; lateral: the NMPC; link: V2X; peers: "
-            "candidate throughput against frenetix and the CommonRoad reactive planner"
+            "candidate throughput against frenetix and the CommonRoad reactive planner; "
+            "campaign: campaign jobs/min on 1 and 2 workers"
         ),
     ] = "planner",
     as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
@@ -72,21 +96,32 @@ def bench(
         str, typer.Option(help="peers: comma-separated candidate counts")
     ] = "1000,10000",
     repeats: Annotated[int, typer.Option(help="peers: timed runs per side (median)")] = 7,
+    episodes: Annotated[
+        int, typer.Option(help="campaign: episodes per worker count (each once per planner)")
+    ] = 20,
+    workers: Annotated[
+        str, typer.Option(help="campaign: comma-separated worker counts (the first is the base)")
+    ] = "1,2",
+    planners: Annotated[
+        str, typer.Option(help="campaign: comma-separated planners")
+    ] = "full,oracle,creeper",
 ) -> None:
     """Planning-cycle time on the merge snapshot with five objects, and the floor ratio; with
     ``lateral``, the NMPC's solve time against IPOPT on recorded closed-loop OCPs; with
     ``link``, the V2X path: Zenoh one-way latency between two processes on loopback, L_ext
     encode + decode (native, CPM with --asn1), sign/verify, fall-back reaction to MEC faults;
     with ``peers``, candidates/s of cavplan's kernels and of frenetix (C++) and the CommonRoad
-    reactive planner on the same sampling problem (``pip install cavplan[peers]``).
+    reactive planner on the same sampling problem (``pip install cavplan[peers]``); with
+    ``campaign``, campaign jobs per minute on a LocalCluster of 1 and of 2 workers (the same
+    episodes, after a warm-up job on every worker) and the speed-up.
 
     The floor, measured in the same run, evaluates s, v, a of the same candidates on the same
     grid and nothing else; floor_ratio = median over cycles of cycle time / floor time.
     """
     from cavplan import bench as bench_mod
 
-    if target not in ("planner", "lateral", "link", "peers"):
-        raise BenchArgumentError(f"unknown bench target {target!r} (planner, lateral, link, peers)")
+    if target not in TARGETS:
+        raise BenchArgumentError(f"unknown bench target {target!r} ({', '.join(TARGETS)})")
     # every option is checked whichever target runs: a bad value is never ignored silently
     counts = _parse_options(options)
     peer_counts = _parse_options(candidates, "--candidates", "1000,10000", 100_000)
@@ -94,7 +129,7 @@ def bench(
         ("--cycles", cycles, 1, 1_000_000), ("--memory-cycles", memory_cycles, 0, 1_000_000),
         ("--sim-episodes", sim_episodes, 0, 100), ("--every", every, 1, 1000),
         ("--messages", messages, 100, 100_000), ("--fault-seeds", fault_seeds, 0, 100),
-        ("--repeats", repeats, 1, 1000),
+        ("--repeats", repeats, 1, 1000), ("--episodes", episodes, 1, 10_000),
     ):  # fmt: skip
         if not lo <= value <= hi:
             raise BenchArgumentError(f"{option} must be between {lo} and {hi}")
@@ -103,6 +138,10 @@ def bench(
         raise BenchArgumentError("--endpoint must be a loopback address (127.0.0.1 or ::1)")
     if (why := endpoint_error(endpoint, parse=target == "link")) is not None:
         raise BenchArgumentError(f"--endpoint: {why}")
+    worker_counts, planner_names = _campaign_options(workers, planners)
+    if target == "campaign":
+        _bench_campaign(as_json, episodes, worker_counts, planner_names)
+        return
     if target == "lateral":
         _bench_lateral(as_json, every, all_solvers)
         return
@@ -265,6 +304,38 @@ def _bench_peers(as_json: bool, counts: tuple[int, ...], repeats: int) -> None:
         console.print(
             f"cavplan / frenetix (1 thread) at {out['cases'][-1]['candidates']:,} candidates: "
             f"{out['ratio']:.1f}× (target ≥ {out['target_ratio']}×)"
+        )
+    console.print(f"machine: {out['machine']}")
+
+
+def _bench_campaign(as_json: bool, episodes: int, workers: tuple[int, ...],
+                    planners: tuple[str, ...]) -> None:  # fmt: skip
+    from cavplan import bench_campaign as bc
+
+    with Progress(
+        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+        TimeElapsedColumn(), console=Console(stderr=True), transient=True,
+        disable=not sys.stderr.isatty(),
+    ) as bar:  # fmt: skip
+        task = bar.add_task("campaign jobs", total=episodes * len(planners) * len(workers))
+        out = bc.run(episodes, workers, planners, progress=lambda: bar.advance(task))
+    if as_json:
+        sys.stdout.write(json.dumps(out) + "\n")
+        return
+    table = Table(title=f"cavplan bench campaign — {episodes} episodes × "
+                        f"{', '.join(planners)}, code {out['code']}")  # fmt: skip
+    for col in ("workers", "jobs", "wall s", "jobs/min", "utilisation", "speed-up"):
+        table.add_column(col, justify="right")
+    for c in out["cases"]:
+        table.add_row(str(c["workers"]), str(c["jobs"]), f"{c['wall_s']:.1f}",
+                      f"{c['jobs_per_min']:.1f}", f"{100 * c['utilisation']:.0f} %",
+                      f"{c['speedup']:.2f}×")  # fmt: skip
+    console = Console()
+    console.print(table)
+    if out["speedup"] is not None:
+        console.print(
+            f"{out['cases'][-1]['workers']} workers over {out['cases'][0]['workers']}: "
+            f"{out['speedup']:.2f}× (target ≥ {out['target_speedup']}× for 2 over 1)"
         )
     console.print(f"machine: {out['machine']}")
 
