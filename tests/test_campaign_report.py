@@ -266,6 +266,18 @@ def test_job_verdict_against_hand_made_cycles():
     assert not job_verdict(_job(7, []), 1.5)["committed_after_fault"]
 
 
+def test_sensor_noise_begins_with_the_episode():
+    """Noise ×5 acts from t = 0 (whatever the scenario's fault_start), the MEC's and the
+    link's faults at their start, no fault never: a committed cycle of a noise episode counts
+    as after its fault."""
+    from cavplan.viz.explain import fault_began, job_verdict
+
+    assert fault_began("noise5", 12.0) == 0.0
+    assert fault_began("ghost", 12.0) == 12.0 and fault_began("none", 12.0) is None
+    job = _job(8, [_cycle(3.0)], fault="noise5", start=fault_began("noise5", 12.0))
+    assert job_verdict(job, 1.5)["committed_after_fault"]
+
+
 def test_explained_lines_count_the_replayed_episodes_of_the_rows():
     """Rows: full episodes 0-3, 1 and 2 above the bound (3 is above it but incomplete: no
     oracle row); explain.json replayed 1 (committed, out of reach) and 9 (not in the rows)."""

@@ -175,7 +175,7 @@ def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1
             kept.append(full)
     job = JobExplanation(
         seed, index, planner_name, fault,
-        scn.fault_start if fault not in ("none", "noise5") else None, ep.outcome,
+        fault_began(fault, scn.fault_start), ep.outcome,
         float(m["planned_jerk_max_nominal"]), cycles, unmatched,
     )  # fmt: skip
     return job, kept, planner
@@ -183,6 +183,15 @@ def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1
 
 def _f(v, d: int = 2) -> str:
     return "–" if v is None else f"{v:.{d}f}"
+
+
+def fault_began(fault: str, start: float) -> float | None:
+    """When the fault class ``fault`` of a campaign episode began [s]: at ``start`` (the
+    scenario's fault_start) for the faults of the MEC and the link, at 0 for sensor noise ×5
+    (it acts from the start), never (None) without a fault."""
+    if fault == "none":
+        return None
+    return 0.0 if fault == "noise5" else float(start)
 
 
 def job_verdict(job: dict, jerk_max: float) -> dict:
