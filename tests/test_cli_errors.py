@@ -90,7 +90,8 @@ def test_plan_plot_that_cannot_be_written(tmp_path, capsys, monkeypatch):
         (["mec", "--prefix", "a#b"], "--prefix"),
         (["mec", "--signer-id", ""], "--signer-id"),
         (["mec", "--signer-id", "a b"], "--signer-id"),
-        (["mec", "--fault-start", "inf"], "--fault-start"),
+        (["mec", "--fault", "ghost", "--fault-start", "inf"], "--fault-start"),
+        (["mec", "--fault-start", "3"], "goes with --fault"),
         (["mec", "--max-runtime", "inf"], "--max-runtime"),
         (["mec", "--idle-timeout", "nan"], "--idle-timeout"),
         (["vehicle", "--connect", "garbage"], "--connect"),
@@ -116,6 +117,7 @@ def test_mec_and_vehicle_bad_link_arguments(argv, needle, capsys):
     [
         (["simulate", "gap:duration=5,duration=6"], "duration given twice"),
         (["simulate", "gap:"], "no parameters after ':'"),
+        (["simulate", "--endpoint", "tcp/127.0.0.1:7447"], "need --link zenoh"),
         (["simulate", "--link", "zenoh", "--endpoint", "garbage"], "--endpoint"),
         (["simulate", "--link", "zenoh", "--endpoint", "tcp/127.0.0.1:0"], "--endpoint"),
         (["bench", "lateral", "--cycles", "0"], "--cycles"),

@@ -51,7 +51,9 @@ def mec(
     fault: Annotated[
         str, typer.Option(help="inject a fault: none, outage, offset, ghost, missing")
     ] = "none",
-    fault_start: Annotated[float, typer.Option(help="time the fault starts [s]")] = 0.0,
+    fault_start: Annotated[
+        float | None, typer.Option(help="time the fault starts [s] (with --fault; default 0)")
+    ] = None,
     idle_timeout: Annotated[
         float, typer.Option(help="exit after this long without detections [s]")
     ] = 30.0,
@@ -71,6 +73,10 @@ def mec(
 
     if fault not in ("none", "outage", "offset", "ghost", "missing"):
         raise typer.BadParameter(f"unknown fault {fault!r}", param_hint="--fault")
+    if fault == "none" and fault_start is not None:
+        raise typer.BadParameter("goes with --fault (no fault is injected)",
+                                 param_hint="--fault-start")  # fmt: skip
+    fault_start = 0.0 if fault_start is None else fault_start
     _check_link({"--connect": connect or [], "--listen": listen or []}, prefix,
                 {"--fault-start": (fault_start, True), "--idle-timeout": (idle_timeout, False),
                  "--max-runtime": (max_runtime, False)})  # fmt: skip

@@ -16,6 +16,8 @@ from rich.table import Table
 
 from cavplan.cli_util import endpoint_error, writable_dir_error
 
+DEFAULT_SIM_ENDPOINT = "tcp/127.0.0.1:7447"  # where `cavplan mec` connects by default
+
 
 class SimulationArgumentError(ValueError):
     """Bad scenario names, scenario parameters or options (exit code 2)."""
@@ -147,8 +149,12 @@ def simulate(
         typer.Option(help="MEC link: 'inprocess' (fast) or 'zenoh' (the MEC as its own process)"),
     ] = "inprocess",
     endpoint: Annotated[
-        str, typer.Option(help="Zenoh endpoint the simulator listens on (--link zenoh)")
-    ] = "tcp/127.0.0.1:7447",
+        str | None,
+        typer.Option(
+            help="Zenoh endpoint the simulator listens on (--link zenoh; default "
+            "tcp/127.0.0.1:7447)"
+        ),
+    ] = None,
     keys: Annotated[
         Path | None,
         typer.Option(help="key directory with mec.key.pem / *.pub.pem (default: fresh keys)"),
@@ -277,10 +283,13 @@ def simulate(
         raise SimulationArgumentError("a scenario is given twice")
     if link not in ("inprocess", "zenoh"):
         raise SimulationArgumentError(f"--link must be 'inprocess' or 'zenoh', not {link!r}")
+    if link == "inprocess" and (keys is not None or asn1 is not None or vehicle_process
+                                or endpoint is not None):  # fmt: skip
+        raise SimulationArgumentError("--endpoint, --keys, --asn1 and --vehicle-process need "
+                                      "--link zenoh")  # fmt: skip
+    endpoint = DEFAULT_SIM_ENDPOINT if endpoint is None else endpoint
     if link == "zenoh" and (why := endpoint_error(endpoint)) is not None:
         raise SimulationArgumentError(f"--endpoint: {why}")
-    if link == "inprocess" and (keys is not None or asn1 is not None or vehicle_process):
-        raise SimulationArgumentError("--keys, --asn1 and --vehicle-process need --link zenoh")
     if vehicle_process is None:
         vehicle_process = link == "zenoh"
     from cavplan import campaign as cm
