@@ -144,8 +144,13 @@ def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp
     forger = Signer("mec", load_private_key(tmp_path / "mec.key.pem"))
     session = open_session(ZenohParams(connect=(ENDPOINT,)))
     pub = session.declare_publisher("cavplan-test/lext")
-    seen: list[bytes] = []
+    seen: list[bytes] = []  # the MEC's envelopes as the world forwards them
+    sent: set[bytes] = set()  # what the attacker put (the world forwards it too: not in seen)
     stop = threading.Event()
+
+    def ghost_at(t_gen):
+        return ObjectState("mec999", -15.0, -1.75, 0.0, 0.0, "external", t_gen)
+
     rounds = [0]
 
     def attacker():
@@ -154,10 +159,12 @@ def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp
             if len(seen) < 12:
                 continue
             t_gen = float(msgspec.msgpack.decode(seen[-1])[2])
+            forged = forger.sign(remote.codec.encode(ExternalMessage(t_gen, 1, (ghost_at(t_gen),))),
+                                 t_gen)  # fmt: skip
+            sent.update((forged, seen[-4], seen[-11]))
             pub.put(seen[-4])  # replay of a recent message (0.3 s old: fresh, but seen)
             pub.put(seen[-11])  # replay of an old one (1 s: stale)
-            ghost = ObjectState("mec999", -15.0, -1.75, 0.0, 0.0, "external", t_gen)
-            pub.put(forger.sign(remote.codec.encode(ExternalMessage(t_gen, 1, (ghost,))), t_gen))
+            pub.put(forged)
             rounds[0] += 1
 
     scn = parse_scenario("gap:duration=30")
@@ -168,7 +175,8 @@ def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp
         send = link.send
 
         def recording_send(raw, t):
-            seen.append(raw.data)
+            if raw.data not in sent:
+                seen.append(raw.data)
             send(raw, t)
 
         link.send = recording_send
@@ -185,10 +193,13 @@ def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp
         session.close()
     c = made[0].verifier.counts
     # replays reach the verifier fresh or stale depending on how far the simulation ran ahead
-    # of the wall clock (on a loaded machine, 5 of them fresh in one run): each kind is there,
-    # and every attacker message was rejected except those still in flight at the end
-    assert c.replayed >= 1 and c.stale >= 1 and c.bad_signature > 20, c
-    assert 3 * rounds[0] - 30 <= c.rejected <= 3 * rounds[0], (c, rounds)
+    # of the wall clock (on a loaded machine, 5 of them fresh in one run): each kind is there;
+    # each forgery fails its signature, each replay of the MEC's envelopes is replayed or
+    # stale, and every attacker message was rejected but those still in flight at the end
+    n = rounds[0]
+    assert c.replayed >= 1 and c.stale >= 1, c
+    assert n - 10 <= c.bad_signature <= n and 2 * n - 20 <= c.replayed + c.stale <= 2 * n, (c, n)
+    assert 3 * n - 30 <= c.rejected <= 3 * n, (c, rounds)
     assert c.accepted >= 200
     m = episode_metrics(ep, PLANNER)
     assert not m["collision"] and m["outcome"] == "merged"
