@@ -10,10 +10,9 @@ from typing import Annotated
 import numpy as np
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
 
-from cavplan.cli_util import endpoint_error
+from cavplan.cli_util import endpoint_error, progress_bar
 
 
 class BenchArgumentError(ValueError):
@@ -33,16 +32,6 @@ def _parse_options(
     if not vals or any(v < 10 or v > hi for v in vals):
         raise BenchArgumentError(f"{name}: each value must be between 10 and {hi}")
     return vals
-
-
-def _bar(console: Console | None = None) -> Progress:
-    """The benchmarks' progress bar on stderr (``console``, default a new one), shown only on a
-    terminal and gone when done."""
-    return Progress(
-        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        TimeElapsedColumn(), console=console or Console(stderr=True), transient=True,
-        disable=not sys.stderr.isatty(),
-    )  # fmt: skip
 
 
 TARGETS = ("planner", "lateral", "link", "peers", "campaign")
@@ -162,7 +151,7 @@ def bench(
         _bench_peers(as_json, peer_counts, repeats)
         return
     total = cycles * len(counts) + memory_cycles + sim_episodes
-    with _bar() as bar:
+    with progress_bar() as bar:
         task = bar.add_task("planning cycles", total=total)
         out = bench_mod.run(
             counts, cycles, memory_cycles, progress=lambda: bar.advance(task),
@@ -208,7 +197,7 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
     from cavplan.v2x.link import LinkError
 
     console = Console(stderr=True)
-    with _bar(console) as bar:
+    with progress_bar(console) as bar:
         task = bar.add_task("link benchmark", total=3 + seeds * len(bl.FAULTS))
         try:
             out = {"encoding": bl.encoding_times(asn1)}
@@ -266,7 +255,7 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
 def _bench_peers(as_json: bool, counts: tuple[int, ...], repeats: int) -> None:
     from cavplan import bench_peers as bp
 
-    with _bar() as bar:
+    with progress_bar() as bar:
         task = bar.add_task("peer benchmark", total=3 * len(counts))
         out = bp.run(counts, repeats, progress=lambda: bar.advance(task))
     if as_json:
@@ -307,7 +296,7 @@ def _bench_campaign(as_json: bool, episodes: int, workers: tuple[int, ...],
                     planners: tuple[str, ...]) -> None:  # fmt: skip
     from cavplan import bench_campaign as bc
 
-    with _bar() as bar:
+    with progress_bar() as bar:
         task = bar.add_task("campaign jobs", total=episodes * len(planners) * len(workers))
         out = bc.run(episodes, workers, planners, progress=lambda: bar.advance(task))
     if as_json:
@@ -340,7 +329,7 @@ def _bench_lateral(as_json: bool, every: int, all_solvers: bool) -> None:
     if sys.stderr.isatty():
         console.print("recording the OCPs of 4 closed-loop episodes …")
     problems = collect_problems(every=every)
-    with _bar(console) as bar:
+    with progress_bar(console) as bar:
         task = bar.add_task("OCP solves", total=len(problems))
         out = run_lateral(problems, NmpcParams(), all_solvers, lambda: bar.advance(task))
     out["machine"] = machine()

@@ -24,15 +24,9 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from rich.table import Table
 
+from cavplan.cli_util import progress_bar
 from cavplan.io.results import REPORT_FIELDS
 
 
@@ -373,11 +367,7 @@ def _run(
         raise CampaignArgumentError(f"--scheduler: {exc}") from None
     try:
         tty = sys.stderr.isatty()
-        with Progress(
-            "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-            TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True),
-            transient=True, disable=not tty,
-        ) as bar:  # fmt: skip
+        with progress_bar(remaining=True) as bar:
             total = episodes * len(names) if only is None else len(only)
             done_before = _done(out, seed, names, episodes, only)
             task = bar.add_task("jobs", total=total, completed=done_before)

@@ -17,10 +17,9 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
 
-from cavplan.cli_util import writable_dir_error
+from cavplan.cli_util import progress_bar, writable_dir_error
 
 
 class ExperimentArgumentError(ValueError):
@@ -66,11 +65,7 @@ def experiment(
         groups.setdefault(fig, []).append((scn, seed))
     planner = Planner(load_builtin("occluded_yield_junction"))
     episodes, rows = [], []
-    with Progress(
-        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        TimeElapsedColumn(), console=Console(stderr=True), transient=True,
-        disable=not sys.stderr.isatty(),
-    ) as bar:  # fmt: skip
+    with progress_bar() as bar:
         task = bar.add_task("episodes", total=len(jobs))
         for fig, items in groups.items():
             scns = list(dict.fromkeys(s for s, _ in items))

@@ -11,10 +11,9 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
 
-from cavplan.cli_util import endpoint_error, writable_dir_error
+from cavplan.cli_util import endpoint_error, progress_bar, writable_dir_error
 
 DEFAULT_SIM_ENDPOINT = "tcp/127.0.0.1:7447"  # where `cavplan mec` connects by default
 
@@ -327,10 +326,7 @@ def simulate(
         raise SimulationArgumentError(f"--out: cannot write to {out_dir}: {why}")
 
     err = Console(stderr=True)
-    with Progress(
-        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        TimeElapsedColumn(), console=err, transient=True, disable=not sys.stderr.isatty(),
-    ) as bar:  # fmt: skip
+    with progress_bar(err) as bar:
         task = bar.add_task("preparing the planner", total=len(scns) * seeds + 5)
         planner = cm.make_planner(planner_name, junction)
 

@@ -1,16 +1,46 @@
-"""Checks of command-line arguments shared by the commands (:mod:`cavplan.cli` and the
-``cli_*`` modules): each returns the reason an argument is bad (None if it is fine), and the
-command raises its own one-line error with it, before it starts any work."""
+"""Helpers shared by the commands (:mod:`cavplan.cli` and the ``cli_*`` modules): checks of
+command-line arguments, each returning the reason an argument is bad (None if it is fine), so
+that the command raises its own one-line error with it before it starts any work; and the one
+progress bar of long runs (:func:`progress_bar`)."""
 
 from __future__ import annotations
 
 import math
+import sys
 import tempfile
 from pathlib import Path
 
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
 from cavplan.v2x.zenoh_link import endpoint_error, prefix_error
 
-__all__ = ["endpoint_error", "positive_seconds_error", "prefix_error", "writable_dir_error"]
+__all__ = [
+    "endpoint_error",
+    "positive_seconds_error",
+    "prefix_error",
+    "progress_bar",
+    "writable_dir_error",
+]
+
+
+def progress_bar(console: Console | None = None, remaining: bool = False) -> Progress:
+    """The commands' progress bar on stderr (``console``, default a new one): description, bar,
+    done/total, elapsed time (and the time to go with ``remaining``); shown only on a terminal
+    and gone when done."""
+    columns = [BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+    if remaining:
+        columns.append(TimeRemainingColumn())
+    return Progress(
+        "[progress.description]{task.description}", *columns,
+        console=console or Console(stderr=True), transient=True, disable=not sys.stderr.isatty(),
+    )  # fmt: skip
 
 
 def positive_seconds_error(value: float, zero: bool = False) -> str | None:
