@@ -363,15 +363,19 @@ def test_nan_fault_makes_every_position_non_finite():
         assert np.isnan(b.x) and np.isnan(b.y) and not b.is_finite()
         assert (b.id, b.yaw, b.v, b.timestamp) == (o.id, o.yaw, o.v, o.timestamp)
     rel, est = _relevant(bad, t + 0.05)
-    assert sorted(rel.dropped["invalid"]) == ["car1", "car2"]
+    # no position: nothing to place; it may be anywhere, the merge point included
+    assert sorted(rel.unplaced) == ["car1", "car2"] and not rel.corrupt
+    assert rel.use_external
+    assert rel.eos_upstream == pytest.approx(-J.v_sl * PlannerConfig().risk.confirm_delay)
     assert est.last.implausible == 2
 
 
 def test_garbage_fault_is_dropped_by_the_planner_or_distrusted():
-    """Three nonsense objects are added; the planner's filter drops the one with negative
-    length and σ as invalid and the one 100 km away as off_route (the 70 m/s car on the
-    target lane is finite and on the lane, so it enters the risk model: the filter cannot
-    tell); the reliability estimator counts all three as implausible (clean message: none)."""
+    """Three nonsense objects are added; the planner places the one with negative length and σ
+    as a worst-case occupant (corrupt, with the worst-case length and σ = ∞) and drops the one
+    100 km away as off_route (the 70 m/s car on the target lane is finite and on the lane, so it
+    enters the risk model: the filter cannot tell); the reliability estimator counts all three
+    as implausible (clean message: none)."""
     t = 20.0
     msg = _ext_message(t)
     bad = apply_fault(msg, "garbage", t, 10.0, J)
@@ -381,9 +385,12 @@ def test_garbage_fault_is_dropped_by_the_planner_or_distrusted():
     assert extra["garbage_fast"].v > 25.0 and extra["garbage_shape"].length < 0
     assert abs(extra["garbage_far"].x) > 1e4
     rel, est = _relevant(bad, t + 0.05)
-    assert rel.dropped.get("invalid") == ["garbage_shape"]
+    assert rel.corrupt == ("garbage_shape",) and "invalid" not in rel.dropped
     assert rel.dropped.get("off_route") == ["garbage_far"]
-    assert {"car1", "car2", "garbage_fast"} <= set(rel.risk_objects.ids)
+    assert {"car1", "car2", "garbage_fast", "garbage_shape"} <= set(rel.risk_objects.ids)
+    k = rel.risk_objects.ids.index("garbage_shape")
+    assert rel.risk_objects.length[k] == PlannerConfig().risk.worst_case_length
+    assert np.all(np.isinf(rel.risk_objects.sigma[k]))
     clean_rel, clean = _relevant(msg, t + 0.05)
     assert clean_rel.dropped == {} and clean.last.implausible == 0
     assert est.last.implausible == 3

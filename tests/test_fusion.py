@@ -73,12 +73,21 @@ def _inp(objs, t=0.0):
                          tuple(objs), 0.99, t, t)  # fmt: skip
 
 
-def test_t2t_ci_fuses_a_redundant_pair_that_parallel_use_keeps_one_of():
+def test_t2t_ci_fuses_a_redundant_pair_that_parallel_use_keeps_as_one_stretch():
+    """Parallel use: the pair is one object wherever either estimate puts it — front at the
+    foremost mean, extent back to the rearmost (0.8 m at t = 0, then 0.4 m/s apart), the larger
+    σ, the faster speed for s⁻ and the slower for s⁺. t2t_ci: one fused estimate between them."""
     ego = ObjectState("ego1", -30.0, -1.75, 0.0, 8.0, "ego", 0.0, sigma_pos=0.6, sigma_v=0.6)
     ext = ObjectState("mec1", -29.2, -1.75, 0.0, 8.4, "external", 0.0, sigma_pos=0.3,
                       sigma_v=0.3)  # fmt: skip
     par = extract_relevant_objects(J, 140.0, _inp([ego, ext]), GRID, PlannerConfig())
-    assert par.risk_objects.ids[:1] == ("mec1",) and par.dropped["duplicate"] == ["ego1"]
+    assert par.risk_objects.ids[:1] == ("ego1",) and par.dropped["duplicate"] == ["mec1"]
+    ro = par.risk_objects
+    np.testing.assert_allclose(ro.extent[0, :20], 0.8 + 0.4 * GRID[:20], atol=1e-9)
+    np.testing.assert_allclose(ro.v[0, :20], 8.4)
+    np.testing.assert_allclose(ro.v_slow[0, :20], 8.0)
+    alone = extract_relevant_objects(J, 140.0, _inp([ego]), GRID, PlannerConfig()).risk_objects
+    np.testing.assert_allclose(ro.sigma[0], alone.sigma[0])  # the ego's is the larger σ
     cfg = PlannerConfig(environment=EnvironmentParams(fusion="t2t_ci"))
     ci = extract_relevant_objects(J, 140.0, _inp([ego, ext]), GRID, cfg)
     assert ci.risk_objects.ids[:1] == ("ego1+mec1",)

@@ -12,16 +12,18 @@ import math
 
 import numpy as np
 import pytest
-from scipy import integrate
+from scipy import integrate, optimize
 from scipy.special import erf
 from scipy.stats import norm
 
 from cavplan.risk.kernel import object_risk_fast
 from cavplan.risk.model import (
+    SIGMA_FLOOR,
     ObjectPredictions,
     SafetyGaps,
     blend_reliability,
     combine_objects,
+    envelope_mass,
     evaluate_risk,
     normal_mass,
     object_risk,
@@ -117,16 +119,127 @@ def test_far_object_has_no_risk_and_coincident_object_is_certain():
     assert pt[0, 0] > 1 - 1e-9 and p[0] > 1 - 1e-9
 
 
+def _hand_mass(d, sig):
+    return norm.cdf((4.65 - d) / sig) - norm.cdf((-4.65 - d) / sig)
+
+
+def _hand_envelope(d, sig, floor=SIGMA_FLOOR):
+    """max over σ' ∈ [floor, σ] of the hand formula: a bounded scalar search (scipy) and a grid
+    of 2,001 points, the larger of the two."""
+    if sig <= floor:
+        return _hand_mass(d, floor)
+    res = optimize.minimize_scalar(
+        lambda x: -_hand_mass(d, x), bounds=(floor, sig), method="bounded",
+        options={"xatol": 1e-10},
+    )  # fmt: skip
+    grid = np.linspace(floor, sig, 2001)
+    return max(-res.fun, _hand_mass(d, grid).max(), _hand_mass(d, floor), _hand_mass(d, sig))
+
+
 def test_standing_vehicles_interval_by_hand():
-    """Both at rest: s⁺ = s⁻ = (4.8 + 4.5)/2 = 4.65 m, so p̃ = Φ((4.65 − d)/σ) − Φ((−4.65 − d)/σ)
-    for an object d metres ahead (hand formula with scipy.stats.norm)."""
+    """Both at rest: s⁺ = s⁻ = (4.8 + 4.5)/2 = 4.65 m, so the mass is Φ((4.65 − d)/σ) −
+    Φ((−4.65 − d)/σ) for an object d metres ahead (hand formula with scipy.stats.norm); p̃ is its
+    maximum over σ' ∈ [σ_floor, σ] (the σ rule), found by a bounded search. It equals the mass at
+    σ where μ lies outside the interval and σ is below the maximiser (12 m, σ = 3: 7.35 m out),
+    and is ≈ 1 where μ lies inside."""
     s = np.full((1, T.size), 150.0)
     v = np.zeros_like(s)
     window = np.ones_like(s, dtype=bool)
-    for d, sig in [(0.0, 1.0), (4.0, 2.0), (-6.0, 1.5), (12.0, 3.0)]:
+    for d, sig in [(0.0, 1.0), (4.0, 2.0), (-6.0, 1.5), (12.0, 3.0), (30.0, 40.0), (0.0, 1e3)]:
         _, pt = evaluate_risk(s, v, window, objects(s[0] + d, sig, 0.0), GAPS, 1.0)
-        truth = norm.cdf((4.65 - d) / sig) - norm.cdf((-4.65 - d) / sig)
+        assert pt[0, 0] == pytest.approx(_hand_envelope(d, sig), abs=1e-9)
+        assert pt[0, 0] >= _hand_mass(d, sig) - 1e-12  # never below the plain mass
+    _, pt = evaluate_risk(s, v, window, objects(s[0] + 12.0, 3.0, 0.0), GAPS, 1.0)
+    assert pt[0, 0] == pytest.approx(_hand_mass(12.0, 3.0), abs=1e-12)
+    _, pt = evaluate_risk(s, v, window, objects(s[0] + 1.0, 1e3, 0.0), GAPS, 1.0)
+    assert pt[0, 0] > 1 - 1e-9  # a very uncertain car is not "no car"
+
+
+# --------------------------------------------------------------------------- the σ rule
+
+
+def test_envelope_mass_is_the_maximum_over_smaller_sigmas():
+    """envelope_mass(lo, hi, μ, σ) = max over σ' ∈ [σ_floor, max(σ, σ_floor)] of the normal mass:
+    against a bounded scalar search plus a log-spaced grid (scipy.stats.norm) on 400 random
+    intervals, μ inside, below and above, finite and infinite upper ends, σ from 0.01 to 1e6."""
+    rng = np.random.default_rng(RNG_SEED + 1)
+    floor = 0.1
+    for _ in range(400):
+        lo = rng.uniform(-30, 30)
+        hi = np.inf if rng.uniform() < 0.2 else lo + rng.uniform(0.0, 25.0)
+        mu = rng.uniform(-60, 60)
+        sig = 10 ** rng.uniform(-2, 6)
+
+        def mass(x, lo=lo, hi=hi, mu=mu):
+            return norm.cdf((hi - mu) / x) - norm.cdf((lo - mu) / x)
+
+        top = max(sig, floor)
+        grid = np.geomspace(floor, top, 3001) if top > floor else np.array([floor])
+        truth = mass(grid).max()
+        if top > floor:
+            res = optimize.minimize_scalar(
+                lambda x, m=mass: -m(x), bounds=(floor, top), method="bounded",
+                options={"xatol": 1e-12},
+            )  # fmt: skip
+            truth = max(truth, -res.fun)
+        got = float(envelope_mass(np.array(lo), np.array(hi), np.array(mu), sig, floor))
+        assert got == pytest.approx(truth, abs=2e-7), (lo, hi, mu, sig)
+        assert got >= mass(max(sig, floor)) - 1e-12
+
+
+def test_envelope_mass_never_falls_as_sigma_grows():
+    """For 2,000 random intervals and μ, the envelope at σ₂ ≥ σ₁ is at least that at σ₁, while
+    the plain normal mass does fall (μ inside: the bug the σ rule fixes)."""
+    rng = np.random.default_rng(RNG_SEED + 2)
+    n = 2000
+    lo = rng.uniform(-30, 30, n)
+    hi = np.where(rng.uniform(size=n) < 0.2, np.inf, lo + rng.uniform(0, 25, n))
+    mu = rng.uniform(-60, 60, n)
+    s1 = 10 ** rng.uniform(-3, 5, n)
+    s2 = s1 * 10 ** rng.uniform(0, 4, n)
+    e1, e2 = envelope_mass(lo, hi, mu, s1), envelope_mass(lo, hi, mu, s2)
+    assert np.all(e2 >= e1 - 1e-15)
+    assert np.any(normal_mass(lo, hi, mu, s2) < normal_mass(lo, hi, mu, s1) - 0.1)
+
+
+def test_extent_is_a_region_behind_the_front():
+    """An object of extent e with front μ meets [lo, hi] iff μ ∈ [lo, hi + e]: its p̃ equals the
+    p̃ of a plain object whose interval is widened by e (hand: standing vehicles, ±4.65 m), and the
+    virtual object (hidden) is the limit e = ∞. v_slow enters s⁺ only: with the ego at 8 m/s
+    behind an object at 8 m/s whose slowest speed is 0, s⁺ is that of a standing leader."""
+    s = np.full((1, T.size), 150.0)
+    v = np.zeros_like(s)
+    window = np.ones_like(s, dtype=bool)
+    mu = np.full((1, T.size), 140.0)
+    for e in (0.0, 3.0, 8.0):
+        o = ObjectPredictions(
+            mu=mu, sigma=np.full_like(mu, 2.0), v=np.zeros_like(mu), length=np.array([4.5]),
+            ids=("o",), extent=np.full_like(mu, e),
+        )  # fmt: skip
+        _, pt = evaluate_risk(s, v, window, o, GAPS, 1.0)
+        truth = float(envelope_mass(np.array(150 - 4.65), np.array(150 + 4.65 + e), 140.0, 2.0))
         assert pt[0, 0] == pytest.approx(truth, abs=1e-12)
+    hidden = ObjectPredictions(
+        mu=mu, sigma=np.full_like(mu, 2.0), v=np.zeros_like(mu), length=np.array([4.5]),
+        ids=("virtual",), hidden=np.array([True]),
+    )  # fmt: skip
+    _, pt = evaluate_risk(s, v, window, hidden, GAPS, 1.0)
+    assert pt[0, 0] == pytest.approx(norm.cdf((140.0 - (150 - 4.65)) / 2.0), abs=1e-12)
+    # v_slow: the ego follows an object 30 m ahead, both at 8 m/s
+    s8, v8 = straight_candidate(100.0, 8.0)
+    mu8 = s8 + 30.0
+    base = objects(mu8[0], 1.0, 8.0)
+    slow = ObjectPredictions(
+        mu=base.mu, sigma=base.sigma, v=base.v, length=base.length, ids=base.ids,
+        v_slow=np.zeros_like(base.v),
+    )  # fmt: skip
+    w = np.ones_like(s8, dtype=bool)
+    _, p_fast = evaluate_risk(s8, v8, w, base, GAPS, 1.0)
+    _, p_slow = evaluate_risk(s8, v8, w, slow, GAPS, 1.0)
+    # s⁺ at 8 m/s behind a standing car: 8·0.3 + 64/8 + 4.65 = 15.05 m < 30 m; both small
+    assert p_slow[0, 0] >= p_fast[0, 0]
+    hand = norm.cdf((8 * 0.3 + 64 / 8 + 4.65 - 30.0) / 1.0) - norm.cdf((-4.65 - 30.0) / 1.0)
+    assert p_slow[0, 0] == pytest.approx(hand, abs=1e-12)
 
 
 # --------------------------------------------------------------------------- several objects
@@ -201,8 +314,9 @@ def test_max_is_taken_over_the_passageway_only():
     """p̃ = max over the window of the per-point mass; the maximiser lies in [t_PNR, t_PGA];
     moving the object's closest approach outside the window lowers p̃.
 
-    Ego at 4 m/s; the object sits at the ego's position at t* and drifts away by 3 m/s·|t − t*|.
-    Window [3 s, 7 s]. Per-point masses come from single-point windows.
+    Ego at 4 m/s; the object is 7 m ahead of the ego at t* (just outside s⁺ ≈ 6.5 m, so the mass
+    has a unique peak) and drifts away by 9 m/s·|t − t*|. Window [3 s, 7 s]. Per-point masses
+    come from single-point windows.
     """
     s, v = straight_candidate(140.0, 4.0)
     i_pnr, i_pga = 30, 70
@@ -210,7 +324,7 @@ def test_max_is_taken_over_the_passageway_only():
     window[0, i_pnr : i_pga + 1] = True
 
     def p_tilde(t_star, win):
-        mu = s[0] + 3.0 * np.abs(T - t_star) * 3.0
+        mu = s[0] + 7.0 + 3.0 * np.abs(T - t_star) * 3.0
         return object_risk(s, v, win, objects(mu, 1.0, 4.0), GAPS)[0, 0], mu
 
     for t_star in (3.0, 5.0, 6.6):
@@ -236,7 +350,8 @@ def test_max_is_taken_over_the_passageway_only():
 
 def test_numba_kernel_equals_numpy_model():
     """object_risk_fast(passageway) = object_risk(window mask) on 200 random candidates × 6
-    objects (random speeds, σ, lengths, windows; some candidates without a passageway)."""
+    objects (random speeds, slowest speeds, σ (one of them ∞: unknown), lengths, extents (one
+    hidden object), windows; some candidates without a passageway)."""
     rng = np.random.default_rng(RNG_SEED)
     k, n_o, g = 200, 6, T.size
     v0 = rng.uniform(0, 10, (k, 1))
@@ -246,9 +361,12 @@ def test_numba_kernel_equals_numpy_model():
     mu = rng.uniform(80, 180, (n_o, 1)) + rng.uniform(0, 10, (n_o, 1)) * T[None]
     sigma = rng.uniform(0.2, 6, (n_o, 1)) + rng.uniform(0, 0.5, (n_o, 1)) * T[None]
     vo = rng.uniform(0, 12, (n_o, g))
+    sigma[4] = np.inf
     objs = ObjectPredictions(
-        mu=mu, sigma=sigma, v=vo, length=rng.uniform(3, 12, n_o), ids=tuple("abcdef")
-    )
+        mu=mu, sigma=sigma, v=vo, length=rng.uniform(3, 12, n_o), ids=tuple("abcdef"),
+        extent=rng.uniform(0, 1, (n_o, 1)) * rng.uniform(0, 30, (n_o, 1)) * T[None] / 10,
+        v_slow=vo * rng.uniform(0, 1, (n_o, g)), hidden=np.arange(n_o) == 5,
+    )  # fmt: skip
     i_pnr = rng.integers(0, 80, k)
     i_pga = np.minimum(i_pnr + rng.integers(0, 60, k), g - 1)
     leaves = rng.uniform(size=k) < 0.8

@@ -113,6 +113,12 @@ def _decision_table(result: PlanResult, title: str) -> Table:
     table.add_row("relevant objects", ", ".join(result.relevant_objects) or "none")
     dropped = "; ".join(f"{k}: {', '.join(v)}" for k, v in sorted(result.dropped_objects.items()))
     table.add_row("dropped objects", dropped or "none")
+    if result.corrupt_objects or result.unplaced_objects:
+        table.add_row(
+            "corrupt objects",
+            f"placed as worst-case occupants: {', '.join(result.corrupt_objects) or 'none'}; "
+            f"no usable position: {', '.join(result.unplaced_objects) or 'none'}",
+        )
     timings = ", ".join(f"{k.removesuffix('_ms')} {v:.2f}" for k, v in result.timings_ms.items())
     table.add_row("timings [ms]", timings or "—")
     return table

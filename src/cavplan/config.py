@@ -98,7 +98,16 @@ class RiskParams(_Frozen):
     sigma_accel: float = Field(
         0.2, ge=0, description="process noise [m/s²] when an object carries no prediction"
     )
-    sigma_min: float = Field(0.1, gt=0, description="floor of any σ(t) [m]")
+    sigma_min: float = Field(
+        0.1, gt=0,
+        description="floor of any σ(t) [m]; also σ_floor of the σ rule: an object's p̃ is the "
+        "largest normal mass any σ' in [σ_min, σ] gives, so more uncertainty never lowers it",
+    )  # fmt: skip
+    worst_case_length: float = Field(
+        25.25, gt=0,
+        description="length [m] of the worst-case occupant placed for an object whose length is "
+        "corrupt (25.25 m: the longest road train allowed in the EU)",
+    )  # fmt: skip
     ego_sensor_range: float = Field(80.0, gt=0, description="range of the ego sensors [m]")
     virtual_vehicle: bool = Field(
         True,

@@ -15,6 +15,9 @@ import numpy as np
 
 Source = Literal["ego", "external"]
 
+POSITION_BOUND = 1e6  # [m] |x| or |y| beyond it is no position on any map: corrupt
+SPEED_BOUND = 100.0  # [m/s] |v| beyond it is no road vehicle's speed: corrupt
+
 
 @dataclass(frozen=True)
 class LanePrediction:
@@ -45,23 +48,55 @@ class ObjectState:
     prediction: LanePrediction | None = None
     coast: float = 0.0  # time from the track's last measurement to ``timestamp`` [s]
 
-    def is_finite(self) -> bool:
-        vals = [self.x, self.y, self.yaw, self.v, self.timestamp, self.length, self.width]
-        vals += [self.sigma_pos, self.sigma_v]
-        ok = bool(np.all(np.isfinite(vals))) and self.length > 0 and self.width > 0
-        ok = ok and self.sigma_pos >= 0 and self.sigma_v >= 0
-        ok = ok and bool(np.isfinite(self.coast)) and self.coast >= 0
+    def invalid_fields(self) -> tuple[str, ...]:
+        """Names of the fields that carry no usable value: non-finite, out of range (|x|, |y| >
+        POSITION_BOUND, |v| > SPEED_BOUND, length, width ≤ 0, σ or coast < 0), or a prediction
+        that is not finite, has σ ≤ 0, fewer than two points or times that do not increase."""
+        bad = []
+
+        def fin(x) -> bool:
+            try:
+                return bool(np.isfinite(float(x)))
+            except (TypeError, ValueError, OverflowError):
+                return False
+
+        for name in ("x", "y"):
+            if not (fin(getattr(self, name)) and abs(getattr(self, name)) <= POSITION_BOUND):
+                bad.append(name)
+        if not fin(self.yaw):
+            bad.append("yaw")
+        if not (fin(self.v) and abs(self.v) <= SPEED_BOUND):
+            bad.append("v")
+        if not fin(self.timestamp):
+            bad.append("timestamp")
+        for name in ("length", "width"):
+            if not (fin(getattr(self, name)) and getattr(self, name) > 0):
+                bad.append(name)
+        for name in ("sigma_pos", "sigma_v", "coast"):
+            if not (fin(getattr(self, name)) and getattr(self, name) >= 0):
+                bad.append(name)
         if self.prediction is not None:
             p = self.prediction
-            ok = ok and bool(
-                np.all(np.isfinite(p.t))
-                and np.all(np.isfinite(p.mu))
-                and np.all(np.isfinite(p.sigma))
-                and np.all(p.sigma > 0)
-                and p.t.size >= 2
-                and np.all(np.diff(p.t) > 0)
-            )
-        return ok
+            try:
+                t, mu, sig = (np.asarray(a, dtype=float) for a in (p.t, p.mu, p.sigma))
+                ok = (
+                    t.ndim == mu.ndim == sig.ndim == 1
+                    and t.size >= 2
+                    and t.size == mu.size == sig.size
+                    and bool(np.all(np.isfinite(t)) and np.all(np.isfinite(mu)))
+                    and bool(np.all(np.isfinite(sig)) and np.all(sig > 0))
+                    and bool(np.all(np.diff(t) > 0))
+                    and bool(np.all(np.abs(mu) <= POSITION_BOUND))
+                )
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                bad.append("prediction")
+        return tuple(bad)
+
+    def is_finite(self) -> bool:
+        """True if every field is usable (:meth:`invalid_fields` is empty)."""
+        return not self.invalid_fields()
 
 
 @dataclass(frozen=True)

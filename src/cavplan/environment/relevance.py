@@ -1,7 +1,22 @@
 """ExtractObjectsForRiskModel (Algorithm 1, line 3): L_ego and L_ext used in parallel.
 
 Rules, in order (each dropped object is reported with its reason):
-1. invalid — non-finite or negative fields; future — timestamp beyond t_now + tolerance;
+1. corrupt — an object with a field that carries no usable value
+   (:meth:`ObjectState.invalid_fields`; a time stamp beyond t_now + tolerance counts as a corrupt
+   time stamp) is never dropped for it. What is still valid of it places a worst-case occupant
+   (reported in ``corrupt``): an unknown speed ranges over [0, the rational driver's cap], an
+   unknown time stamp over the source's whole admissible age, an unknown prediction over the
+   reachable set — the occupant is then the stretch of lane between the rearmost and the
+   foremost reachable position (an ``extent`` in the risk model, the slowest speed for s⁺, the
+   fastest for s⁻, and as a leader its rear at the slowest speed); an unknown σ is ∞ (the σ rule
+   of :mod:`cavplan.risk.model` then takes the largest mass any σ gives); an unknown length the
+   worst-case length (``RiskParams.worst_case_length``); an unknown heading the lane's direction
+   (on the opposite lane: a rule violator). Merge options are not timed to an occupant. If its
+   position is unknown, nothing can be placed (reported in ``unplaced``): the region its source
+   observes counts as unobserved, and since both sources see the merge point, the virtual
+   vehicle stands at the merge point (end of sight 0) in that cycle. The reliability estimate
+   counts such external objects as implausible, so L_ext also loses p_rel, and below p_rel_min
+   its objects are no longer used at all.
    stale — older than max_object_age (L_ext objects: max_external_age). A missing external
    message, one older than max_external_age, or p_rel below p_rel_min, makes the planner fall
    back to L_ego alone (reason "external_unused"). Up to that age the last L_ext stays in use:
@@ -11,9 +26,13 @@ Rules, in order (each dropped object is reported with its reason):
    (``PlanningInput.held``, see ``EnvironmentParams.commit_hold``) stays in use up to
    max_external_age + commit_hold.
 2. duplicate — an external object within the nearest-neighbour gate of an ego object: the pair
-   is one object, and the estimate with the smaller position σ predicted to t_now is kept (the
-   ego's on a tie); with ``EnvironmentParams.fusion = "t2t_ci"`` the pair is instead fused by
-   covariance intersection (:mod:`cavplan.environment.fusion`, the baseline; reason "fused").
+   is one object that may be where either estimate puts it: the stretch of lane between the two
+   means (an extent), with the larger σ, the faster speed for s⁻ and the slower for s⁺ (the
+   external one is reported as "duplicate"). So no σ of either estimate can make the pair less
+   risky; the paper kept the estimate with the smaller σ, which made the risk fall when the
+   other estimate's σ grew past it. With ``EnvironmentParams.fusion = "t2t_ci"`` the pair is
+   instead fused by covariance intersection (:mod:`cavplan.environment.fusion`, the baseline;
+   reason "fused").
 3. lane — on a priority lane (the target lane, heading within the gate) the object enters the
    risk model; on the ego path ahead of the ego it is a lead vehicle (eq. 4); on the opposite lane
    it is ignored under the rational-driver assumption — unless it clearly violates the rules,
@@ -34,7 +53,7 @@ import shapely
 
 from cavplan.config import PlannerConfig
 from cavplan.environment.fusion import fuse_pair
-from cavplan.environment.objects import ObjectState, PlanningInput
+from cavplan.environment.objects import ObjectState, PlanningInput, Source
 from cavplan.risk.model import ObjectPredictions
 from cavplan.road.junction import Junction
 from cavplan.road.visibility import end_of_sight_upstream
@@ -45,7 +64,11 @@ VIRTUAL_ID = "virtual_eos"
 
 @dataclass(frozen=True)
 class RelevantObjects:
-    """L_rel ∪ O_virt for the risk model, lead vehicles for eq. 4, and what was decided."""
+    """L_rel ∪ O_virt for the risk model, lead vehicles for eq. 4, and what was decided.
+
+    corrupt: ids of objects with a corrupt field placed as worst-case occupants; unplaced: ids
+    of corrupt objects without a usable position (their source's region counts as unobserved).
+    """
 
     risk_objects: ObjectPredictions
     leaders: ObjectPredictions
@@ -55,20 +78,57 @@ class RelevantObjects:
     eos_upstream: float
     dropped: dict[str, list[str]] = field(default_factory=dict)
     violators: tuple[str, ...] = ()  # kept against the rational-driver assumption
+    corrupt: tuple[str, ...] = ()
+    unplaced: tuple[str, ...] = ()
 
 
-def _stack(rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float]], g: int):
+@dataclass(frozen=True)
+class _Row:
+    """One object of ObjectPredictions: front μ, σ, fastest speed v along the grid, length, and
+    (for occupants and pairs) the extent behind μ and the slowest speed."""
+
+    id: str
+    mu: np.ndarray
+    sigma: np.ndarray
+    v: np.ndarray
+    length: float
+    hidden: bool = False
+    extent: np.ndarray | None = None
+    v_slow: np.ndarray | None = None
+    worst: bool = False
+
+    def as_leader(self) -> _Row:
+        """Its rear at its slowest speed: the most restrictive lead vehicle it may be."""
+        if self.extent is None:
+            return self
+        return _Row(self.id, self.mu - self.extent, self.sigma, self.v_slow, self.length,
+                    worst=self.worst)  # fmt: skip
+
+
+def _stack(rows: list[_Row], g: int) -> ObjectPredictions:
     if not rows:
         z = np.zeros((0, g))
         return ObjectPredictions(mu=z, sigma=z, v=z, length=np.zeros(0), ids=())
+    zero = np.zeros(g)
     return ObjectPredictions(
-        mu=np.stack([r[1] for r in rows]),
-        sigma=np.stack([r[2] for r in rows]),
-        v=np.stack([r[3] for r in rows]),
-        length=np.array([r[4] for r in rows]),
-        ids=tuple(r[0] for r in rows),
-        hidden=np.array([len(r) > 5 and r[5] for r in rows], dtype=bool),
+        mu=np.stack([r.mu for r in rows]),
+        sigma=np.stack([r.sigma for r in rows]),
+        v=np.stack([r.v for r in rows]),
+        length=np.array([r.length for r in rows]),
+        ids=tuple(r.id for r in rows),
+        hidden=np.array([r.hidden for r in rows], dtype=bool),
+        extent=np.stack([zero if r.extent is None else r.extent for r in rows]),
+        v_slow=np.stack([r.v if r.v_slow is None else r.v_slow for r in rows]),
+        worst=np.array([r.worst for r in rows], dtype=bool),
     )
+
+
+def _v_cap(v0: float, v_sl: float, cfg: PlannerConfig, assume_rational: bool) -> float:
+    """The highest speed [m/s] of an object observed at v0 (the rational driver's cap, or for a
+    rule violator or a speeder 1.2 v0 + 1)."""
+    tol = cfg.safety.speeding_tolerance
+    rational = assume_rational and v0 <= v_sl * tol
+    return v_sl * tol if rational else max(v0, 0.0) * 1.2 + 1.0
 
 
 def _predict_along(
@@ -85,42 +145,93 @@ def _predict_along(
     """μ, σ, v on the grid t, compensated by the object's age and clipped to the reachable set."""
     tt = t + age
     sf = cfg.safety
-    if obj.prediction is not None and obj.prediction.lane == lane_name:
-        p = obj.prediction
-        mu = np.interp(tt, p.t, p.mu, right=np.nan)
-        sig = np.interp(tt, p.t, p.sigma, right=np.nan)
-        # beyond the supplied horizon: constant-velocity extrapolation with growing σ
-        v_end = (p.mu[-1] - p.mu[-2]) / (p.t[-1] - p.t[-2])
-        tail = np.isnan(mu)
-        mu[tail] = p.mu[-1] + v_end * (tt[tail] - p.t[-1])
-        sig[tail] = p.sigma[-1] + cfg.risk.sigma_accel * (tt[tail] - p.t[-1]) ** 2 / 2
-        v = np.gradient(mu, t) if t.size > 1 else np.full_like(t, v_lane)
-        v0 = v_lane
-    else:
-        mu = s_lane + v_lane * tt
-        sa = cfg.risk.sigma_accel
-        sig = np.sqrt(obj.sigma_pos**2 + (obj.sigma_v * tt) ** 2 + (0.5 * sa * tt * tt) ** 2)
-        v = np.full_like(t, v_lane)
-        v0 = v_lane
-    rational = assume_rational and v0 <= v_sl * sf.speeding_tolerance
-    v_cap = v_sl * sf.speeding_tolerance if rational else max(v0, 0.0) * 1.2 + 1.0
-    lo, hi = reachable_interval(s_lane, v0, tt, v_cap, sf.other_accel_max, sf.other_brake_lead)
+    sa = cfg.risk.sigma_accel
+    with np.errstate(over="ignore"):
+        if obj.prediction is not None and obj.prediction.lane == lane_name:
+            p = obj.prediction
+            mu = np.interp(tt, p.t, p.mu, right=np.nan)
+            sig = np.interp(tt, p.t, p.sigma, right=np.nan)
+            # beyond the supplied horizon: constant-velocity extrapolation with growing σ
+            v_end = (p.mu[-1] - p.mu[-2]) / (p.t[-1] - p.t[-2])
+            tail = np.isnan(mu)
+            mu[tail] = p.mu[-1] + v_end * (tt[tail] - p.t[-1])
+            sig[tail] = p.sigma[-1] + sa * (tt[tail] - p.t[-1]) ** 2 / 2
+            v = np.gradient(mu, t) if t.size > 1 else np.full_like(t, v_lane)
+        else:
+            mu = s_lane + v_lane * tt
+            # hypot: no overflow for any finite σ (an unknown one is ∞)
+            sv = np.where(tt > 0, obj.sigma_v * np.maximum(tt, 1e-300), 0.0)  # ∞ · 0 is 0
+            sig = np.hypot(np.hypot(obj.sigma_pos, sv), 0.5 * sa * tt * tt)
+            v = np.full_like(t, v_lane)
+    v_cap = _v_cap(v_lane, v_sl, cfg, assume_rational)
+    lo, hi = reachable_interval(s_lane, v_lane, tt, v_cap, sf.other_accel_max, sf.other_brake_lead)
     mu = np.clip(mu, lo, hi)
     v = np.clip(v, 0.0, v_cap)
     # the prediction's spread cannot exceed the reachable interval (±2σ ≈ its width) widened by
     # the measurement's own uncertainty
-    cap = np.sqrt((0.25 * (hi - lo)) ** 2 + obj.sigma_pos**2)
+    cap = np.hypot(0.25 * (hi - lo), obj.sigma_pos)
     sig = np.clip(sig, cfg.risk.sigma_min, np.maximum(cap, cfg.risk.sigma_min))
     return mu, sig, v
 
 
-def _sigma_now(obj: ObjectState, t_now: float) -> float:
-    """Position σ [m] of an object predicted to t_now: from its own prediction if it has one,
-    else σ_pos² + (σ_v · age)² (the estimates of a pair are compared at the same time)."""
-    age = max(t_now - obj.timestamp, 0.0)
-    if obj.prediction is not None:
-        return float(np.interp(age, obj.prediction.t, obj.prediction.sigma))
-    return float(np.hypot(obj.sigma_pos, obj.sigma_v * age))
+def _occupant_along(
+    obj: ObjectState,
+    bad: frozenset[str],
+    s_lane: float,
+    v_lane: float | None,
+    t: np.ndarray,
+    age: tuple[float, float],
+    cfg: PlannerConfig,
+    v_sl: float,
+    lane_name: str,
+    assume_rational: bool = True,
+) -> _Row:
+    """The worst-case occupant of a corrupt object (module docstring, rule 1): v_lane None for
+    an unknown speed, age the (least, greatest) age [s]."""
+    sf, rk = cfg.safety, cfg.risk
+    length = rk.worst_case_length if "length" in bad else float(obj.length)
+    sigma_pos = np.inf if "sigma_pos" in bad else float(obj.sigma_pos)
+    sigma_v = np.inf if "sigma_v" in bad else float(obj.sigma_v)
+    clean = ObjectState(
+        obj.id, obj.x, obj.y, 0.0, 0.0, obj.source, 0.0, length=length, sigma_pos=sigma_pos,
+        sigma_v=sigma_v, prediction=None if "prediction" in bad else obj.prediction,
+    )  # fmt: skip
+    if v_lane is not None and not ({"timestamp", "prediction"} & bad):
+        mu, sig, v = _predict_along(clean, s_lane, v_lane, t, age[0], cfg, v_sl, lane_name,
+                                    assume_rational)  # fmt: skip
+        return _Row(obj.id, mu, sig, v, length, worst=True)
+    # the reachable set from every state the valid fields admit
+    v_lo = 0.0 if v_lane is None else max(v_lane, 0.0)
+    # an unknown speed: up to the fastest a rational driver drives (a rule violator: by its
+    # margin above that)
+    v_top = _v_cap(v_sl * sf.speeding_tolerance, v_sl, cfg, assume_rational)
+    v_hi = v_top if v_lane is None else max(v_lane, 0.0)
+    cap = _v_cap(v_hi, v_sl, cfg, assume_rational)
+    rear, _ = reachable_interval(s_lane, v_lo, t + age[0], cap, sf.other_accel_max,
+                                 sf.other_brake_lead)  # fmt: skip
+    _, front = reachable_interval(s_lane, v_hi, t + age[1], cap, sf.other_accel_max,
+                                  sf.other_brake_lead)  # fmt: skip
+    front = np.maximum(front, rear)
+    # as wide as the reachable interval allows (the cap of _predict_along), and σ_pos
+    sig = np.hypot(0.25 * (front - rear), sigma_pos)
+    if np.isinf(sigma_v):
+        sig = np.where(t + age[1] > 0, np.inf, sig)
+    sig = np.maximum(sig, rk.sigma_min)
+    return _Row(obj.id, front, sig, np.full_like(t, cap), length, extent=front - rear,
+                v_slow=np.zeros_like(t), worst=True)  # fmt: skip
+
+
+def _pair(a: _Row, b: _Row) -> _Row:
+    """A redundant pair as one object: where either estimate may be (module docstring)."""
+    front = np.maximum(a.mu, b.mu)
+    rear = np.minimum(a.mu - _ext(a), b.mu - _ext(b))
+    slow = np.minimum(a.v if a.v_slow is None else a.v_slow, b.v if b.v_slow is None else b.v_slow)
+    return _Row(a.id, front, np.maximum(a.sigma, b.sigma), np.maximum(a.v, b.v),
+                max(a.length, b.length), extent=front - rear, v_slow=slow)  # fmt: skip
+
+
+def _ext(r: _Row) -> np.ndarray | float:
+    return 0.0 if r.extent is None else r.extent
 
 
 def extract_relevant_objects(
@@ -151,22 +262,31 @@ def extract_relevant_objects(
     use_external = bool(ext_alive and inp.p_rel >= rk.p_rel_min)
     p_rel = float(inp.p_rel) if use_external else rk.p_rel_ego
 
+    def max_age(obj: ObjectState) -> float:
+        return max_ext_age if obj.source == "external" else env.max_object_age
+
     kept: list[ObjectState] = []
+    corrupt: list[tuple[ObjectState, frozenset[str]]] = []
+    unobserved: set[Source] = set()  # sources that reported an object it cannot place
+    unplaced: list[str] = []
     for obj in inp.objects:
-        if not obj.is_finite():
-            drop("invalid", obj)
-        elif obj.timestamp > inp.t_now + env.future_tolerance:
-            drop("future", obj)
-        elif inp.t_now - obj.timestamp > (
-            max_ext_age if obj.source == "external" else env.max_object_age
-        ):
+        bad = set(obj.invalid_fields())
+        if "timestamp" not in bad and obj.timestamp > inp.t_now + env.future_tolerance:
+            bad.add("timestamp")  # a time stamp in the future is no usable time stamp
+        if "timestamp" not in bad and inp.t_now - obj.timestamp > max_age(obj):
             drop("stale", obj)
         elif obj.source == "external" and not use_external:
             drop("external_unused", obj)
+        elif {"x", "y"} & bad:
+            unobserved.add(obj.source)
+            unplaced.append(obj.id)
+        elif bad:
+            corrupt.append((obj, frozenset(bad)))
         else:
             kept.append(obj)
     ego_objs = [o for o in kept if o.source == "ego"]
     final: list[ObjectState] = list(ego_objs)
+    partner: dict[int, ObjectState] = {}
     if ego_objs:
         exy = np.array([[o.x, o.y] for o in ego_objs])
     for o in kept:
@@ -174,75 +294,111 @@ def extract_relevant_objects(
             continue
         dist = np.hypot(exy[:, 0] - o.x, exy[:, 1] - o.y) if ego_objs else np.zeros(0)
         i = int(np.argmin(dist)) if dist.size else -1
-        if i < 0 or dist[i] > env.duplicate_gate:
+        if i < 0 or dist[i] > env.duplicate_gate or i in partner:
             final.append(o)
         elif env.fusion == "t2t_ci" and final[i].source == "ego":
             drop("fused", final[i])
             drop("fused", o)
             final[i] = fuse_pair(final[i], o, inp.t_now)
-        elif _sigma_now(o, inp.t_now) < _sigma_now(final[i], inp.t_now):
-            drop("duplicate", final[i])  # the external estimate is the more accurate one
-            final[i] = o
+            partner[i] = final[i]
         else:
-            drop("duplicate", o)
+            drop("duplicate", o)  # one object with the ego's: where either may be
+            partner[i] = o
+    partner = {i: o for i, o in partner.items() if o is not final[i]}
+    n_clean = len(final)
+    final += [o for o, _ in corrupt]
+    flags = [frozenset()] * n_clean + [b for _, b in corrupt]
+    pairs = [partner.get(i) for i in range(n_clean)] + [None] * len(corrupt)
 
     gate = np.deg2rad(env.heading_gate_deg)
     tl, route = junction.target_lane, junction.ego_route
-    risk_rows, lead_rows, on_ego, violators = [], [], [], []
+    risk_rows: list[_Row] = []
+    lead_rows: list[_Row] = []
+    on_ego, violators = [], []
     if final:
-        # one vectorised projection of all objects onto both paths
-        xy = np.array([[o.x, o.y] for o in final])
-        yaw = np.array([o.yaw for o in final])
-        on_priority = np.zeros(len(final), dtype=bool)
+        # one vectorised projection of all objects (and of the pairs' partners) onto both paths
+        every = final + [p for p in pairs if p is not None]
+        xy = np.array([[o.x, o.y] for o in every], dtype=float)
+        yaw = np.array([0.0 if "yaw" in f else o.yaw for o, f in zip(final, flags, strict=True)]
+                       + [p.yaw for p in pairs if p is not None], dtype=float)  # fmt: skip
+        on_priority = np.zeros(len(every), dtype=bool)
         for poly in junction.priority_lanes:
             on_priority |= shapely.intersects_xy(poly, xy[:, 0], xy[:, 1])
         on_ego_lane = shapely.intersects_xy(junction.ego_lane.polygon, xy[:, 0], xy[:, 1])
         on_opposite = shapely.intersects_xy(junction.opposite_lane.polygon, xy[:, 0], xy[:, 1])
         s_t, _, dpsi_t = tl.centre.pose_to_frenet(xy, yaw)
         s_r, _, dpsi_r = route.pose_to_frenet(xy, yaw)
+        where = {id(o): n for n, o in enumerate(every)}
+
+    def row(o: ObjectState, bad: frozenset[str], s_lane: float, cos: float, lane: str,
+            rational: bool = True) -> _Row:  # fmt: skip
+        """The prediction of one object along a path, or its worst-case occupant."""
+        age = max(inp.t_now - o.timestamp, 0.0) if "timestamp" not in bad else None
+        if not bad:
+            v_lane = o.v * cos
+            mu, sig, v = _predict_along(o, s_lane, v_lane, t, age, cfg, junction.v_sl, lane,
+                                        rational)  # fmt: skip
+            return _Row(o.id, mu, sig, v, float(o.length))
+        v_lane = None if "v" in bad else o.v * cos
+        ages = (0.0, max_age(o)) if age is None else (age, age)
+        return _occupant_along(o, bad, s_lane, v_lane, t, ages, cfg, junction.v_sl, lane,
+                               rational)  # fmt: skip
+
+    def with_partner(r: _Row, n: int, s_of, dpsi_of, lane: str, rational: bool = True) -> _Row:
+        p = pairs[n]
+        if p is None:
+            return r
+        m = where[id(p)]
+        return _pair(r, row(p, frozenset(), float(s_of[m]), float(np.cos(dpsi_of[m])), lane,
+                            rational))  # fmt: skip
+
     for n, o in enumerate(final):
-        age = max(inp.t_now - o.timestamp, 0.0)
+        bad = flags[n]
         if on_priority[n]:
             if abs(dpsi_t[n]) > gate:
                 drop("wrong_direction", o)
                 continue
-            v_lane = o.v * float(np.cos(dpsi_t[n]))
-            mu, sig, v = _predict_along(
-                o, float(s_t[n]), v_lane, t, age, cfg, junction.v_sl, tl.name
-            )
-            risk_rows.append((o.id, mu - junction.target_offset, sig, v, o.length))
+            cos = float(np.cos(dpsi_t[n]))
+            r = with_partner(row(o, bad, float(s_t[n]), cos, tl.name), n, s_t, dpsi_t, tl.name)
+            r = _Row(r.id, r.mu - junction.target_offset, r.sigma, r.v, r.length,
+                     extent=r.extent, v_slow=r.v_slow, worst=r.worst)  # fmt: skip
+            risk_rows.append(r)
             if float(s_t[n]) - junction.target_offset > max(s_ego, junction.s_exit):
-                lead_rows.append((o.id, mu - junction.target_offset, sig, v, o.length))
+                lead_rows.append(r.as_leader())
                 on_ego.append(False)
         elif on_ego_lane[n]:
             if float(s_r[n]) <= s_ego or abs(dpsi_r[n]) > gate:
                 drop("behind_or_oncoming", o)
                 continue
-            v_lane = o.v * float(np.cos(dpsi_r[n]))
-            mu, sig, v = _predict_along(o, float(s_r[n]), v_lane, t, age, cfg, junction.v_sl, "ego")
-            lead_rows.append((o.id, mu, sig, v, o.length))
+            cos = float(np.cos(dpsi_r[n]))
+            r = with_partner(row(o, bad, float(s_r[n]), cos, "ego"), n, s_r, dpsi_r, "ego")
+            lead_rows.append(r.as_leader())
             on_ego.append(True)
-        elif on_opposite[n] and abs(dpsi_t[n]) <= gate:
+        elif on_opposite[n] and (abs(dpsi_t[n]) <= gate or "yaw" in bad):
             # clearly violating the rules (wrong way or overtaking on the opposite lane, in the
-            # target lane's direction): no rational-driver assumption, it may cut in anywhere
-            v_lane = o.v * float(np.cos(dpsi_t[n]))
-            mu, sig, v = _predict_along(
-                o, float(s_t[n]), v_lane, t, age, cfg, junction.v_sl, "", assume_rational=False
-            )
-            risk_rows.append((o.id, mu - junction.target_offset, sig, v, o.length))
+            # target lane's direction; or of unknown heading): no rational-driver assumption,
+            # it may cut in anywhere
+            cos = float(np.cos(dpsi_t[n]))
+            r = row(o, bad, float(s_t[n]), cos, "", rational=False)
+            r = with_partner(r, n, s_t, dpsi_t, "", rational=False)
+            risk_rows.append(_Row(r.id, r.mu - junction.target_offset, r.sigma, r.v, r.length,
+                                  extent=r.extent, v_slow=r.v_slow, worst=r.worst))  # fmt: skip
             violators.append(o.id)
         elif on_opposite[n]:
             drop("rational_driver", o)
         else:
             drop("off_route", o)
 
-    # virtual vehicle at the end of sight of the source in use (MATH.md §4)
+    # virtual vehicle at the end of sight of the source in use (MATH.md §4); a source that
+    # reported an object without a usable position observes nothing (rule 1)
     if eos_ego is None:
         ego_xy = route.point_at(np.array([s_ego]))[0]
         eos_ego = end_of_sight_upstream(junction, ego_xy, rk.ego_sensor_range)
     # a vehicle confirm_delay in sight may not be listed yet; L_ext shows the world ext_age ago
     eos = float(eos_ego) - junction.v_sl * rk.confirm_delay
-    if use_external:
+    if unobserved:
+        eos = -junction.v_sl * rk.confirm_delay  # it may be anywhere, the merge point included
+    elif use_external:
         eos_ext = junction.params.infra_fov_length - junction.v_sl * (
             rk.confirm_delay + max(ext_age, 0.0)
         )
@@ -255,7 +411,7 @@ def extract_relevant_objects(
         mu_v = s_virt + junction.v_sl * t - junction.target_offset
         sig_v = rk.sigma_virtual_0 + rk.sigma_virtual_rate * t
         v_v = np.full_like(t, junction.v_sl)
-        risk_rows.append((VIRTUAL_ID, mu_v, sig_v, v_v, cfg.safety.other_length, True))
+        risk_rows.append(_Row(VIRTUAL_ID, mu_v, sig_v, v_v, cfg.safety.other_length, hidden=True))
     return RelevantObjects(
         risk_objects=_stack(risk_rows, t.size),
         leaders=_stack(lead_rows, t.size),
@@ -265,4 +421,6 @@ def extract_relevant_objects(
         eos_upstream=float(eos),
         dropped=dropped,
         violators=tuple(violators),
+        corrupt=tuple(o.id for o, _ in corrupt),
+        unplaced=tuple(unplaced),
     )

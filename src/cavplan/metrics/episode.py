@@ -35,6 +35,9 @@ All from the recorded physics-rate trajectory of the CAV and the planner records
   used L_ext; ``p_rel_min``: the lowest p_rel of the episode; ``fallback_reaction_s``: time
   from the start of a MEC or link fault to the first cycle planned on L_ego alone or with the
   last usable L_ext held (None without a fault).
+* ``corrupt_objects``: objects with a corrupt field, summed over the cycles, that the planner
+  placed as worst-case occupants; ``unplaced_objects``: those without a usable position, whose
+  source's region then counted as unobserved (:mod:`cavplan.environment.relevance`, rule 1).
 """
 
 from __future__ import annotations
@@ -155,6 +158,10 @@ def episode_metrics(
         "stop_time": float(np.count_nonzero(at_line) * dt),
         "emergency_cycles": int(behaviours.get("fail_safe_emergency", 0)),
         "risk_relaxed_cycles": int(sum(p.risk_relaxed for p in ep.plans)),
+        # objects with a corrupt field, summed over the cycles: placed as worst-case occupants,
+        # and without a usable position (their source's region counted as unobserved)
+        "corrupt_objects": int(sum(getattr(p, "n_corrupt", 0) for p in ep.plans)),
+        "unplaced_objects": int(sum(getattr(p, "n_unplaced", 0) for p in ep.plans)),
         "jerk_relaxed_cycles": int(sum(p.jerk_relaxed for p in ep.plans)),
         "fallback_cycles": int(sum(not p.first_pass for p in ep.plans)),
         "plan_p50_ms": float(np.percentile(times, 50)) if times.size else None,

@@ -48,7 +48,7 @@ from cavplan.behavior.options import (
 )
 from cavplan.config import PlannerConfig
 from cavplan.context.situation import SituationContext, precompute_contexts, select_context
-from cavplan.environment.objects import EgoState, PlanningInput
+from cavplan.environment.objects import SPEED_BOUND, EgoState, PlanningInput
 from cavplan.environment.relevance import RelevantObjects, extract_relevant_objects
 from cavplan.longitudinal.candidates import (
     Trajectories,
@@ -173,6 +173,8 @@ class Planner:
             raise InvalidPlanningInput("ego state has non-finite values")
         if e.v < -0.1:
             raise InvalidPlanningInput(f"ego speed {e.v} m/s is negative")
+        if e.v > SPEED_BOUND:
+            raise InvalidPlanningInput(f"ego speed {e.v:.3g} m/s is no road vehicle's")
         s, d = self.junction.ego_route.to_frenet(np.array([[e.x, e.y]]))
         if abs(d[0]) > 10.0 or s[0] < -1.0 or s[0] > self.junction.ego_route.length + 1.0:
             raise InvalidPlanningInput(
@@ -204,7 +206,9 @@ class Planner:
             if lead is not None and lead[0][0] < self.junction.s_exit:
                 groups += follow_options(x0, geo, *lead, t, cfg, to_stop=before_line, to_pga=True)
             else:
-                groups += merge_options(x0, geo, rel.risk_objects, t, cfg)
+                # timed to the road users' passing, not to a worst-case occupant's front
+                timed = rel.risk_objects.select(~rel.risk_objects.worst_mask())
+                groups += merge_options(x0, geo, timed, t, cfg)
             if before_line:
                 groups += stop_options(x0, geo, cfg, "gentle_stop")
                 groups += stop_options(x0, geo, cfg, "fail_safe")
@@ -510,7 +514,8 @@ class Planner:
                 else:
                     k = int(idx[np.argmin(cost[idx])])
                 # the chosen plan leaves the comfort bound (a least-risky merge may keep it)
-                jerk_relaxed = no_jerk and not (np.max(np.abs(traj.j[k])) <= cfg.limits.jerk_max)
+                jm = cfg.limits.jerk_max
+                jerk_relaxed = no_jerk and jm is not None and not (np.max(np.abs(traj.j[k])) <= jm)
                 g = lv[gidx[k]]
                 chosen = (g, int(rows[k]), traj, k, float(cost[k]), float(p_risk[k]), passage)
                 first_pass = n_pass < len(levels)
@@ -578,10 +583,13 @@ class Planner:
         seen = np.ones(obj.length.size, dtype=bool) if obj.hidden is None else ~obj.hidden
         seen &= ~np.isin(np.asarray(obj.ids, dtype=object), list(rel.violators))
         sf = self.config.safety
+        # a stretch of lane (an occupant, a pair) by both its ends
+        ends = seen & np.any(obj.extent_array() > 0, axis=1)
+        mu = np.concatenate([obj.mu[seen], (obj.mu - obj.extent_array())[ends]])
+        length = np.concatenate([obj.length[seen], obj.length[ends]])
         return contacts(
-            s, self._footprint, self.config.vehicle.length, obj.mu[seen], obj.length[seen],
-            sf.contact_margin,
-        )  # fmt: skip
+            s, self._footprint, self.config.vehicle.length, mu, length, sf.contact_margin
+        )
 
     def _contact_check(self, x0, traj, reason, rel) -> np.ndarray:
         """Past the PNR, among the merges the least risky one is taken from: a merge that
@@ -625,6 +633,7 @@ class Planner:
                 rel.risk_objects,
                 self.gaps,
                 *self._risk_mode(rel.p_rel, 2.0 if exhaustive else cfg.risk.p_risk_max),
+                sigma_floor=cfg.risk.sigma_min,
             )
             p_risk[idx] = p
             feas = p <= cfg.risk.p_risk_max
@@ -653,6 +662,8 @@ class Planner:
             end_of_sight=rel.eos_upstream,
             relevant_objects=rel.risk_objects.ids,
             dropped_objects={k: tuple(v) for k, v in rel.dropped.items()},
+            corrupt_objects=rel.corrupt,
+            unplaced_objects=rel.unplaced,
             t=self.t,
         )
         if chosen is None:
@@ -666,7 +677,7 @@ class Planner:
             )
             p_em, _ = risk_fast(
                 s[None], v[None], passage, rel.risk_objects, self.gaps,
-                *self._risk_mode(rel.p_rel, 2.0),
+                *self._risk_mode(rel.p_rel, 2.0), sigma_floor=cfg.risk.sigma_min,
             )  # fmt: skip
             return PlanResult(
                 behavior="fail_safe_emergency",

@@ -62,6 +62,10 @@ class PlanResult:
     end_of_sight: float
     relevant_objects: tuple[str, ...]
     dropped_objects: dict[str, tuple[str, ...]]
+    # objects with a corrupt field, placed as worst-case occupants; and those without a usable
+    # position, whose source's region counted as unobserved (environment.relevance, rule 1)
+    corrupt_objects: tuple[str, ...] = ()
+    unplaced_objects: tuple[str, ...] = ()
     past_pnr: bool = False
     risk_relaxed: bool = False
     jerk_relaxed: bool = False  # no candidate within the comfort bound: the cheapest without it
@@ -96,6 +100,8 @@ class PlanResult:
             "end_of_sight_m": self.end_of_sight,
             "relevant_objects": list(self.relevant_objects),
             "dropped_objects": {k: list(v) for k, v in self.dropped_objects.items()},
+            "corrupt_objects": list(self.corrupt_objects),
+            "unplaced_objects": list(self.unplaced_objects),
             "timings_ms": dict(self.timings_ms),
             "trajectory": {
                 "t": self.t.tolist(),

@@ -75,6 +75,10 @@ class PlanInfo:
     candidates_kind: tuple[str, ...] = ()
     candidates_status: tuple[str, ...] = ()
     first_pass: bool = True  # chosen by Algorithm 1's first pass (PlanResult.first_pass)
+    # objects with a corrupt field placed as worst-case occupants, and those without a usable
+    # position (PlanResult.corrupt_objects, unplaced_objects)
+    n_corrupt: int = 0
+    n_unplaced: int = 0
 
 
 @dataclass
@@ -170,6 +174,7 @@ class CavStack:
             np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
             np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence, jerk_next,
             plan.jerk_relaxed, held is not None, cand_s, cand_kind, cand_status, plan.first_pass,
+            len(plan.corrupt_objects), len(plan.unplaced_objects),
         )  # fmt: skip
 
     def _hold(self, plan, inp: PlanningInput, ego_objs: tuple):

@@ -67,10 +67,15 @@ def _draw_objects(ax, objects: ObjectPredictions, t: np.ndarray) -> list:
             raise ValueError(f"object {objects.ids[k]}: prediction grid {mu.shape} != {t.shape}")
         virtual = objects.ids[k].startswith("virtual")
         colour = VIRTUAL_COLOUR if virtual else OBJECT_COLOURS[k % len(OBJECT_COLOURS)]
+        # an occupant or a pair: the band spans its whole stretch of lane; an unknown σ (∞)
+        # is drawn as the plot's s range
+        ext = 0.0 if objects.hidden_mask()[k] else objects.extent_array()[k]
+        rear = mu - ext
+        lim = 1e4
         ax.fill_between(
             t,
-            mu - 2 * sigma,
-            mu + 2 * sigma,
+            np.clip(rear - 2 * sigma, -lim, lim),
+            np.clip(mu + 2 * sigma, -lim, lim),
             color=colour,
             alpha=0.15 if virtual else 0.22,
             hatch="//" if virtual else None,
