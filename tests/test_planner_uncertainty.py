@@ -25,7 +25,7 @@ import warnings
 from functools import cache
 
 import numpy as np
-from hypothesis import event, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 from cavplan.config import (
@@ -34,13 +34,13 @@ from cavplan.config import (
     PlannerConfig,
     RiskParams,
 )
-from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
+from cavplan.environment.objects import EgoState, LanePrediction, ObjectState, PlanningInput
 from cavplan.planning.planner import InvalidPlanningInput, Planner
 from test_planner_properties import JUNCTION, SETTINGS, check_plan, planning_inputs
 
 EXAMPLES = int(os.environ.get("CAVPLAN_PROPERTY_EXAMPLES", "40"))
 ROUTE = JUNCTION.ego_route
-V_RATIONAL = JUNCTION.v_sl * PlannerConfig().safety.speeding_tolerance
+S_HOLD = Planner(JUNCTION, PlannerConfig()).s_hold_ref
 
 CONFIGS = {
     "paper": PlannerConfig(),
@@ -55,6 +55,12 @@ CONFIGS = {
 }
 # the σ property holds for the paper's parallel use; t2t_ci fuses a pair into a new mean
 MONOTONE = [k for k in CONFIGS if k != "t2t_ci"]
+# the properties of §2 and §3 count only examples they apply to (assume() filters the rest)
+FILTERED = dict(
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                           HealthCheck.filter_too_much],
+)  # fmt: skip
 
 
 @cache
@@ -70,8 +76,9 @@ def plan_quietly(p: Planner, inp: PlanningInput, **kw):
 
 
 def enters_lane(res) -> bool:
-    """The plan leaves the stop set: it reaches the PGA (a merge, or following into the lane)."""
-    return res.t_pga is not None
+    """The plan enters the priority lane: it reaches the PGA (a merge, or following into the
+    lane), or its box reaches the lane within the horizon (``Planner.s_hold_ref``)."""
+    return res.t_pga is not None or float(np.max(res.s)) > S_HOLD
 
 
 # --------------------------------------------------------------------------- 1. no exception
@@ -129,21 +136,16 @@ def _first_pass_risk(res) -> dict[int, np.ndarray]:
     return {int(c.importance[0]): c.p_risk for c in res.candidates or () if c.relaxed == ""}
 
 
-@settings(max_examples=EXAMPLES, **SETTINGS)
-@given(
-    st.one_of(planning_inputs(allow_invalid=False), planning_inputs(False, merge_region=True)),
-    st.sampled_from(MONOTONE),
-    st.data(),
-)
+@settings(max_examples=EXAMPLES, **FILTERED)
+@given(planning_inputs(False, merge_region=True), st.sampled_from(MONOTONE), st.data())
 def test_p_risk_never_falls_when_a_sigma_grows(case, name, data):
-    """Grow σ_pos and/or σ_v of one valid object (×1 to ×10⁶, or + up to 100 m): the p_risk of
-    every candidate (exhaustive evaluation) is at least what it was, and a plan that did not
-    enter the priority lane still does not."""
+    """Grow σ_pos and/or σ_v of one valid object (×1 to ×10⁶, or + up to 100 m) of an ego near
+    the yield junction: the p_risk of every candidate (exhaustive evaluation) is at least what it
+    was, and a plan that did not enter the priority lane still does not. Only examples with a
+    valid object and a candidate with a passageway count."""
     inp, _, _ = case
-    valid = [i for i, o in enumerate(inp.objects) if o.is_finite() and o.prediction is None]
-    if not valid:
-        event("no valid object without a prediction")
-        return
+    valid = [i for i, o in enumerate(inp.objects) if o.is_finite()]
+    assume(valid)
     i = data.draw(st.sampled_from(valid))
     o = inp.objects[i]
     grow = data.draw(st.sampled_from(["sigma_pos", "sigma_v", "both"]))
@@ -168,7 +170,8 @@ def test_p_risk_never_falls_when_a_sigma_grows(case, name, data):
         both = np.isfinite(pb) & np.isfinite(pm)
         assert np.all(pm[both] >= pb[both] - 1e-12), (level, np.min(pm[both] - pb[both]))
         compared += int(both.sum())
-    event("compared candidates" if compared else "no candidate with a passageway")
+    assume(compared)
+    event("merge" if enters_lane(base) else "no merge")
     if not enters_lane(base) and not base.past_pnr:
         assert not enters_lane(more), (base.behavior, more.behavior)
 
@@ -186,35 +189,35 @@ BAD = {
     "sigma_pos": [math.nan, -1.0, math.inf],
     "sigma_v": [math.nan, -1.0, math.inf],
     "coast": [math.nan, -1.0],
+    "source": ["radar", None],
+    "prediction": ["absolute times", "not at the object"],
 }
 
 
-@settings(max_examples=EXAMPLES, **SETTINGS)
-@given(
-    st.one_of(planning_inputs(allow_invalid=False), planning_inputs(False, merge_region=True)),
-    st.sampled_from(MONOTONE),
-    st.data(),
-)
+@settings(max_examples=EXAMPLES, **FILTERED)
+@given(planning_inputs(False, merge_region=True), st.sampled_from(MONOTONE), st.data())
 def test_a_corrupt_field_never_turns_a_stop_into_a_merge(case, name, data):
-    """Corrupt one field of one valid object (rational speed, so that an unknown speed's worst
-    case — the rational driver's, as for a hidden vehicle — covers it): if the plan did not enter
-    the priority lane before, it does not now; the object is counted as corrupt or unplaced."""
+    """Corrupt one field of one valid object of an ego near the yield junction: if the plan did
+    not enter the priority lane before, it does not now; the object is counted as corrupt or
+    unplaced. Only examples with a valid object and a base plan that does not enter the lane
+    (and is not committed) count."""
     inp, _, _ = case
-    valid = [i for i, o in enumerate(inp.objects) if o.is_finite() and 0.0 <= o.v <= V_RATIONAL]
-    if not valid:
-        event("no valid object")
-        return
+    valid = [i for i, o in enumerate(inp.objects) if o.is_finite()]
+    assume(valid)
     p = planner(name)
     base = plan_quietly(p, inp)
-    if enters_lane(base) or base.past_pnr:
-        event("base enters the lane or is committed")
-        return
+    assume(not (enters_lane(base) or base.past_pnr))
     i = data.draw(st.sampled_from(valid))
     field = data.draw(st.sampled_from(sorted(BAD)))
     bad = data.draw(st.sampled_from(BAD[field]))
     o = inp.objects[i]
     if bad == "future":
         bad = inp.t_now + 5.0
+    elif field == "prediction":
+        tp = np.linspace(0.0, 8.0, 5)
+        mu = np.full(5, -9e5) if bad == "not at the object" else 100.0 + 10.0 * tp
+        bad = LanePrediction(JUNCTION.target_lane.name, tp + (100.0 if "times" in bad else 0.0),
+                             mu, np.full(5, 0.5))  # fmt: skip
     worse = dataclasses.replace(o, **{field: bad})
     inp2 = dataclasses.replace(inp, objects=(*inp.objects[:i], worse, *inp.objects[i + 1 :]))
     res = plan_quietly(p, inp2)

@@ -164,24 +164,34 @@ class CostParams(_Frozen):
     w_risk: float = Field(1.0, ge=0, description="weight on p_risk (paper: 1)")
 
 
+MAX_MERGE_POINTS = 2e7  # merge candidates × grid points of one cycle (≈ 160 MB an array)
+
+
 class SamplingParams(_Frozen):
     """Sampling density of the behaviour options (Sec. III-C)."""
 
     T_pred: float = Field(10.0, gt=0, description="prediction / planning horizon [s]")
     dt: float = Field(0.1, gt=0, description="evaluation grid step [s]")
-    merge_v_pnr: int = Field(4, ge=1, description="velocity samples at the PNR")
-    merge_v_pga: int = Field(4, ge=1, description="velocity samples at the PGA")
-    merge_times: int = Field(6, ge=1, description="uniform arrival-time samples per velocity pair")
+    merge_v_pnr: int = Field(4, ge=1, le=64, description="velocity samples at the PNR")
+    merge_v_pga: int = Field(4, ge=1, le=64, description="velocity samples at the PGA")
+    merge_times: int = Field(
+        6, ge=1, le=512, description="uniform arrival-time samples per velocity pair"
+    )
     merge_gap_offsets: tuple[float, ...] = Field(
         (-3.0, 2.0, 3.5),
+        max_length=16,
         description="extra PGA arrival times relative to each road user's passing of the merge "
         "point [s] (negative: before it, positive: behind it)",
     )
-    stop_times: int = Field(8, ge=1, description="final-time samples of the gentle stop")
-    failsafe_times: int = Field(4, ge=1, description="final-time samples of the fail-safe stop")
-    curve_times: int = Field(10, ge=1, description="options around the guess in a curve")
-    follow_times: int = Field(6, ge=1, description="t_f1 samples when following a lead vehicle")
-    follow_t2: int = Field(4, ge=1, description="t_f2 samples when following a lead vehicle")
+    stop_times: int = Field(8, ge=1, le=256, description="final-time samples of the gentle stop")
+    failsafe_times: int = Field(
+        4, ge=1, le=256, description="final-time samples of the fail-safe stop"
+    )
+    curve_times: int = Field(10, ge=1, le=256, description="options around the guess in a curve")
+    follow_times: int = Field(
+        6, ge=1, le=256, description="t_f1 samples when following a lead vehicle"
+    )
+    follow_t2: int = Field(4, ge=1, le=64, description="t_f2 samples when following a lead vehicle")
     merge_context_margin: float = Field(
         1.5,
         ge=0,
@@ -192,7 +202,7 @@ class SamplingParams(_Frozen):
         4.0, gt=0, description="shortest t_f of the lane-keeping option [s]"
     )
     recovery_times: int = Field(
-        8, ge=1, description="durations of the I = 1 back-up options outside the merge"
+        8, ge=1, le=256, description="durations of the I = 1 back-up options outside the merge"
     )
     pnr_min_lead_time: float = Field(
         1.0, ge=0, description="a PNR reached sooner than this [s] is treated as passed"
@@ -203,6 +213,14 @@ class SamplingParams(_Frozen):
     def _grid(self) -> SamplingParams:
         if self.T_pred / self.dt > 10_000:
             raise ValueError("T_pred/dt gives more than 10,000 grid points")
+        grid = self.T_pred / self.dt + 1
+        merges = self.merge_v_pnr * self.merge_v_pga * (self.merge_times + 1)
+        if merges * grid > MAX_MERGE_POINTS:
+            raise ValueError(
+                f"merge_v_pnr × merge_v_pga × merge_times on {grid:.0f} grid points is "
+                f"{merges * grid:.3g} candidate points, more than {MAX_MERGE_POINTS:.0e} "
+                "(memory: eight bytes each, in several arrays)"
+            )
         return self
 
 

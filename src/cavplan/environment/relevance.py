@@ -2,22 +2,26 @@
 
 Rules, in order (each dropped object is reported with its reason):
 1. corrupt — an object with a field that carries no usable value
-   (:meth:`ObjectState.invalid_fields`; a time stamp beyond t_now + tolerance counts as a corrupt
-   time stamp) is never dropped for it. What is still valid of it places a worst-case occupant
-   (reported in ``corrupt``): an unknown speed ranges over [0, the rational driver's cap], an
-   unknown time stamp over the source's whole admissible age, an unknown prediction over the
-   reachable set — the occupant is then the stretch of lane between the rearmost and the
-   foremost reachable position (an ``extent`` in the risk model, the slowest speed for s⁺, the
-   fastest for s⁻, and as a leader its rear at the slowest speed); an unknown σ is ∞ (the σ rule
-   of :mod:`cavplan.risk.model` then takes the largest mass any σ gives); an unknown length the
-   worst-case length (``RiskParams.worst_case_length``); an unknown heading the lane's direction
-   (on the opposite lane: a rule violator). Merge options are not timed to an occupant. If its
-   position is unknown, nothing can be placed (reported in ``unplaced``): the region its source
-   observes counts as unobserved, and since both sources see the merge point, the virtual
-   vehicle stands at the merge point (end of sight 0) in that cycle. The reliability estimate
-   counts such external objects as implausible, so L_ext also loses p_rel, and below p_rel_min
-   its objects are no longer used at all.
-   stale — older than max_object_age (L_ext objects: max_external_age). A missing external
+   (:meth:`ObjectState.invalid_fields`: not a real number, non-finite, out of range, an unknown
+   source; a time stamp in the future, or older than the source's admissible age; a prediction
+   that does not cover the present or does not start where the object is) is never dropped for
+   it. What is still valid of it places a worst-case occupant (reported in ``corrupt``): an
+   unknown speed ranges over [0, SPEED_BOUND] (it may be a speeder), an unknown time stamp over
+   the source's whole admissible age (an old one: over its whole age), an unknown prediction
+   over the reachable set — the occupant is then the stretch of lane between the rearmost and
+   the foremost reachable position (an ``extent`` in the risk model, the slowest speed for s⁺,
+   the fastest for s⁻, and as a leader its rear at the slowest speed); an unknown σ is ∞ (the σ
+   rule of :mod:`cavplan.risk.model` then takes the largest mass any σ gives); an unknown length
+   the worst-case length (``RiskParams.worst_case_length``); an unknown heading the lane's
+   direction on every lane (no heading gate drops it; on the opposite lane it is a rule
+   violator). Merge options are not timed to an occupant. If its position is unknown, nothing
+   can be placed (reported in ``unplaced``): it may be anywhere its source sees, the merge point
+   included, so the virtual vehicle stands at the merge point (end of sight 0) in that cycle,
+   even for the oracle; an ego one may also be the standing car right ahead on the ego lane (a
+   standing lead vehicle touching the CAV: it brakes). The reliability estimate counts such
+   external objects as implausible, so L_ext also loses p_rel, and below p_rel_min its objects
+   are no longer used at all.
+   stale — an L_ext too old to be used (older than max_external_age). A missing external
    message, one older than max_external_age, or p_rel below p_rel_min, makes the planner fall
    back to L_ego alone (reason "external_unused"). Up to that age the last L_ext stays in use:
    what it lists is predicted to now, and what it cannot list (a vehicle that came into sight
@@ -28,7 +32,8 @@ Rules, in order (each dropped object is reported with its reason):
 2. duplicate — an external object within the nearest-neighbour gate of an ego object: the pair
    is one object that may be where either estimate puts it: the stretch of lane between the two
    means (an extent), with the larger σ, the faster speed for s⁻ and the slower for s⁺ (the
-   external one is reported as "duplicate"). So no σ of either estimate can make the pair less
+   external one is reported as "duplicate"; if the lane rules drop the ego estimate, the
+   external one goes on alone). So no σ of either estimate can make the pair less
    risky; the paper kept the estimate with the smaller σ, which made the risk fall when the
    other estimate's σ grew past it. With ``EnvironmentParams.fusion = "t2t_ci"`` the pair is
    instead fused by covariance intersection (:mod:`cavplan.environment.fusion`, the baseline;
@@ -53,7 +58,7 @@ import shapely
 
 from cavplan.config import PlannerConfig
 from cavplan.environment.fusion import fuse_pair
-from cavplan.environment.objects import ObjectState, PlanningInput, Source
+from cavplan.environment.objects import SPEED_BOUND, ObjectState, PlanningInput
 from cavplan.risk.model import ObjectPredictions
 from cavplan.road.junction import Junction
 from cavplan.road.visibility import end_of_sight_upstream
@@ -156,7 +161,7 @@ def _predict_along(
             tail = np.isnan(mu)
             mu[tail] = p.mu[-1] + v_end * (tt[tail] - p.t[-1])
             sig[tail] = p.sigma[-1] + sa * (tt[tail] - p.t[-1]) ** 2 / 2
-            v = np.gradient(mu, t) if t.size > 1 else np.full_like(t, v_lane)
+            v = None  # from the μ clipped to the reachable set, below
         else:
             mu = s_lane + v_lane * tt
             # hypot: no overflow for any finite σ (an unknown one is ∞)
@@ -166,6 +171,8 @@ def _predict_along(
     v_cap = _v_cap(v_lane, v_sl, cfg, assume_rational)
     lo, hi = reachable_interval(s_lane, v_lane, tt, v_cap, sf.other_accel_max, sf.other_brake_lead)
     mu = np.clip(mu, lo, hi)
+    if v is None:
+        v = np.gradient(mu, t) if t.size > 1 else np.full_like(t, v_lane)
     v = np.clip(v, 0.0, v_cap)
     # the prediction's spread cannot exceed the reachable interval (±2σ ≈ its width) widened by
     # the measurement's own uncertainty
@@ -202,11 +209,9 @@ def _occupant_along(
         return _Row(obj.id, mu, sig, v, length, worst=True)
     # the reachable set from every state the valid fields admit
     v_lo = 0.0 if v_lane is None else max(v_lane, 0.0)
-    # an unknown speed: up to the fastest a rational driver drives (a rule violator: by its
-    # margin above that)
-    v_top = _v_cap(v_sl * sf.speeding_tolerance, v_sl, cfg, assume_rational)
-    v_hi = v_top if v_lane is None else max(v_lane, 0.0)
-    cap = _v_cap(v_hi, v_sl, cfg, assume_rational)
+    # an unknown speed: any a road vehicle may have (it may be a speeder, so no rational cap)
+    v_hi = SPEED_BOUND if v_lane is None else max(v_lane, 0.0)
+    cap = SPEED_BOUND if v_lane is None else _v_cap(v_hi, v_sl, cfg, assume_rational)
     rear, _ = reachable_interval(s_lane, v_lo, t + age[0], cap, sf.other_accel_max,
                                  sf.other_brake_lead)  # fmt: skip
     _, front = reachable_interval(s_lane, v_hi, t + age[1], cap, sf.other_accel_max,
@@ -266,22 +271,32 @@ def extract_relevant_objects(
         return max_ext_age if obj.source == "external" else env.max_object_age
 
     kept: list[ObjectState] = []
-    corrupt: list[tuple[ObjectState, frozenset[str]]] = []
-    unobserved: set[Source] = set()  # sources that reported an object it cannot place
+    corrupt: list[tuple[ObjectState, frozenset[str], tuple[float, float] | None]] = []
+    unobserved: set[str] = set()  # sources that reported an object it cannot place
     unplaced: list[str] = []
-    for obj in inp.objects:
-        bad = set(obj.invalid_fields())
-        if "timestamp" not in bad and obj.timestamp > inp.t_now + env.future_tolerance:
+    for raw in inp.objects:
+        if not isinstance(raw, ObjectState):
+            unobserved.add("unknown")
+            unplaced.append(repr(raw)[:40])
+            continue
+        obj, invalid = raw.sanitized()
+        bad = set(invalid)
+        age = inp.t_now - obj.timestamp if "timestamp" not in bad else None
+        if age is not None and age < -env.future_tolerance:
             bad.add("timestamp")  # a time stamp in the future is no usable time stamp
-        if "timestamp" not in bad and inp.t_now - obj.timestamp > max_age(obj):
-            drop("stale", obj)
-        elif obj.source == "external" and not use_external:
-            drop("external_unused", obj)
+            age = None
+        p = obj.prediction
+        if p is not None and age is not None and p.t[0] > max(age, 0.0) + env.future_tolerance:
+            bad.add("prediction")  # it does not cover the present
+        stale = age is not None and age > max_age(obj)
+        ages = (0.0, age) if stale else None  # anywhere it could have gone since
+        if obj.source == "external" and not use_external:
+            drop("stale" if stale else "external_unused", obj)
         elif {"x", "y"} & bad:
-            unobserved.add(obj.source)
+            unobserved.add(str(obj.source))
             unplaced.append(obj.id)
-        elif bad:
-            corrupt.append((obj, frozenset(bad)))
+        elif bad or stale:
+            corrupt.append((obj, frozenset(bad | ({"timestamp"} if stale else set())), ages))
         else:
             kept.append(obj)
     ego_objs = [o for o in kept if o.source == "ego"]
@@ -306,8 +321,9 @@ def extract_relevant_objects(
             partner[i] = o
     partner = {i: o for i, o in partner.items() if o is not final[i]}
     n_clean = len(final)
-    final += [o for o, _ in corrupt]
-    flags = [frozenset()] * n_clean + [b for _, b in corrupt]
+    final += [o for o, _, _ in corrupt]
+    flags = [frozenset()] * n_clean + [b for _, b, _ in corrupt]
+    age_range = [None] * n_clean + [a for _, _, a in corrupt]
     pairs = [partner.get(i) for i in range(n_clean)] + [None] * len(corrupt)
 
     gate = np.deg2rad(env.heading_gate_deg)
@@ -328,66 +344,100 @@ def extract_relevant_objects(
         on_opposite = shapely.intersects_xy(junction.opposite_lane.polygon, xy[:, 0], xy[:, 1])
         s_t, _, dpsi_t = tl.centre.pose_to_frenet(xy, yaw)
         s_r, _, dpsi_r = route.pose_to_frenet(xy, yaw)
+        # an unknown heading is the lane's direction, on every lane (no heading gate drops it)
+        no_yaw = np.array([("yaw" in f) for f in flags] + [False] * (len(every) - len(final)))
+        dpsi_t, dpsi_r = np.where(no_yaw, 0.0, dpsi_t), np.where(no_yaw, 0.0, dpsi_r)
         where = {id(o): n for n, o in enumerate(every)}
 
     def row(o: ObjectState, bad: frozenset[str], s_lane: float, cos: float, lane: str,
-            rational: bool = True) -> _Row:  # fmt: skip
-        """The prediction of one object along a path, or its worst-case occupant."""
+            rational: bool = True, ages: tuple[float, float] | None = None) -> _Row:  # fmt: skip
+        """The prediction of one object along a path, or its worst-case occupant (ages: the
+        range of its age [s] when its time stamp is out of range)."""
         age = max(inp.t_now - o.timestamp, 0.0) if "timestamp" not in bad else None
+        p = o.prediction
+        if p is not None and p.lane == lane and age is not None:
+            # a prediction that does not start where the object is, is no prediction of it
+            off = abs(float(np.interp(age, p.t, p.mu)) - s_lane)
+            if off > max(env.duplicate_gate, 3.0 * float(np.interp(age, p.t, p.sigma))):
+                bad = bad | {"prediction"}
+                inconsistent.append(o.id)
         if not bad:
             v_lane = o.v * cos
             mu, sig, v = _predict_along(o, s_lane, v_lane, t, age, cfg, junction.v_sl, lane,
                                         rational)  # fmt: skip
             return _Row(o.id, mu, sig, v, float(o.length))
         v_lane = None if "v" in bad else o.v * cos
-        ages = (0.0, max_age(o)) if age is None else (age, age)
+        if ages is None:
+            ages = (0.0, max_age(o)) if age is None else (age, age)
         return _occupant_along(o, bad, s_lane, v_lane, t, ages, cfg, junction.v_sl, lane,
                                rational)  # fmt: skip
 
-    def with_partner(r: _Row, n: int, s_of, dpsi_of, lane: str, rational: bool = True) -> _Row:
-        p = pairs[n]
-        if p is None:
-            return r
-        m = where[id(p)]
-        return _pair(r, row(p, frozenset(), float(s_of[m]), float(np.cos(dpsi_of[m])), lane,
-                            rational))  # fmt: skip
+    inconsistent: list[str] = []  # clean objects whose prediction did not start at them
 
-    for n, o in enumerate(final):
-        bad = flags[n]
+    def with_partner(r: _Row, partner, s_of, dpsi_of, lane: str, rational: bool = True) -> _Row:
+        if partner is None:
+            return r
+        m = where[id(partner)]
+        return _pair(r, row(partner, frozenset(), float(s_of[m]), float(np.cos(dpsi_of[m])),
+                            lane, rational))  # fmt: skip
+
+    def on_target(r: _Row) -> _Row:
+        return _Row(r.id, r.mu - junction.target_offset, r.sigma, r.v, r.length,
+                    extent=r.extent, v_slow=r.v_slow, worst=r.worst)  # fmt: skip
+
+    # (index into the projections, object, invalid fields, its pair's partner, its age range);
+    # the partner of an estimate dropped for its lane or heading goes on alone
+    work = [(n, o, flags[n], pairs[n], age_range[n]) for n, o in enumerate(final)]
+    while work:
+        n, o, bad, partner, ages = work.pop(0)
+
+        def orphan(reason: str, o=o, partner=partner) -> None:
+            drop(reason, o)
+            if partner is not None:
+                dropped["duplicate"].remove(partner.id)
+                if not dropped["duplicate"]:
+                    del dropped["duplicate"]
+                work.append((where[id(partner)], partner, frozenset(), None, None))
+
         if on_priority[n]:
             if abs(dpsi_t[n]) > gate:
-                drop("wrong_direction", o)
+                orphan("wrong_direction")
                 continue
             cos = float(np.cos(dpsi_t[n]))
-            r = with_partner(row(o, bad, float(s_t[n]), cos, tl.name), n, s_t, dpsi_t, tl.name)
-            r = _Row(r.id, r.mu - junction.target_offset, r.sigma, r.v, r.length,
-                     extent=r.extent, v_slow=r.v_slow, worst=r.worst)  # fmt: skip
+            r = row(o, bad, float(s_t[n]), cos, tl.name, ages=ages)
+            r = on_target(with_partner(r, partner, s_t, dpsi_t, tl.name))
             risk_rows.append(r)
             if float(s_t[n]) - junction.target_offset > max(s_ego, junction.s_exit):
                 lead_rows.append(r.as_leader())
                 on_ego.append(False)
         elif on_ego_lane[n]:
             if float(s_r[n]) <= s_ego or abs(dpsi_r[n]) > gate:
-                drop("behind_or_oncoming", o)
+                orphan("behind_or_oncoming")
                 continue
             cos = float(np.cos(dpsi_r[n]))
-            r = with_partner(row(o, bad, float(s_r[n]), cos, "ego"), n, s_r, dpsi_r, "ego")
-            lead_rows.append(r.as_leader())
+            r = row(o, bad, float(s_r[n]), cos, "ego", ages=ages)
+            lead_rows.append(with_partner(r, partner, s_r, dpsi_r, "ego").as_leader())
             on_ego.append(True)
-        elif on_opposite[n] and (abs(dpsi_t[n]) <= gate or "yaw" in bad):
+        elif on_opposite[n] and abs(dpsi_t[n]) <= gate:
             # clearly violating the rules (wrong way or overtaking on the opposite lane, in the
             # target lane's direction; or of unknown heading): no rational-driver assumption,
             # it may cut in anywhere
             cos = float(np.cos(dpsi_t[n]))
-            r = row(o, bad, float(s_t[n]), cos, "", rational=False)
-            r = with_partner(r, n, s_t, dpsi_t, "", rational=False)
-            risk_rows.append(_Row(r.id, r.mu - junction.target_offset, r.sigma, r.v, r.length,
-                                  extent=r.extent, v_slow=r.v_slow, worst=r.worst))  # fmt: skip
+            r = row(o, bad, float(s_t[n]), cos, "", rational=False, ages=ages)
+            risk_rows.append(on_target(with_partner(r, partner, s_t, dpsi_t, "", False)))
             violators.append(o.id)
         elif on_opposite[n]:
-            drop("rational_driver", o)
+            orphan("rational_driver")
         else:
-            drop("off_route", o)
+            orphan("off_route")
+
+    if "ego" in unobserved:
+        # an ego object it cannot place may be right ahead on the ego lane: a standing one there
+        gap = 0.5 * (cfg.vehicle.length + rk.worst_case_length)
+        zero = np.zeros_like(t)
+        lead_rows.append(_Row("unplaced_ego", np.full_like(t, s_ego + gap), np.full_like(t,
+                              rk.sigma_min), zero, rk.worst_case_length, worst=True))  # fmt: skip
+        on_ego.append(True)
 
     # virtual vehicle at the end of sight of the source in use (MATH.md §4); a source that
     # reported an object without a usable position observes nothing (rule 1)
@@ -407,7 +457,7 @@ def extract_relevant_objects(
     s_virt = s_merge_target - eos - 0.5 * cfg.safety.other_length
     if junction.s_pga <= s_ego:
         s_virt = -np.inf
-    if np.isfinite(s_virt) and rk.virtual_vehicle:
+    if np.isfinite(s_virt) and (rk.virtual_vehicle or unobserved):
         mu_v = s_virt + junction.v_sl * t - junction.target_offset
         sig_v = rk.sigma_virtual_0 + rk.sigma_virtual_rate * t
         v_v = np.full_like(t, junction.v_sl)
@@ -421,6 +471,6 @@ def extract_relevant_objects(
         eos_upstream=float(eos),
         dropped=dropped,
         violators=tuple(violators),
-        corrupt=tuple(o.id for o, _ in corrupt),
+        corrupt=tuple(dict.fromkeys([o.id for o, _, _ in corrupt] + inconsistent)),
         unplaced=tuple(unplaced),
     )

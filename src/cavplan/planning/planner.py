@@ -48,7 +48,7 @@ from cavplan.behavior.options import (
 )
 from cavplan.config import PlannerConfig
 from cavplan.context.situation import SituationContext, precompute_contexts, select_context
-from cavplan.environment.objects import SPEED_BOUND, EgoState, PlanningInput
+from cavplan.environment.objects import SPEED_BOUND, EgoState, PlanningInput, as_real
 from cavplan.environment.relevance import RelevantObjects, extract_relevant_objects
 from cavplan.longitudinal.candidates import (
     Trajectories,
@@ -166,7 +166,31 @@ class Planner:
         return float(min(self._eos[i], self._eos[i + 1]))  # the more pessimistic neighbour
 
     # ------------------------------------------------------------------ inputs
+    @staticmethod
+    def clean_input(inp: PlanningInput) -> PlanningInput:
+        """The input with every scalar a float (NaN where it is no real number: a string, None,
+        a complex number, an array), so that no field of a wrong type raises: a NaN ego state
+        or clock is then InvalidPlanningInput, a NaN p_rel counts as 0 and a NaN external time
+        stamp as no L_ext; the objects are checked field by field in
+        :func:`~cavplan.environment.relevance.extract_relevant_objects`."""
+        e = inp.ego
+        if isinstance(e, EgoState):
+            ego = EgoState(*(as_real(getattr(e, k)) for k in ("x", "y", "yaw", "v", "a")),
+                           timestamp=as_real(e.timestamp))  # fmt: skip
+        else:
+            ego = EgoState(np.nan, np.nan, np.nan, np.nan)
+        ext = inp.external_timestamp
+        try:
+            objects = tuple(inp.objects)
+        except TypeError:
+            objects = (inp.objects,)  # not a sequence: one unusable entry
+        return PlanningInput(
+            ego=ego, objects=objects, p_rel=as_real(inp.p_rel), t_now=as_real(inp.t_now),
+            external_timestamp=None if ext is None else as_real(ext), held=bool(inp.held),
+        )  # fmt: skip
+
     def _initial_state(self, inp: PlanningInput) -> tuple[np.ndarray, float]:
+        inp = self.clean_input(inp)
         e = inp.ego
         vals = np.array([e.x, e.y, e.yaw, e.v, e.a, inp.t_now], dtype=float)
         if not np.all(np.isfinite(vals)):
@@ -405,6 +429,7 @@ class Planner:
         A NaN p_rel counts as 0 (unreliable: the external list is not used); others are clipped
         to [0, 1].
         """
+        inp = self.clean_input(inp)
         x0, _ = self._initial_state(inp)
         ctx = select_context(self.contexts, float(x0[0]))
         p_rel = float(inp.p_rel) if np.isfinite(inp.p_rel) else 0.0

@@ -25,6 +25,10 @@ _Z_CUT = 8.3  # Φ(−8.3) ≈ 5e-17
 def _envelope_mass(a, b, sg, floor):  # pragma: no cover - compiled
     """max over σ' ∈ [floor, max(σ, floor)] of Φ((b)/σ') − Φ((a)/σ'), a ≤ b the interval's ends
     relative to μ (b may be ∞): `model.envelope_mass` for one point (the σ rule)."""
+    if a != a or b != b:
+        return 1.0  # not a number: no evidence of a free lane
+    if sg != sg:
+        sg = math.inf  # an unknown σ
     if b < 0.0:  # μ above the interval: reflect it
         a, b = -b, -a
     if not b > a:
@@ -38,9 +42,10 @@ def _envelope_mass(a, b, sg, floor):  # pragma: no cover - compiled
         r = (b - a) / a
         star = math.sqrt((b - a) / (2.0 * math.log1p(r))) * math.sqrt(b + a) if r > 0.0 else a
         s = min(max(star, floor), s_hi)
+    zb = math.inf if math.isinf(b) else b / s  # b = ∞ over σ = ∞
     if a > 0.0:  # upper tails: Φ(−a/s) − Φ(−b/s)
-        return 0.5 * (math.erfc(a / s * _SQRT1_2) - math.erfc(b / s * _SQRT1_2))
-    return 0.5 * (math.erfc(-b / s * _SQRT1_2) - math.erfc(-a / s * _SQRT1_2))
+        return 0.5 * (math.erfc(a / s * _SQRT1_2) - math.erfc(zb * _SQRT1_2))
+    return 0.5 * (math.erfc(-zb * _SQRT1_2) - math.erfc(-a / s * _SQRT1_2))
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -64,7 +69,9 @@ def _max_mass(s, v, k, i, t0, t1, stride, mu, sigma, v_obj, v_slow, extent, half
         b = se + safe_distance_scalar(ve, v_slow[i, t], d_e, a_e, a_ol) + half + ext - m
         if k_set > 0.0:
             # set-based: the object's interval [μ − extent − kσ, μ + kσ] meets the safety
-            # interval [s − s⁻, s + s⁺]
+            # interval [s − s⁻, s + s⁺] (or is not a number)
+            if a != a or b != b or sg != sg:
+                return 1.0
             if a <= k_set * sg and b >= -k_set * sg:
                 return 1.0
             continue

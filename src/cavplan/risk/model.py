@@ -140,14 +140,20 @@ def envelope_mass(
     """max over σ' ∈ [σ_floor, max(σ, σ_floor)] of P(lo ≤ X ≤ hi), X ~ N(μ, σ'²): the corrected
     eq. 7 under the σ rule (module docstring); hi may be ∞, σ may be ∞."""
     lo, hi, mu = np.broadcast_arrays(*(np.asarray(x, float) for x in (lo, hi, mu)))
-    a, b = lo - mu, hi - mu
+    sigma = np.where(np.isnan(sigma), np.inf, sigma)  # an unknown σ
+    with np.errstate(invalid="ignore"):
+        a, b = lo - mu, hi - mu
     mirror = b < 0  # μ above the interval: reflect it
     a, b = np.where(mirror, -b, a), np.where(mirror, -a, b)
     s = envelope_sigma(a, b, sigma, sigma_floor)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zb = np.where(np.isinf(b), np.inf, b / s)  # b = ∞ (a region behind μ) over σ = ∞
+        za = a / s
         # upper tails where a > 0 (precision), else the plain difference
-        p = np.where(a > 0, ndtr(-a / s) - ndtr(-b / s), ndtr(b / s) - ndtr(a / s))
-    return np.where(b > a, np.clip(p, 0.0, 1.0), 0.0)
+        p = np.where(a > 0, ndtr(-za) - ndtr(-zb), ndtr(zb) - ndtr(za))
+    p = np.where(b > a, np.clip(p, 0.0, 1.0), 0.0)
+    # anything not a number (a NaN mean or interval end) is no evidence of a free lane
+    return np.where(np.isnan(a) | np.isnan(b) | np.isnan(p), 1.0, p)
 
 
 def combine_objects(p_tilde: np.ndarray) -> np.ndarray:
