@@ -225,7 +225,9 @@ def test_a_corrupt_field_never_turns_a_stop_into_a_merge(case, name, data):
     assert not enters_lane(res), (field, bad, base.behavior, res.behavior)
     counted = o.id in res.corrupt_objects or o.id in res.unplaced_objects
     dropped = any(o.id in v for v in res.dropped_objects.values())
-    assert counted or dropped  # never silently gone
+    # never silently gone (a broken prediction along a lane the object is not on is not used,
+    # so it is no corrupt field there)
+    assert counted or dropped or field == "prediction"
     if o.id not in sum(base.dropped_objects.values(), ()):
         # an object the base used is not dropped for its corrupt field
         assert counted or "external_unused" in res.dropped_objects

@@ -356,9 +356,11 @@ def extract_relevant_objects(
         age = max(inp.t_now - o.timestamp, 0.0) if "timestamp" not in bad else None
         p = o.prediction
         if p is not None and p.lane == lane and age is not None:
-            # a prediction that does not start where the object is, is no prediction of it
-            off = abs(float(np.interp(age, p.t, p.mu)) - s_lane)
-            if off > max(env.duplicate_gate, 3.0 * float(np.interp(age, p.t, p.sigma))):
+            # a prediction that does not start where the object is (at its time stamp, t = 0:
+            # its first segment extended back to 0) is no prediction of it
+            mu0 = p.mu[0] - (p.mu[1] - p.mu[0]) / (p.t[1] - p.t[0]) * p.t[0]
+            off = abs(float(mu0) - s_lane)
+            if off > max(env.duplicate_gate, 3.0 * float(p.sigma[0])):
                 bad = bad | {"prediction"}
                 inconsistent.append(o.id)
         if not bad:
