@@ -86,11 +86,14 @@ def test_signed_message_round_trips_payload_and_header():
 def test_envelope_fields_and_signature_over_canonical_bytes():
     data = Signer("mec1", KEY).sign(PAYLOAD, T0)
     env = envelope(data)
-    assert (env.version, env.signer, env.t_gen, env.seq) == (1, "mec1", T0, 0)
+    assert (env.version, env.signer, env.t_gen, env.seq) == (2, "mec1", T0, 0)
     assert len(env.signature) == 64 and len(data) - len(PAYLOAD) < 140
-    tbs = to_be_signed(env.version, env.signer, env.t_gen, env.seq, env.digest)
-    assert tbs != to_be_signed(env.version, env.signer, env.t_gen, env.seq + 1, env.digest)
-    assert tbs != to_be_signed(env.version, "mec", env.t_gen, env.seq, env.digest)
+    tbs = to_be_signed(env.version, env.signer, env.t_gen, env.seq, env.digest, env.session)
+    assert tbs != to_be_signed(env.version, env.signer, env.t_gen, env.seq + 1, env.digest,
+                               env.session)  # fmt: skip
+    assert tbs != to_be_signed(env.version, "mec", env.t_gen, env.seq, env.digest, env.session)
+    assert tbs != to_be_signed(env.version, env.signer, env.t_gen, env.seq, env.digest,
+                               env.session + 1)  # fmt: skip
 
 
 def test_sequence_numbers_strictly_increase_per_signer():
@@ -116,7 +119,9 @@ SIGNED = Signer("mec1", KEY).sign(PAYLOAD, T0)
         ({"signature": b"\x00" * 64}, "bad_signature"),  # r = s = 0
         ({"signature": b"\x01" * 63}, "bad_signature"),
         ({"signature": None}, "unsigned"),
-        ({"version": 2}, "malformed"),
+        ({"version": 1}, "malformed"),  # the format without session
+        ({"version": 3}, "malformed"),
+        ({"session": 1}, "bad_signature"),
         ({"digest": b"\x00" * 31}, "malformed"),
         ({"t_gen": float("nan")}, "malformed"),
     ],
@@ -223,6 +228,40 @@ def test_rejected_forgery_does_not_advance_the_sequence():
     forged = Signer("mec1", OTHER_KEY, first_seq=10**6).sign(PAYLOAD, T0)
     assert_rejected(v, forged, "bad_signature")
     assert v.open(Signer("mec1", KEY).sign(PAYLOAD, T0), T0) is not None
+
+
+def test_a_restarted_sender_is_accepted_and_its_old_session_stays_refused():
+    """A sender restarts (a newer session, at sequence number 0 again): its first message is
+    accepted; a recorded message of its old session — even a fresh one with a higher number —
+    is refused as a replay, and so is the old session as a whole."""
+    old = Signer("mec1", KEY, session=1_000)
+    v = verifier()
+    for _ in range(50):
+        assert v.open(old.sign(b"o", T0), T0) is not None
+    recorded = [old.sign(b"late", T0) for _ in range(3)]  # not seen by the receiver yet
+    new = Signer("mec1", KEY, session=2_000)
+    assert v.open(new.sign(b"n", T0), T0).seq == 0
+    for data in recorded:
+        assert_rejected(v, data, "replayed")
+    assert v.open(new.sign(b"n", T0), T0).seq == 1
+    # a forged newer session under the signer's name fails its signature, changing nothing
+    assert_rejected(v, Signer("mec1", OTHER_KEY, session=10**18).sign(b"f", T0), "bad_signature")
+    assert v.open(new.sign(b"n", T0), T0).seq == 2
+    assert v.counts.accepted == 53
+
+
+def test_sessions_default_to_the_start_time():
+    import time
+
+    before = time.time_ns()
+    first = Signer("mec1", KEY)
+    second = Signer("mec1", KEY)
+    assert before <= first.session <= second.session <= time.time_ns()
+    assert envelope(first.sign(b"x", T0)).session == first.session
+    with pytest.raises(ValueError):
+        Signer("mec1", KEY, session=-1)
+    with pytest.raises(ValueError):
+        Signer("mec1", KEY, session=2**63)
 
 
 def test_sequence_state_is_per_signer():

@@ -13,10 +13,22 @@
 - **Fall-back reaction**: closed-loop gap episodes (in-process link) with a MEC fault starting
   at 14 s (the CAV ~9 m before the stop line): time from the fault to the first cycle planned
   on L_ego alone [s], per fault class.
+- **Flood absorption**: a three-process run (``zenoh_run``, the vehicle also listening on a
+  loopback endpoint) and, per rate, a child process publishing 64 random bytes per message on
+  the vehicle's ``P/cav/in`` during a whole gap episode (0: none; None: as fast as it can;
+  ``seconds`` at most). Per planning cycle (1/plan_rate of simulated time) the vehicle's wall
+  time: the sum of its steps' round trips from the world. A rate is *kept* if the episode's
+  cycles have p99 ≤ 1/plan_rate and every step was answered; ``received_per_s`` counts the
+  flood messages that reached the vehicle (refused as not the world's, or dropped by its full
+  queue: all counted) over the episode's wall time; ``absorbed_per_s`` is the highest of those
+  with the cycle kept.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import socket
 import subprocess
 import sys
 import time
@@ -208,8 +220,156 @@ def fallback_reaction(seeds=range(3), progress=None) -> dict:
     return out
 
 
-if __name__ == "__main__":  # the publisher child of zenoh_latency
+FLOOD_SCENARIO = "gap:duration=8"
+FLOOD_RATES: tuple[float | None, ...] = (0.0, 5_000.0, 20_000.0, None)  # [1/s], None: max
+
+
+def _flooder(endpoint: str, prefix: str, rate: float, seconds: float) -> None:
+    """Child process: from "go" on stdin, random bytes on P/cav/in at ``rate`` [1/s] (0: as
+    fast as it can) until a line on stdin or for ``seconds`` at most; prints the messages sent
+    and the seconds it took."""
+    import select
+
+    from cavplan.v2x.zenoh_link import ZenohParams, open_session
+
+    session = open_session(ZenohParams(connect=(endpoint,)))
+    pub = session.declare_publisher(f"{prefix}/cav/in")
+    junk = [os.urandom(64) for _ in range(256)]
+    time.sleep(0.5)  # the connection and the vehicle's subscription come up
+    print("ready", flush=True)
+    sys.stdin.readline()
+    t0 = time.perf_counter()
+    t_end, n = t0 + seconds, 0
+    while (now := time.perf_counter()) < t_end:
+        if select.select([sys.stdin], [], [], 0)[0]:  # stop
+            break
+        due = 256 if rate <= 0 else min(int((now - t0) * rate) - n, 256)
+        if due <= 0:
+            time.sleep(0.0005)
+            continue
+        for i in range(due):
+            pub.put(junk[(n + i) % 256])
+        n += due
+    print(json.dumps({"sent": n, "seconds": time.perf_counter() - t0}), flush=True)
+    session.close()
+
+
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+class _TimedCav:
+    """The vehicle proxy, recording per step (simulated t [s], wall start, round trip [s])."""
+
+    wants_raw = True
+
+    def __init__(self, cav) -> None:
+        self._cav, self.steps = cav, []
+
+    def step(self, t, *args):
+        t0 = time.perf_counter()
+        out = self._cav.step(t, *args)
+        self.steps.append((float(t), t0, time.perf_counter() - t0))
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self._cav, name)
+
+
+def flood_absorption(endpoint: str, rates=FLOOD_RATES, seconds: float = 120.0,
+                     progress=None) -> dict:  # fmt: skip
+    """Per flood rate the vehicle's planning-cycle times and what it dropped (module
+    docstring); ``endpoint`` is the world's, the vehicle listens on a free loopback port."""
+    from cavplan.planning.planner import Planner
+    from cavplan.road.junction import load_builtin
+    from cavplan.sim.episode import run_episode
+    from cavplan.sim.scenario import parse_scenario
+    from cavplan.v2x.link import LinkError
+    from cavplan.v2x.remote import zenoh_run
+
+    scn = parse_scenario(FLOOD_SCENARIO)
+    planner = Planner(load_builtin("occluded_yield_junction"))
+    deadline = 1.0 / scn.plan_rate
+    vehicle_ep, prefix = _free_endpoint(), "cavplan-bench-flood"
+    rows, before = [], {"bad_input": 0, "not_a_request": 0, "cav_in_dropped": 0, "repeated": 0}
+    with zenoh_run(endpoint, prefix=prefix, vehicle_process=True,
+                   vehicle_listen=vehicle_ep) as r:  # fmt: skip
+        for rate in rates:
+            cmd = [sys.executable, "-m", "cavplan.bench_link", "flood", vehicle_ep, prefix,
+                   str(rate or 0.0), str(seconds)]  # fmt: skip
+            flooder = None
+            if rate != 0.0:
+                flooder = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                           text=True)  # fmt: skip
+                if flooder.stdout.readline().strip() != "ready":
+                    flooder.kill()
+                    raise LinkError("the flood process did not start")
+            cav = _TimedCav(r.cav(scn))
+            transport = r.transport(scn)
+            sent, error = None, None
+            try:
+                if flooder is not None:
+                    flooder.stdin.write("go\n")
+                    flooder.stdin.flush()
+                t_go = time.perf_counter()
+                try:
+                    ep = run_episode(scn, 0, planner, record_frames=False, transport=transport,
+                                     cav=cav)  # fmt: skip
+                except LinkError as exc:
+                    ep, error = None, str(exc)
+                window = (t_go, time.perf_counter())
+                if flooder is not None:
+                    out = flooder.communicate("stop\n", timeout=seconds + 60)[0]
+                    sent = json.loads(out.splitlines()[-1])
+            finally:
+                if flooder is not None and flooder.poll() is None:
+                    flooder.kill()
+                    flooder.wait(timeout=10)
+            rows.append(_flood_row(rate, sent, window, cav.steps, scn.plan_rate, deadline, ep,
+                                   error, before))  # fmt: skip
+            if progress:
+                progress()
+    kept = [row["received_per_s"] for row in rows if row["kept"] and row["rate"] != 0.0]
+    return {"scenario": FLOOD_SCENARIO, "deadline_ms": 1e3 * deadline, "seconds": seconds,
+            "rates": rows, "baseline_kept": bool(rows and rows[0]["kept"]),
+            "absorbed_per_s": max(kept, default=None)}  # fmt: skip
+
+
+def _flood_row(rate, sent, window, steps, plan_rate, deadline, ep, error, before) -> dict:
+    """One rate of :func:`flood_absorption`: the episode's cycle times and the vehicle's
+    counters since the previous rate (``window``: the episode's wall clock)."""
+    cycles: dict[int, float] = {}
+    for t, _, dt in steps:
+        k = int(t * plan_rate + 1e-9)
+        cycles[k] = cycles.get(k, 0.0) + dt
+    times = np.array(list(cycles.values())[1:-1] or [np.nan])  # whole cycles only
+    inputs = {} if ep is None else ep.link_stats.get("vehicle_inputs", {})
+    got = {k: inputs.get(k, before[k]) - before[k] for k in before}
+    before.update({k: inputs.get(k, before[k]) for k in before})
+    span = window[1] - window[0]
+    received = got["bad_input"] + got["not_a_request"] + got["cav_in_dropped"]
+    p99 = float(np.percentile(times, 99))
+    return {
+        "rate": rate, "sent": None if sent is None else sent["sent"],
+        "sent_per_s": None if sent is None else sent["sent"] / sent["seconds"],
+        "received": received, "received_per_s": received / span if span else 0.0,
+        "bad_input": got["bad_input"] + got["not_a_request"],
+        "queue_dropped": got["cav_in_dropped"],
+        "repeated_requests": got["repeated"],
+        "cycles": int(times.size), "cycle_p50_ms": 1e3 * float(np.percentile(times, 50)),
+        "cycle_p99_ms": 1e3 * p99, "cycle_max_ms": 1e3 * float(np.max(times)),
+        "completed": ep is not None, "error": error,
+        "kept": ep is not None and bool(p99 <= deadline),
+    }  # fmt: skip
+
+
+if __name__ == "__main__":  # the publisher child of zenoh_latency, the flood of the absorption
     if len(sys.argv) == 6 and sys.argv[1] == "publish":
         _publisher(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5]))
+    elif len(sys.argv) == 6 and sys.argv[1] == "flood":
+        _flooder(sys.argv[2], sys.argv[3], float(sys.argv[4]), float(sys.argv[5]))
     else:
-        sys.exit("usage: python -m cavplan.bench_link publish ENDPOINT N RATE WARMUP")
+        sys.exit("usage: python -m cavplan.bench_link publish ENDPOINT N RATE WARMUP | "
+                 "flood ENDPOINT PREFIX RATE SECONDS")  # fmt: skip

@@ -91,6 +91,13 @@ def bench(
     fault_seeds: Annotated[
         int, typer.Option(help="link: episodes per MEC fault class for the reaction (0: off)")
     ] = 3,
+    flood_rates: Annotated[
+        str,
+        typer.Option(
+            help="link: comma-separated flood rates [1/s] on the vehicle's input, "
+            "'max': as fast as one publisher can, 0: none ('' : no flood run)"
+        ),
+    ] = "0,20000,50000,max",
     candidates: Annotated[
         str, typer.Option(help="peers: comma-separated candidate counts")
     ] = "1000,10000",
@@ -138,6 +145,7 @@ def bench(
     if (why := endpoint_error(endpoint, parse=target == "link")) is not None:
         raise BenchArgumentError(f"--endpoint: {why}")
     worker_counts, planner_names = _campaign_options(workers, planners)
+    flood = _flood_rates(flood_rates)
     if target == "campaign":
         _bench_campaign(as_json, episodes, worker_counts, planner_names)
         return
@@ -145,7 +153,7 @@ def bench(
         _bench_lateral(as_json, every, all_solvers)
         return
     if target == "link":
-        _bench_link(as_json, asn1, endpoint, messages, fault_seeds)
+        _bench_link(as_json, asn1, endpoint, messages, fault_seeds, flood)
         return
     if target == "peers":
         _bench_peers(as_json, peer_counts, repeats)
@@ -189,8 +197,23 @@ def bench(
     console.print(f"machine: {out['machine']}")
 
 
-def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, seeds: int
-                ) -> None:  # fmt: skip
+def _flood_rates(text: str) -> tuple[float | None, ...]:
+    """``--flood-rates``: numbers ≥ 0 and 'max' (None), comma-separated; '' for none."""
+    rates: list[float | None] = []
+    for item in (x.strip() for x in text.split(",") if x.strip()):
+        try:
+            rate = None if item == "max" else float(item)
+        except ValueError:
+            rate = -1.0
+        if rate is not None and not 0 <= rate <= 1e7:
+            raise BenchArgumentError(f"--flood-rates: {item!r} is not 'max' or a rate "
+                                     "between 0 and 1e7 per second")  # fmt: skip
+        rates.append(rate)
+    return tuple(rates)
+
+
+def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, seeds: int,
+                flood: tuple[float | None, ...] = ()) -> None:  # fmt: skip
     from cavplan import bench_link as bl
     from cavplan.bench import machine
     from cavplan.v2x.codec import CodecError
@@ -198,7 +221,7 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
 
     console = Console(stderr=True)
     with progress_bar(console) as bar:
-        task = bar.add_task("link benchmark", total=3 + seeds * len(bl.FAULTS))
+        task = bar.add_task("link benchmark", total=3 + seeds * len(bl.FAULTS) + len(flood))
         try:
             out = {"encoding": bl.encoding_times(asn1)}
         except CodecError as exc:
@@ -214,6 +237,12 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
         out["fallback"] = (
             bl.fallback_reaction(range(seeds), progress=lambda: bar.advance(task)) if seeds else {}
         )
+        try:
+            out["flood"] = (bl.flood_absorption(endpoint, flood,
+                                                progress=lambda: bar.advance(task))
+                            if flood else None)  # fmt: skip
+        except LinkError as exc:
+            raise BenchArgumentError(f"flood run: {exc}") from None
     z, enc, sig = out["zenoh_latency"], out["encoding"], out["signature"]
     out.update(
         zenoh_p50_us=z.get("p50_us"), zenoh_p99_us=z.get("p99_us"),
@@ -224,6 +253,7 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
             (f["reaction_s_max"] for f in out["fallback"].values() if f["reaction_s_max"]),
             default=None,
         ),
+        flood_absorbed_per_s=(out["flood"] or {}).get("absorbed_per_s"),
         machine=machine(),
     )  # fmt: skip
     if as_json:
@@ -247,6 +277,25 @@ def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, 
             f"fall-back after MEC fault: {fault}",
             "not engaged" if r is None else f"≤ {r:.1f} s ({f['collisions']} coll.)",
         )
+    for row in (out["flood"] or {}).get("rates", []):
+        name = (
+            "none" if row["rate"] == 0 else "max" if row["rate"] is None else f"{row['rate']:g}/s"
+        )
+        got = (
+            ""
+            if row["rate"] == 0
+            else (f"{row['sent_per_s']:,.0f}/s sent, {row['received_per_s']:,.0f}/s reached it, ")
+        )
+        table.add_row(
+            f"vehicle under a flood on P/cav/in ({name})",
+            f"{got}planning cycle p99 {row['cycle_p99_ms']:.0f} ms of "
+            f"{out['flood']['deadline_ms']:.0f} ms: {'kept' if row['kept'] else 'missed'}"
+            + ("" if row["completed"] else f" ({row['error']})"),
+        )  # fmt: skip
+    if out["flood"]:
+        a = out["flood"]["absorbed_per_s"]
+        table.add_row("flood the vehicle absorbs, cycle kept",
+                      "none" if a is None else f"{a:,.0f} messages/s")  # fmt: skip
     console = Console()
     console.print(table)
     console.print(f"machine: {out['machine']}")

@@ -467,7 +467,7 @@ def _report_rows(out: Path, seed: int, code: str | None, episodes: int | None,
     from cavplan import campaign as cm
 
     path = out / "results.jsonl"
-    if not path.is_file():
+    if not path.exists():  # (a FIFO, a directory: refused by load_rows, by name)
         raise CampaignArgumentError(f"{opt}: no results in {out} ({path.name} is missing)")
     rows = [r for r in load_rows(path, opt) if r.get("seed") == seed
             and r.get("sampler") == cm.SAMPLER]  # fmt: skip

@@ -49,7 +49,7 @@ def check(
 
     scenario = scenario if scenario is not None else scenario_beside(file)
     try:
-        if not file.is_file():
+        if not file.exists():  # (a FIFO, a directory: refused by the reader, by name)
             raise MapError(f"{file}: no such solution file")
         report = check_solution(scenario, file)
     except MapError as exc:

@@ -54,7 +54,7 @@ def _from_results(src: Path, seed: int, planner: str,
     from cavplan.cli_campaign import choose_code, load_rows
 
     path = src / "results.jsonl"
-    if not path.is_file():
+    if not path.exists():  # (a FIFO, a directory: refused by load_rows, by name)
         raise ExplainArgumentError(f"--from: no results in {src} ({path.name} is missing)")
     rows = load_rows(path, "--from", ("index", "planner"), ExplainArgumentError)
     ours = [r for r in rows if r.get("sampler") == cm.SAMPLER]

@@ -33,6 +33,25 @@ def _check_link(endpoints: dict[str, list[str]], prefix: str, times: dict[str, t
             raise typer.BadParameter(why, param_hint=option)
 
 
+def _check_control_trust(path: Path | None) -> dict:
+    """The trust store of ``--control-trust`` ({} without), or a :class:`typer.BadParameter`."""
+    from cavplan.v2x.keys import KeyFileError, load_trust_store
+
+    if path is None:
+        return {}
+    try:
+        return load_trust_store(path)
+    except KeyFileError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--control-trust") from None
+
+
+def _echo_refused(who: str, stats: dict) -> None:
+    """One line: the control messages refused by kind, and the subscriber queues' drops."""
+    refused = {k: v for k, v in stats["control"].items() if k != "accepted" and v}
+    typer.echo(f"{who}: control accepted {stats['control']['accepted']}, refused {refused}; "
+               f"queue drops {stats['queue_dropped']}")  # fmt: skip
+
+
 def mec(
     connect: Annotated[
         list[str] | None, typer.Option(help="Zenoh endpoint to connect to (repeatable)")
@@ -45,6 +64,13 @@ def mec(
         Path | None, typer.Option(help="PEM private key (cavplan keys generate); none: unsigned")
     ] = None,
     signer_id: Annotated[str, typer.Option(help="signer id written into the envelopes")] = "mec",
+    control_trust: Annotated[
+        Path | None,
+        typer.Option(
+            help="the world's public key (.pub.pem, or a directory of them): only "
+            "P/control and P/ping messages it signed are obeyed; none: no such message"
+        ),
+    ] = None,
     asn1: Annotated[
         Path | None, typer.Option(help="ASN.1 directory of the ETSI CPM: encode L_ext as CPM")
     ] = None,
@@ -65,7 +91,7 @@ def mec(
 
     from cavplan.road.junction import load_builtin
     from cavplan.v2x.codec import CodecError
-    from cavplan.v2x.keys import KeyFileError, load_private_key
+    from cavplan.v2x.keys import KeyFileError, check_private_key_file
     from cavplan.v2x.link import LinkError
     from cavplan.v2x.mec_service import MecServiceParams, serve
     from cavplan.v2x.security import check_signer_id
@@ -92,20 +118,23 @@ def mec(
                               prefix=prefix),  # fmt: skip
             key_file=key_file, signer_id=signer_id, asn1_dir=asn1, fault=fault,
             fault_start=fault_start, idle_timeout=idle_timeout, max_runtime=max_runtime,
+            control_trust=control_trust,
         )  # fmt: skip
     except ValidationError as exc:
         err = exc.errors()[0]
         where = ".".join(str(x) for x in err["loc"])
         raise typer.BadParameter(f"{where}: {err['msg']}") from None
-    if key_file is not None:
+    if key_file is not None:  # missing, not a regular file, mode & 0o077, public, encrypted…
         try:
-            load_private_key(key_file)
+            check_private_key_file(key_file)
         except KeyFileError as exc:
             raise typer.BadParameter(str(exc), param_hint="--key-file") from None
+    _check_control_trust(control_trust)
     try:
         stats = serve(params, load_builtin("occluded_yield_junction"), log=typer.echo)
     except (LinkError, CodecError) as exc:
         raise typer.BadParameter(str(exc)) from None
+    _echo_refused("mec", stats)
     typer.echo(
         f"mec: {stats['batches']} batches, {stats['published']} messages published, "
         f"{stats['bad_input']} bad inputs; stopped ({stats['reason']})"
@@ -116,7 +145,18 @@ def vehicle(
     connect: Annotated[
         list[str] | None, typer.Option(help="Zenoh endpoint to connect to (repeatable)")
     ] = None,
+    listen: Annotated[
+        list[str] | None,
+        typer.Option(help="Zenoh endpoint to listen on (repeatable; default: none)"),
+    ] = None,
     prefix: Annotated[str, typer.Option(help="key-expression prefix")] = "cavplan",
+    control_trust: Annotated[
+        Path | None,
+        typer.Option(
+            help="the world's public key (.pub.pem, or a directory of them): only "
+            "P/control messages it signed are obeyed; none: no such message"
+        ),
+    ] = None,
     idle_timeout: Annotated[
         float, typer.Option(help="exit after this long without input [s]")
     ] = 60.0,
@@ -131,15 +171,19 @@ def vehicle(
     from cavplan.v2x.zenoh_link import DEFAULT_ENDPOINT, ZenohParams
 
     _check_link(
-        {"--connect": connect or []},
+        {"--connect": connect or [], "--listen": listen or []},
         prefix,
         {"--idle-timeout": (idle_timeout, False), "--max-runtime": (max_runtime, False)},
     )
-    params = ZenohParams(connect=tuple(connect or [DEFAULT_ENDPOINT]), prefix=prefix)
+    params = ZenohParams(connect=tuple(connect or [DEFAULT_ENDPOINT]),
+                         listen=tuple(listen or ()), prefix=prefix)  # fmt: skip
+    trust = _check_control_trust(control_trust)
     try:
         stats = serve_vehicle(params, load_builtin("occluded_yield_junction"), idle_timeout,
-                              max_runtime)  # fmt: skip
+                              max_runtime, control_trust=trust)  # fmt: skip
     except LinkError as exc:
         raise typer.BadParameter(str(exc)) from None
-    typer.echo(f"vehicle: {stats['episodes']} episodes, {stats['steps']} steps; "
+    _echo_refused("vehicle", stats)
+    typer.echo(f"vehicle: {stats['episodes']} episodes, {stats['steps']} steps, "
+               f"{stats['bad_input']} bad inputs, {stats['repeated']} repeated requests; "
                f"stopped ({stats['reason']})")  # fmt: skip

@@ -95,6 +95,17 @@ def _commonroad_case(path: Path):
         raise SimulationArgumentError(f"--commonroad: {e}") from None
 
 
+def _check_asn1(asn1: Path) -> None:
+    """--asn1 DIR before anything starts: the CPM modules read (regular files only) and
+    compiled (cached for the run)."""
+    from cavplan.v2x.codec import CodecError, make_codec
+
+    try:
+        make_codec(asn1)
+    except CodecError as exc:
+        raise SimulationArgumentError(f"--asn1: {exc}") from None
+
+
 def _write_solution(out_dir: Path, episodes, anim: tuple[str, int], case) -> Path:
     """The animated episode as a CommonRoad solution (and scenario) in ``out_dir``."""
     from cavplan.io.commonroad_export import write_solution
@@ -222,7 +233,12 @@ def simulate(
     Eclipse Zenoh; messages are encoded, signed and verified; the episodes run one at a time
     and give the same decisions as in-process for the same seed; the CAV's software (tracking,
     verification, p_rel, planner, NMPC) runs as a third process (--no-vehicle-process: in the
-    world's).
+    world's). --keys DIR is checked before a process starts (mec.key.pem: a regular file of mode
+    0600, unencrypted PEM, P-256; its public half DIR/mec.pub.pem). If the vehicle process
+    dies, its episode ends 'aborted'; if the MEC dies, its episode runs on without it (a warning;
+    in summary.json as mec_lost, with the time). No episode starts after either: the run stops,
+    writes summary.json of what ran and exits with code 1 (a MEC lost in the last episode: the
+    warning only).
 
     --planner runs one of the baselines instead of the paper's planner (the ego-only ones
     without the MEC, the oracle with ground-truth perception).
@@ -249,7 +265,11 @@ def simulate(
     st_by_category.png, t_pga.png, d_lane.png and v_a_jerk.png, episode.gif (bird's-eye view)
     and report.html (tables and figures on one page).
     """
-    from cavplan.sim.runner import category_summary, run_episodes, write_results
+    if link == "zenoh" and keys is not None:  # first: a bad key is refused in an instant
+        _check_keys(keys)
+    if link == "zenoh" and asn1 is not None:  # and a bad ASN.1 directory (read, compiled)
+        _check_asn1(asn1)
+    from cavplan.sim.runner import RunAborted, category_summary, run_episodes, write_results
     from cavplan.sim.scenario import BUILTIN, parse_scenario
 
     if workers is None:
@@ -333,21 +353,27 @@ def simulate(
         def step(msg: str) -> None:
             bar.update(task, advance=1, description=msg)
 
+        aborted = None  # a process died: what ran is written, then exit code 1
         if link == "zenoh":
-            episodes, rows = _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys,
-                                        asn1, out_dir, vehicle_process)  # fmt: skip
+            try:
+                episodes, rows = _run_zenoh(scns, seed_list, planner, anim, step, endpoint,
+                                            keys, asn1, out_dir, vehicle_process)  # fmt: skip
+            except RunAborted as exc:
+                episodes, rows, aborted = exc.episodes, exc.rows, exc.summary()
         else:
             episodes, rows = run_episodes(
                 scns, seed_list, planner, anim, progress=step, workers=workers
             )
-        files = write_results(out_dir, episodes, rows, planner, anim, progress=step)
-    if log is not None:
+        files = write_results(out_dir, episodes, rows, planner, anim, progress=step,
+                              aborted=aborted)  # fmt: skip
+    if log is not None and aborted is None:
         _write_log(log, episodes, anim, planner)
     solution = None
     if case is not None and anim is not None:
         solution = _write_solution(out_dir / "commonroad", episodes, anim, case)
     if as_json:
         sys.stdout.write(files["summary"].read_text())
+        _finish(rows, aborted, files["summary"])
         return
     table = Table(title=f"cavplan simulate — {len(rows)} episodes")
     cols = ("scenario", "n", "merged", "coll.", "t_PGA [s]", "spread [s]", "d_Lane min [m]",
@@ -365,6 +391,37 @@ def simulate(
     console.print(f"report: {files['report']}")
     if solution is not None:
         console.print(f"CommonRoad solution: {solution} (verdict: cavplan check {solution})")
+    _finish(rows, aborted, files["summary"])
+
+
+def _check_keys(keys: Path) -> None:
+    """--keys DIR before any process starts: the MEC's private key (a regular file of mode
+    0600, PEM, unencrypted, P-256) and the trust store holding its public half."""
+    from cavplan.v2x.keys import MEC_SIGNER_ID, KeyFileError, check_key_dir
+
+    try:
+        check_key_dir(keys, MEC_SIGNER_ID)
+    except KeyFileError as exc:
+        raise SimulationArgumentError(f"--keys: {exc}") from None
+
+
+def _finish(rows: list[dict], aborted: dict | None, summary: Path) -> None:
+    """A warning line (stderr) per link problem of the run (L_ext rejected, MEC lost); a run
+    that a dying process aborted ends with one ``error:`` line and exit code 1."""
+    from cavplan.sim.runner import health_warnings, link_health
+
+    sys.stdout.flush()
+    for line in health_warnings(link_health(rows)):
+        sys.stderr.write(f"warning: {' '.join(line.split())}\n")
+    if aborted is not None:
+        n, ep = len(aborted["not_run"]), aborted["episode"]
+        where = "" if ep is None else f" in {ep['scenario']} seed {ep['seed']}"
+        msg = (f"run aborted{where}: {aborted['reason']}; {n} episode{'s' if n != 1 else ''} "
+               f"not run; the results so far are in {summary}")  # fmt: skip
+        sys.stderr.write(f"error: {' '.join(msg.split())}\n")
+        sys.stderr.flush()
+        raise typer.Exit(1)
+    sys.stderr.flush()
 
 
 def _run_zenoh(scns, seed_list, planner, anim, step, endpoint, keys, asn1, out_dir, vehicle):

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from cavplan.io.errors import first_line
-from cavplan.road.commonroad_map import PEERS_HINT, MapError, read_scenario
+from cavplan.road.commonroad_map import PEERS_HINT, MapError, read_scenario, read_xml
 
 FEAS_TOL = (0.02, 0.02, 0.03)  # [m, m, rad] commonroad_dc's defaults, kept
 
@@ -61,12 +61,14 @@ class CheckReport:
 def read_solution(path: str | Path):
     """The CommonRoad solution at ``path``; SolutionError if missing or malformed."""
     path = Path(path)
-    if not path.is_file():
-        raise SolutionError(f"{path}: no such solution file")
+    try:
+        data = read_xml(path, "solution")
+    except MapError as exc:
+        raise SolutionError(str(exc)) from None
     try:
         from commonroad.common.solution import CommonRoadSolutionReader
 
-        solution = CommonRoadSolutionReader.open(str(path))
+        solution = CommonRoadSolutionReader.fromstring(data)
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise SolutionError(PEERS_HINT) from exc
     except Exception as exc:  # the reader's parse errors
@@ -107,6 +109,13 @@ def check_solution(
         car = PlannerConfig().vehicle
         box = (max(dyn.parameters.l, car.length), max(dyn.parameters.w, car.width))
     states = list(ps.trajectory.state_list)
+    if len(states) < 2:  # no transition to check: nothing would be checked for feasibility
+        raise SolutionError(f"{solution_xml}: the trajectory of planning problem "
+                            f"{ps.planning_problem_id} has {len(states)} state(s); a solution "
+                            "needs at least 2")  # fmt: skip
+    if (why := _state_error(states)) is not None:
+        raise SolutionError(f"{solution_xml}: the trajectory of planning problem "
+                            f"{ps.planning_problem_id}: {why}")  # fmt: skip
     dt = float(scenario.dt)
 
     # collision: the scenario's checker against the ego's boxes over time
@@ -141,6 +150,24 @@ def check_solution(
         vehicle_model=ps.vehicle_model.name, vehicle_type=ps.vehicle_type.name,
         box=(float(box[0]), float(box[1])), dt=dt, steps=len(states),
     )  # fmt: skip
+
+
+def _state_error(states) -> str | None:
+    """Which value of which state is NaN or infinite, or which time step is out of the range
+    the checker takes, [0, 2^31) (None if all are fine)."""
+    for i, s in enumerate(states):
+        if not 0 <= int(s.time_step) < 2**31:
+            return f"state {i}: time step {s.time_step} is outside [0, 2^31)"
+        for name in s.attributes:
+            value = getattr(s, name, None)
+            try:
+                finite = np.all(np.isfinite(np.asarray(value, dtype=float)))
+            except (TypeError, ValueError):  # (an interval or a shape: not of a solution)
+                continue
+            if not finite:
+                shown = value.tolist() if isinstance(value, np.ndarray) else value
+                return f"state {i} (time step {s.time_step}): {name} is {shown}"
+    return None
 
 
 def _collides_at(co, k: int, obb) -> bool:

@@ -20,6 +20,10 @@ deviations ≥ 0 [m, m/s], p_rel ∈ [0, 1]. Schema (SI units; ``s`` is an arc l
     config: {}                        # PlannerConfig overrides (nested mappings)
 
 Every problem raises :class:`SnapshotError` with a one-line message ``FILE: FIELD.PATH: what``.
+The parse is bounded: a file of at most 256 KiB (:data:`MAX_BYTES`), read only if it is a
+regular file; at most 10,000 values (:data:`MAX_VALUES`, counted after YAML aliases are
+expanded, so an alias bomb is refused before it is built) nested at most 32 deep
+(:data:`MAX_DEPTH`); integers within ±2^53 (:data:`MAX_INT`).
 """
 
 from __future__ import annotations
@@ -45,12 +49,17 @@ from pydantic_core import PydanticCustomError
 
 from cavplan.config import PlannerConfig
 from cavplan.environment.objects import EgoState, LanePrediction, ObjectState, PlanningInput
+from cavplan.io.safe_open import read_text
 from cavplan.road.junction import BUILTIN_MAPS, Junction, load_builtin
 from cavplan.road.path import ReferencePath
 
 SUFFIXES = (".yaml", ".yml", ".json")
 LaneName = Literal["target", "opposite", "ego"]
 _MAX_REPORTED_ERRORS = 3
+MAX_BYTES = 256 * 1024  # a snapshot file (the shipped ones are below 1 KiB)
+MAX_VALUES = 10_000  # mappings, lists and scalars, YAML aliases expanded
+MAX_DEPTH = 32  # nesting of mappings and lists
+MAX_INT = 2**53  # larger integers are no count, index or length of a snapshot
 
 
 class SnapshotError(ValueError):
@@ -299,8 +308,11 @@ def _format_errors(source: str, exc: ValidationError, prefix: tuple[Any, ...] = 
 
 
 def _find_non_finite(data: Any, loc: tuple[Any, ...] = ()) -> tuple[tuple[Any, ...], float] | None:
-    """Location and value of the first NaN/inf float in nested dicts/lists, or None."""
+    """Location and value of the first NaN/inf float (or integer beyond ±MAX_INT) in nested
+    dicts/lists, or None."""
     if isinstance(data, float) and not math.isfinite(data):
+        return loc, data
+    if isinstance(data, int) and not isinstance(data, bool) and abs(data) > MAX_INT:
         return loc, data
     if isinstance(data, dict):
         items = data.items()
@@ -315,14 +327,74 @@ def _find_non_finite(data: Any, loc: tuple[Any, ...] = ()) -> tuple[tuple[Any, .
     return None
 
 
+def _extent_error(data: Any) -> str | None:
+    """Why parsed ``data`` is too large (more than MAX_VALUES values, nested deeper than
+    MAX_DEPTH; a structure that contains itself is too deep), or None. Iterative: any depth."""
+    count, stack = 0, [(data, 1)]
+    while stack:
+        value, depth = stack.pop()
+        count += 1
+        if count > MAX_VALUES:
+            return f"more than {MAX_VALUES:,} values"
+        if isinstance(value, dict | list | tuple):
+            if depth > MAX_DEPTH:
+                return f"nested too deep (more than {MAX_DEPTH} levels)"
+            items = value.values() if isinstance(value, dict) else value
+            stack.extend((v, depth + 1) for v in items)
+    return None
+
+
+def _yaml_extent_error(root: yaml.Node) -> str | None:
+    """:func:`_extent_error` of the composed YAML graph, before it is constructed: an alias
+    counts its anchor's values again (memoised, so a billion-laughs file is refused in time
+    linear in its size), an alias inside its own anchor is a recursive alias."""
+    done: dict[int, tuple[int, int]] = {}  # id(node) -> (values, depth) with aliases expanded
+    open_ = set()  # ids of the nodes whose children are being counted
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, leaving = stack.pop()
+        kids = [] if isinstance(node, yaml.ScalarNode) else node.value
+        if isinstance(node, yaml.MappingNode):
+            kids = [n for pair in kids for n in pair]
+        if leaving:
+            open_.discard(id(node))
+            count = 1 + sum(done[id(k)][0] for k in kids)
+            depth = (1 + max(done[id(k)][1] for k in kids)) if kids else 0
+            if count > MAX_VALUES:
+                return f"more than {MAX_VALUES:,} values (YAML aliases expanded)"
+            if depth > MAX_DEPTH:
+                return f"nested too deep (more than {MAX_DEPTH} levels)"
+            done[id(node)] = (count, depth)
+        elif id(node) in open_:
+            return "nested too deep (a recursive YAML alias)"
+        elif id(node) not in done:
+            open_.add(id(node))
+            stack.append((node, True))
+            stack.extend((k, False) for k in kids if id(k) not in done)
+    return None
+
+
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that rejects duplicate mapping keys (they would silently override)."""
+    """SafeLoader that rejects duplicate mapping keys (they would silently override) and
+    stops composing after MAX_VALUES nodes (the pure-Python parser takes ~50 µs a node)."""
+
+    _composed = 0
+
+    def compose_node(self, parent, index):
+        self._composed += 1
+        if self._composed > MAX_VALUES:
+            mark = self.peek_event().start_mark
+            raise yaml.composer.ComposerError(None, None, f"more than {MAX_VALUES:,} values", mark)
+        return super().compose_node(parent, index)
 
 
 def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
     keys = set()
     for key_node, _ in node.value:
         key = loader.construct_object(key_node, deep=deep)
+        if not isinstance(key, str | int | float | bool | None):
+            mark = key_node.start_mark
+            raise yaml.constructor.ConstructorError(None, None, "a key must be a string", mark)
         if key in keys:
             mark = key_node.start_mark
             raise yaml.constructor.ConstructorError(
@@ -354,15 +426,23 @@ def _parse(text: str, suffix: str, source: str) -> Any:
             ) from None
         except ValueError as exc:
             raise SnapshotError(f"{source}: invalid JSON: {exc}") from None
+    loader = _UniqueKeyLoader(text)  # (yaml.load, with the extent checked before construction)
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
+        node = loader.get_single_node()
+        if node is not None and (why := _yaml_extent_error(node)) is not None:
+            raise SnapshotError(f"{source}: cannot parse: {why}")
+        return None if node is None else loader.construct_document(node)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         what = getattr(exc, "problem", None) or str(exc)
         raise SnapshotError(f"{source}: invalid YAML{where}: {_one_line(str(what))}") from None
+    except SnapshotError:
+        raise
     except ValueError as exc:  # e.g. an integer of more digits than Python converts
         raise SnapshotError(f"{source}: invalid YAML: {_one_line(str(exc))}") from None
+    finally:
+        loader.dispose()
 
 
 def parse_snapshot(data: Any, source: str = "<snapshot>") -> Snapshot:
@@ -370,7 +450,12 @@ def parse_snapshot(data: Any, source: str = "<snapshot>") -> Snapshot:
     if not isinstance(data, dict):
         kind = "empty" if data is None else type(data).__name__
         raise SnapshotError(f"{source}: top level must be a mapping, got {kind}")
+    if (why := _extent_error(data)) is not None:
+        raise SnapshotError(f"{source}: cannot parse: {why}")
     bad = _find_non_finite(data)
+    if bad is not None and isinstance(bad[1], int):
+        digits = len(str(abs(bad[1])))
+        raise SnapshotError(f"{source}: {_loc(bad[0])}: integer of {digits} digits is too large")
     if bad is not None:
         raise SnapshotError(
             f"{source}: {_loc(bad[0])}: Input should be a finite number, got {bad[1]}"
@@ -390,8 +475,9 @@ def parse_snapshot(data: Any, source: str = "<snapshot>") -> Snapshot:
 def load_snapshot(path: str | Path) -> Snapshot:
     """Read, parse and validate a snapshot file (format by extension: .yaml, .yml or .json).
 
-    A path that is no regular file (a FIFO would block the read) and data nested deeper than
-    the parsers recurse (a recursive YAML alias too) are :class:`SnapshotError` as well."""
+    A path that is no regular file (a FIFO would block the read), a file larger than
+    MAX_BYTES and data larger or nested deeper than the bounds of the module docstring (a
+    recursive YAML alias, an alias bomb) are :class:`SnapshotError` as well."""
     p = Path(path)
     source = str(path)
     suffix = p.suffix.lower()
@@ -399,14 +485,13 @@ def load_snapshot(path: str | Path) -> Snapshot:
         raise SnapshotError(
             f"{source}: unsupported extension '{p.suffix}' (use {', '.join(SUFFIXES)})"
         )
-    if p.exists() and not p.is_file() and not p.is_dir():
-        raise SnapshotError(f"{source}: not a regular file")
     try:
-        text = p.read_text(encoding="utf-8")
+        text = read_text(p, MAX_BYTES)
     except FileNotFoundError:
         raise SnapshotError(f"{source}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SnapshotError(f"{source}: cannot read: {_one_line(str(exc))}") from None
+    except OSError as exc:
+        raise SnapshotError(f"{source}: cannot read: {_one_line(exc.strerror or str(exc))}"
+                            ) from None  # fmt: skip
     try:
         return parse_snapshot(_parse(text, suffix, source), source)
     except RecursionError:

@@ -145,15 +145,36 @@ def closest_vehicle_type(vehicle=None):
         (c[1].l, v.length), (c[1].w, v.width), (c[1].a + c[1].b, v.wheelbase))))  # fmt: skip
 
 
+MAX_XML_BYTES = 64 << 20  # a CommonRoad scenario or solution file
+
+
+def read_xml(path: Path, what: str, max_bytes: int = MAX_XML_BYTES) -> bytes:
+    """The content of the CommonRoad XML file ``path`` (a ``what`` file): MapError if it is
+    missing, no regular file (a FIFO would block), larger than ``max_bytes`` or declares a
+    DOCTYPE (:func:`cavplan.io.safe_open.dtd_error`)."""
+    from cavplan.io.safe_open import dtd_error, read_bytes
+
+    if not path.exists():
+        raise MapError(f"{path}: no such {what} file")
+    try:
+        data = read_bytes(path, max_bytes)
+    except OSError as exc:
+        raise MapError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+    if (why := dtd_error(data)) is not None:
+        raise MapError(f"{path}: not a valid CommonRoad {what} ({why})")
+    return data
+
+
 def read_scenario(path: str | Path):
     """(scenario, planning problem set) of a CommonRoad XML file; MapError if it is missing
     or not a CommonRoad scenario."""
     reader, _ = commonroad_io()
     path = Path(path)
-    if not path.is_file():
-        raise MapError(f"{path}: no such scenario file")
+    data = read_xml(path, "scenario")
     try:
-        return reader(str(path)).open()
+        from commonroad.common.file_reader import FileFormat
+
+        return reader(data, FileFormat.XML).open()  # (the bytes checked, not the path again)
     except Exception as exc:  # lxml / the reader's own errors
         raise MapError(f"{path}: not a valid CommonRoad scenario ({first_line(exc)})") from exc
 

@@ -32,7 +32,7 @@ Every problem with the file or the route raises :class:`MapError` with a one-lin
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,7 @@ import shapely
 from shapely.geometry import LineString, Polygon
 
 from cavplan.io.errors import first_line
+from cavplan.io.safe_open import read_bytes
 from cavplan.road.junction import Junction
 from cavplan.road.map_junction import (
     DEFAULT_SPEED_KMH,
@@ -49,7 +50,10 @@ from cavplan.road.map_junction import (
     chain_xy,
     junction_from_geometry,
 )
+from cavplan.road.osm_check import check_osm
 from cavplan.road.path import ReferencePath
+
+MAX_MAP_BYTES = 128 << 20  # an OSM file (lanelet2 holds it whole, as the check does)
 
 
 def _lanelet2():
@@ -120,14 +124,16 @@ def export_lanelet2(junction: Junction, path: Path, origin: tuple[float, float] 
 # ------------------------------------------------------------------------------ import
 
 
-def _first_origin(path: Path) -> tuple[float, float]:
+def _checked_map(path: Path) -> tuple[bytes, tuple[float, float] | None]:
+    """The content of the OSM file ``path``, checked before lanelet2 sees it
+    (:func:`cavplan.road.osm_check.check_osm`), and its first node's (lat, lon)."""
+    if not path.exists():
+        raise MapError(f"{path}: no such map file")
     try:
-        for _, el in ET.iterparse(str(path), events=("start",)):
-            if el.tag == "node" and "lat" in el.attrib and "lon" in el.attrib:
-                return float(el.attrib["lat"]), float(el.attrib["lon"])
-    except (ET.ParseError, ValueError) as exc:
-        raise MapError(f"{path}: not a valid OSM file ({exc})") from exc
-    raise MapError(f"{path}: no node with lat/lon (not a Lanelet2 OSM map)")
+        data = read_bytes(path, MAX_MAP_BYTES)
+    except OSError as exc:
+        raise MapError(f"{path}: cannot read the map ({exc.strerror or exc})") from None
+    return data, check_osm(data, str(path)).first_lat_lon
 
 
 def _xy(linestring) -> np.ndarray:
@@ -208,16 +214,24 @@ def _load(path, route_from, route_to, origin, pga_after_exit, infra_fov_length, 
     """`load_lanelet2` without the wrapping of unexpected errors."""
     core, io, projection, routing, traffic_rules = _lanelet2()
     path = Path(path)
-    if not path.is_file():
-        raise MapError(f"{path}: no such map file")
-    lat, lon = origin if origin is not None else _first_origin(path)
+    data, first = _checked_map(path)
+    if origin is None and first is None:
+        raise MapError(f"{path}: no node with lat/lon (not a Lanelet2 OSM map)")
+    lat, lon = origin if origin is not None else first
     proj = projection.LocalCartesianProjector(io.Origin(lat, lon))
-    try:
-        lmap, errors = io.loadRobust(str(path), proj)
-    except Exception as exc:  # the C++ parser's errors
-        raise MapError(f"{path}: cannot load the Lanelet2 map ({exc})") from exc
+    with tempfile.TemporaryDirectory(prefix="cavplan-map-") as tmp:  # lanelet2 reads the
+        copy = Path(tmp) / "map.osm"  # bytes checked, whatever happens to the path meanwhile
+        copy.write_bytes(data)
+        try:
+            lmap, errors = io.loadRobust(str(copy), proj)
+        except Exception as exc:  # the C++ parser's errors
+            why = str(exc).replace(str(copy), str(path))
+            raise MapError(f"{path}: cannot load the Lanelet2 map ({why})") from exc
     if len(lmap.laneletLayer) == 0:
-        detail = f" ({errors[0]})" if errors else ""
+        first_error = next(
+            (e.strip().lstrip("- ") for e in errors[1:]), errors[0] if errors else ""
+        )
+        detail = f" ({first_error})" if first_error else ""  # (errors[0]: a heading)
         raise MapError(f"{path}: no lanelets in the map{detail}")
     for lid in (route_from, route_to):
         if not lmap.laneletLayer.exists(lid):

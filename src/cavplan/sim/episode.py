@@ -16,7 +16,9 @@ With ``scn.traffic == "sumo"`` SUMO drives the main road instead (:mod:`cavplan.
 its vehicles follow the CAV once it is in the merge zone or on their lane).
 
 Outcome: "collision" (boxes overlap; the episode stops), "merged" (centre past s_PGA +
-``past_pga``), "stopped" (at rest before the yield line when the time is up) or "timeout".
+``past_pga``), "stopped" (at rest before the yield line when the time is up), "timeout", or
+"aborted" (the vehicle's software, a process of its own, stopped answering: the episode ends
+there, :attr:`Episode.abort_reason` says why).
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ from cavplan.v2x.link import (
     Attacker,
     InfraDetections,
     InProcessLink,
+    LinkError,
     MecFaultSpec,
     MecLink,
     SecureChannel,
@@ -107,6 +110,7 @@ class Episode:
     control: list[SolveRecord] = field(default_factory=list)  # NMPC solves (empty: baseline)
     evidence: list = field(default_factory=list)  # (t, p_rel, Evidence) per planning cycle
     traffic_stats: dict = field(default_factory=dict)  # the SUMO backend's (sim.sumo_traffic)
+    abort_reason: str | None = None  # why an "aborted" episode ended (e.g. the vehicle died)
 
 
 def _lanes(j: Junction) -> dict[str, Lane]:
@@ -427,6 +431,7 @@ def run_episode(
     collision_with: str | None = None
     outcome = "timeout"
     last = n_steps
+    abort_reason: str | None = None
     vp = param_vector(model)
     # farther than _NEAR from the main road (both lanes) the CAV cannot meet its traffic
     main_road = shapely.union(j.target_lane.polygon, j.opposite_lane.polygon)
@@ -494,7 +499,11 @@ def run_episode(
         elif plan_tick:
             det = EgoDetections(*sensors.sense(r_ego, x[:2], float(x[2]), others[:, :4],
                                                others[:, 4], others[:, 5]))  # fmt: skip
-        delta_cmd, a_cmd, info = cav.step(t, x, s_e, d_e, dpsi_e, det, deliveries)
+        try:
+            delta_cmd, a_cmd, info = cav.step(t, x, s_e, d_e, dpsi_e, det, deliveries)
+        except LinkError as exc:  # the vehicle process has died or stopped answering
+            outcome, last, abort_reason = "aborted", k, str(exc)
+            break
         if info is not None:
             plans.append(info)
             if info.evidence is not None:
@@ -563,9 +572,10 @@ def run_episode(
         outcome=outcome,
         link_stats={
             **mec_link.stats(),
-            **cav.stats(),
+            **(cav.stats() if abort_reason is None else {}),  # a dead vehicle has none
         },
-        control=cav.control_log,
+        control=cav.control_log if abort_reason is None else [],
         evidence=evidence,
         traffic_stats=traffic_stats,
+        abort_reason=abort_reason,
     )

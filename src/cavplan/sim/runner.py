@@ -22,6 +22,9 @@ from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.episode import Episode, run_episode
 from cavplan.sim.scenario import Scenario
+from cavplan.v2x.link import LinkError
+
+LEXT_REJECTED_WARN = 0.05  # a run whose verifiers rejected more of the L_ext than this warns
 
 
 @dataclass
@@ -31,6 +34,27 @@ class SuiteResult:
     episodes: list[Episode]
     rows: list[dict]
     files: dict[str, Path]
+
+
+class RunAborted(Exception):
+    """A run with the MEC or the vehicle as own processes stopped early: one of them died.
+    Carries what ran (``episodes``, ``rows``; the last may be ``aborted``) and the (scenario
+    name, seed) of the episodes that did not run."""
+
+    def __init__(self, reason: str, episodes: list[Episode], rows: list[dict],
+                 not_run: list[tuple[str, int]]) -> None:  # fmt: skip
+        super().__init__(reason)
+        self.reason, self.episodes, self.rows, self.not_run = reason, episodes, rows, not_run
+
+    def summary(self) -> dict:
+        """The ``aborted`` entry of summary.json."""
+        last = self.rows[-1] if self.rows and self.rows[-1]["outcome"] == "aborted" else None
+        return {
+            "reason": self.reason,
+            "episode": None if last is None else {"scenario": last["scenario"],
+                                                  "seed": last["seed"]},
+            "not_run": [{"scenario": n, "seed": s} for n, s in self.not_run],
+        }  # fmt: skip
 
 
 _WORKER_PLANNER: Planner | None = None
@@ -50,7 +74,10 @@ def _run_one(scn: Scenario, seed: int, planner: Planner, frames: bool, transport
              cav=None) -> tuple[Episode, dict]:  # fmt: skip
     t0 = time.perf_counter()
     ep = run_episode(scn, seed, planner, record_frames=frames, transport=transport, cav=cav)
-    return ep, episode_metrics(ep, planner, wall_s=time.perf_counter() - t0)
+    row = episode_metrics(ep, planner, wall_s=time.perf_counter() - t0)
+    if ep.abort_reason is not None:
+        row["abort_reason"] = ep.abort_reason
+    return ep, row
 
 
 def run_episodes(
@@ -74,6 +101,10 @@ def run_episodes(
     the given planner's class, junction and configuration);
     the results are the same as with one (every episode has its own seeded generators), only
     the measured times differ.
+
+    With ``transport_for`` or ``cav_for`` the run stops with :class:`RunAborted` when an
+    episode ends ``aborted`` or, after the first episode, one of them raises
+    :class:`cavplan.v2x.link.LinkError` (a process has died; before it, the LinkError itself).
     """
     jobs = [(scn, seed, animate == (scn.name, seed)) for scn in scenarios for seed in seeds]
     planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
@@ -92,12 +123,24 @@ def run_episodes(
                 if progress:
                     progress(f"{job[0].name} seed {job[1]}: {res[0].outcome}")
     else:
-        for scn, seed, frames in jobs:
-            transport = transport_for(scn) if transport_for is not None else None
-            cav = cav_for(scn) if cav_for is not None else None
+
+        def aborted(reason: str, rest: list) -> RunAborted:
+            return RunAborted(reason, [r[0] for r in results], [r[1] for r in results],
+                              [(j[0].name, j[1]) for j in rest])  # fmt: skip
+
+        for i, (scn, seed, frames) in enumerate(jobs):
+            try:
+                transport = transport_for(scn) if transport_for is not None else None
+                cav = cav_for(scn) if cav_for is not None else None
+            except LinkError as exc:  # the MEC or the vehicle process has gone
+                if not results:  # before the first episode: the run did not start
+                    raise
+                raise aborted(str(exc), jobs[i:]) from None
             results.append(_run_one(scn, seed, planner, frames, transport, cav))
             if progress:
                 progress(f"{scn.name} seed {seed}: {results[-1][0].outcome}")
+            if (reason := results[-1][0].abort_reason) is not None:
+                raise aborted(reason, jobs[i + 1 :])
     return [r[0] for r in results], [r[1] for r in results]
 
 
@@ -127,17 +170,69 @@ def category_summary(rows: list[dict]) -> list[dict]:
     return out
 
 
+def link_health(rows: list[dict]) -> dict:
+    """The ``lext_verification`` and ``mec_lost`` entries of summary.json, from the rows' link
+    counters: the L_ext the vehicle's verifiers accepted and rejected (by kind) over the run,
+    whether more than :data:`LEXT_REJECTED_WARN` were rejected (``warning``), and the episodes
+    in which the MEC was lost (when, why)."""
+    kinds: dict[str, int] = {}
+    for r in rows:
+        if r["outcome"] == "aborted":  # its vehicle's counters died with it
+            continue
+        for kind, n in (r.get("link") or {}).get("verifier", {}).items():
+            kinds[kind] = kinds.get(kind, 0) + int(n)
+    verification = None
+    if kinds:
+        accepted = kinds.pop("accepted", 0)
+        rejected = sum(kinds.values())
+        fraction = rejected / (accepted + rejected) if accepted + rejected else 0.0
+        by_kind = {k: n for k, n in kinds.items() if n}
+        zenoh = any((r.get("link") or {}).get("transport") == "zenoh" for r in rows)
+        warning = fraction > LEXT_REJECTED_WARN
+        cause = None
+        if zenoh and warning and {"bad_signature", "unknown_signer"} & set(by_kind):
+            cause = "the MEC's signing key does not match the vehicle's trust store"
+        verification = {"accepted": accepted, "rejected": rejected,
+                        "rejected_fraction": fraction, "rejected_by_kind": by_kind,
+                        "warn_above": LEXT_REJECTED_WARN, "warning": warning,
+                        "likely_cause": cause}  # fmt: skip
+    lost = [{"scenario": r["scenario"], "seed": r["seed"], **r["link"]["mec_lost"]}
+            for r in rows if (r.get("link") or {}).get("mec_lost")]  # fmt: skip
+    return {"lext_verification": verification, "mec_lost": lost}
+
+
+def health_warnings(health: dict) -> list[str]:
+    """One line per problem of :func:`link_health` (for the console)."""
+    out = []
+    v = health.get("lext_verification")
+    if v is not None and v["warning"]:
+        kinds = ", ".join(f"{k} {n}" for k, n in sorted(v["rejected_by_kind"].items(),
+                                                         key=lambda kn: -kn[1]))  # fmt: skip
+        line = (f"{v['rejected']} of {v['accepted'] + v['rejected']} L_ext rejected by the "
+                f"vehicle's verifier ({100 * v['rejected_fraction']:.1f} % > "
+                f"{100 * v['warn_above']:g} %; {kinds})")  # fmt: skip
+        out.append(line + (f"; likely cause: {v['likely_cause']}" if v["likely_cause"] else ""))
+    for m in health.get("mec_lost", []):
+        out.append(f"the MEC was lost at t = {m['t']:.2f} s in {m['scenario']} seed {m['seed']}: "
+                   f"{m['reason']}")  # fmt: skip
+    return out
+
+
 def write_results(
     out_dir: Path, episodes: list[Episode], rows: list[dict], planner: Planner,
     animate: tuple[str, int] | None, progress: Callable[[str], None] | None = None,
+    aborted: dict | None = None,
 ) -> dict[str, Path]:  # fmt: skip
-    """summary.json, the PNG figures, the animation (if its episode ran) and report.html."""
+    """summary.json, the PNG figures, the animation (if its episode ran) and report.html.
+    summary.json: the rows, the per-scenario summary, :func:`link_health` and ``aborted``
+    (:meth:`RunAborted.summary`, None for a run that ran to its end)."""
     from cavplan.viz import episode_plots, report
     from cavplan.viz.animation import animate_episode
 
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
-    summary = {"episodes": rows, "scenarios": category_summary(rows)}
+    summary = {"episodes": rows, "scenarios": category_summary(rows), **link_health(rows),
+               "aborted": aborted}  # fmt: skip
     files["summary"] = out_dir / "summary.json"
     files["summary"].write_text(json.dumps(jsonable(summary), indent=1) + "\n")
     for name, fn in (

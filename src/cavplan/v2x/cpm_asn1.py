@@ -24,6 +24,7 @@ from pathlib import Path
 
 import asn1tools
 
+from cavplan.io.safe_open import read_text
 from cavplan.v2x.codec import CodecError, one_line
 
 _VEHICLE_SUBCLASS_RE = re.compile(
@@ -74,8 +75,8 @@ def read_cpm_asn1(
     docstring); the flags switch a rewrite off (to demonstrate the trap in tests)."""
     where = f"ASN.1 directory {asn1_dir}"
     try:
-        text = "\n".join(p.read_text(encoding="utf-8") for p in find_cpm_modules(asn1_dir))
-    except (OSError, UnicodeDecodeError) as e:
+        text = "\n".join(read_text(p, 16 << 20) for p in find_cpm_modules(asn1_dir))
+    except (OSError, UnicodeDecodeError) as e:  # (read_text: regular files only, ≤ 16 MiB)
         raise CodecError(f"{where}: cannot read the modules: {one_line(e)}") from e
     if fix_vehicle_subclass:
         text, n = _VEHICLE_SUBCLASS_RE.subn(r"\g<1>(0..14)", text)

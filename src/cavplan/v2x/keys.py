@@ -9,6 +9,8 @@ message.
 from __future__ import annotations
 
 import os
+import re
+import stat
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -20,6 +22,7 @@ from cavplan.v2x.security import _is_p256, check_signer_id
 
 PRIVATE_KEY_SUFFIX = ".key.pem"
 PUBLIC_KEY_SUFFIX = ".pub.pem"
+MEC_SIGNER_ID = "mec"  # the MEC's signer id in `simulate --link zenoh` (v2x.remote.SIGNER_ID)
 
 
 class KeyFileError(ValueError):
@@ -85,8 +88,10 @@ def generate_keys(out_dir: Path, signer_id: str, *, overwrite: bool = False) -> 
 
 
 def _read(path: Path, what: str) -> bytes:
+    from cavplan.io.safe_open import read_bytes  # a regular file only (a FIFO would block)
+
     try:
-        return Path(path).read_bytes()
+        return read_bytes(path, 1 << 16)  # (a PEM key has < 1 KiB)
     except OSError as exc:
         raise KeyFileError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
 
@@ -145,3 +150,117 @@ def load_trust_store(source: Path | Iterable[Path]) -> dict[str, ec.EllipticCurv
             raise KeyFileError(f"{path}: signer id {signer_id!r} appears twice in the trust store")
         trust[signer_id] = load_public_key(path)
     return trust
+
+
+# ---------------------------------------------------------------------------- checks before a run
+# `cavplan simulate --link zenoh --keys DIR` and `cavplan mec --key-file F` check their keys
+# with these before any process starts, each bad key one KeyFileError with a one-line message.
+
+PRIVATE_KEY_MODE_MASK = 0o077  # like ssh: a private key that group or others may access is refused
+MAX_KEY_FILE_BYTES = 64 * 1024  # a PEM key has < 1 KiB: a file far larger is not one
+_PEM_LABEL = re.compile(rb"-----BEGIN ([A-Z0-9 ]+)-----")
+
+
+def _read_private_key_file(path: Path) -> bytes:
+    """The bytes of the private key file ``path``: a regular file (a FIFO is not waited on)
+    that only its owner may access, checked on the opened file."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise KeyFileError(f"private key {path} does not exist") from None
+    except OSError as exc:
+        raise KeyFileError(f"cannot read private key {path}: {exc.strerror or exc}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise KeyFileError(f"private key {path} is a directory, not a key file")
+        if not stat.S_ISREG(mode):
+            raise KeyFileError(f"private key {path} is not a regular file")
+        if mode & PRIVATE_KEY_MODE_MASK:
+            raise KeyFileError(
+                f"private key {path} is accessible by group or others (mode "
+                f"{stat.S_IMODE(mode):04o}): run chmod 600 {path}"
+            )
+        chunks: list[bytes] = []
+        size = 0
+        while size <= MAX_KEY_FILE_BYTES and (chunk := os.read(fd, 16384)):
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as exc:
+        raise KeyFileError(f"cannot read private key {path}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    if size > MAX_KEY_FILE_BYTES:
+        raise KeyFileError(f"private key {path} is larger than {MAX_KEY_FILE_BYTES} bytes: not a "
+                           "PEM key")  # fmt: skip
+    return b"".join(chunks)
+
+
+def check_private_key_file(path: Path) -> ec.EllipticCurvePrivateKey:
+    """The ECDSA P-256 private key in ``path``, refused with a :class:`KeyFileError` if the file
+    is missing or unreadable, not a regular file, accessible by group or others (mode & 0o077,
+    as ssh refuses it), a public key or certificate, not PEM or garbled, or encrypted."""
+    path = Path(path)
+    data = _read_private_key_file(path)
+    found = _PEM_LABEL.search(data)
+    if found is None:
+        raise KeyFileError(f"{path}: not a PEM key file (no '-----BEGIN ...-----' line)")
+    label = found.group(1).decode()
+    if "PUBLIC KEY" in label or "CERTIFICATE" in label:
+        what = "a certificate" if "CERTIFICATE" in label else "a public key"
+        raise KeyFileError(f"{path} is {what} ({label}), not a private key: give the pair's "
+                           f"{PRIVATE_KEY_SUFFIX} file")  # fmt: skip
+    encrypted = f"{path}: the private key is encrypted; cavplan needs it unencrypted (openssl "
+    encrypted += f"pkey -in {path} -out NEW{PRIVATE_KEY_SUFFIX}, then chmod 600 it)"
+    if "ENCRYPTED" in label or b"Proc-Type: 4,ENCRYPTED" in data:
+        raise KeyFileError(encrypted)
+    if "PRIVATE KEY" not in label:
+        raise KeyFileError(f"{path}: a PEM {label} block, not a private key")
+    try:
+        key = serialization.load_pem_private_key(data, password=None)
+    except TypeError:  # encrypted after all
+        raise KeyFileError(encrypted) from None
+    except (ValueError, UnsupportedAlgorithm):
+        raise KeyFileError(f"{path}: the PEM {label} block is garbled (it does not decode to a "
+                           "private key)") from None  # fmt: skip
+    if not _is_p256(key, ec.EllipticCurvePrivateKey):
+        raise KeyFileError(f"{path}: not an ECDSA P-256 (secp256r1) private key")
+    return key
+
+
+def check_key_dir(
+    keys_dir: Path, signer_id: str
+) -> tuple[ec.EllipticCurvePrivateKey, dict[str, ec.EllipticCurvePublicKey]]:
+    """The private key ``<signer_id>.key.pem`` (:func:`check_private_key_file`) and the trust
+    store (every ``*.pub.pem``) of the key directory ``keys_dir``, refused with a
+    :class:`KeyFileError` also if the trust store does not hold the key's public half under
+    ``signer_id`` (the receivers would reject every message)."""
+    keys_dir = Path(keys_dir)
+    if not keys_dir.exists():
+        raise KeyFileError(f"key directory {keys_dir} does not exist")
+    if not keys_dir.is_dir():
+        raise KeyFileError(f"{keys_dir} is not a directory (give the directory with "
+                           f"{signer_id}{PRIVATE_KEY_SUFFIX} and the *.pub.pem)")  # fmt: skip
+    private_path, public_path = key_paths(keys_dir, signer_id)
+    if not os.path.lexists(private_path):
+        raise KeyFileError(f"{private_path} not found (make it with `cavplan keys generate --id "
+                           f"{signer_id} --out {keys_dir}`)")  # fmt: skip
+    key = check_private_key_file(private_path)
+    for path in sorted(keys_dir.glob(f"*{PUBLIC_KEY_SUFFIX}")):
+        if not path.is_file():  # a FIFO would block the trust store's read
+            raise KeyFileError(f"trusted key {path} is not a regular file")
+    mine = key.public_key().public_numbers()
+    trusted = any(keys_dir.glob(f"*{PUBLIC_KEY_SUFFIX}"))
+    trust = load_trust_store(keys_dir) if trusted else {}
+    if signer_id not in trust or trust[signer_id].public_numbers() != mine:
+        holders = sorted(f"{s}{PUBLIC_KEY_SUFFIX}" for s, k in trust.items()
+                         if k.public_numbers() == mine)  # fmt: skip
+        if signer_id not in trust:
+            why = f"{public_path} is missing: every L_ext would be rejected (unknown_signer)"
+        else:
+            why = (f"{public_path} belongs to another key pair: every L_ext would be rejected "
+                   "(bad_signature)")  # fmt: skip
+        if holders:
+            why += f"; the store has it as {', '.join(holders)}, but the signer is {signer_id!r}"
+        raise KeyFileError(f"the trust store lacks the public half of {private_path}: {why}")
+    return key, trust

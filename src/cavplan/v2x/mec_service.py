@@ -5,13 +5,18 @@ tracks and predicts (:class:`cavplan.sim.mec.MecServer`), applies a configured f
 fault-injection runs), encodes the environment model (:func:`cavplan.v2x.codec.make_codec`:
 MessagePack by default, the ETSI CPM when an ASN.1 directory is given), signs it
 (:class:`cavplan.v2x.security.Signer`, key from a file) and publishes it on ``P/lext``, then a
-:class:`cavplan.v2x.zenoh_link.SyncMessage` on ``P/sync``. It publishes at the rate the
+:class:`cavplan.v2x.zenoh_link.SyncMessage` on ``P/sync`` (with that envelope: the world's
+copy of the MEC's own message, whatever else is heard on ``P/lext``). It publishes at the rate the
 detections come in (10 Hz from the simulated infrastructure). Key expressions: see
 :mod:`cavplan.v2x.zenoh_link`.
 
 The loop is bounded: it ends on ``shutdown`` on ``P/control``, after ``idle_timeout`` [s]
 without detections, or after ``max_runtime`` [s]. A :class:`cavplan.v2x.zenoh_link.ResetMessage`
 on ``P/ping`` starts a new episode (fresh tracks and the episode's fault) and is answered.
+Messages on ``P/control`` and ``P/ping`` count only if signed by a key of ``control_trust``
+(:class:`cavplan.v2x.zenoh_link.ControlGate`; without it none does); the rest is counted
+(``stats["control"]``) and ignored. Every subscriber queue is bounded (drops counted in
+``stats["queue_dropped"]``).
 """
 
 from __future__ import annotations
@@ -26,15 +31,17 @@ from pydantic import BaseModel, ConfigDict, Field
 from cavplan.road.junction import Junction
 from cavplan.sim.mec import MecParams, MecServer
 from cavplan.v2x.codec import CodecError, make_codec
-from cavplan.v2x.keys import load_private_key
+from cavplan.v2x.keys import load_private_key, load_trust_store
 from cavplan.v2x.link import MecFaultSpec, decode_detections, run_mec
 from cavplan.v2x.security import Signer
 from cavplan.v2x.zenoh_link import (
+    ControlGate,
     ResetMessage,
     SyncMessage,
     ZenohParams,
     open_session,
     queue_subscriber,
+    shutdown_requested,
 )
 
 
@@ -45,6 +52,10 @@ class MecServiceParams(BaseModel):
 
     zenoh: ZenohParams = ZenohParams(connect=("tcp/127.0.0.1:7447",))
     key_file: Path | None = Field(None, description="PEM private key; None: unsigned messages")
+    control_trust: Path | None = Field(
+        None, description="the world's public key(s) (.pub.pem or a directory) for P/control "
+        "and P/ping; None: none are obeyed"
+    )  # fmt: skip
     signer_id: str = Field("mec", description="signer id in the envelopes")
     asn1_dir: Path | None = Field(None, description="ASN.1 directory: encode L_ext as CPM")
     mec: MecParams = MecParams()
@@ -70,17 +81,24 @@ def serve(p: MecServiceParams, junction: Junction, log=None) -> dict:
     lanes = {"target": junction.target_lane, "opposite": junction.opposite_lane}
     mec = MecServer(lanes, p.mec)
     fault = MecFaultSpec(p.fault, p.fault_start, p.fault_offset)  # type: ignore[arg-type]
+    gate = ControlGate(load_trust_store(p.control_trust) if p.control_trust else {})
     stats = {"batches": 0, "published": 0, "bad_input": 0, "encode_errors": 0,
              "reason": "max_runtime"}  # fmt: skip
     t_start = last_input = time.monotonic()
     try:
         while time.monotonic() - t_start < p.max_runtime:
-            if not control.empty() and control.get_nowait() == b"shutdown":
+            if shutdown_requested(control, gate, f"{pre}/control"):
                 stats["reason"] = "shutdown"
                 break
-            while not pings.empty():  # a new episode: fresh tracks, its fault
+            for _ in range(pings.maxsize):  # a new episode: fresh tracks, its fault
                 try:
-                    reset = msgspec.msgpack.decode(pings.get_nowait(), type=ResetMessage)
+                    body = gate.open(pings.get_nowait(), f"{pre}/ping")
+                except queue.Empty:
+                    break
+                if body is None:
+                    continue
+                try:
+                    reset = msgspec.msgpack.decode(body, type=ResetMessage)
                     fault = MecFaultSpec(reset.fault, reset.start, reset.offset)  # type: ignore[arg-type]
                 except (msgspec.DecodeError, msgspec.ValidationError):
                     stats["bad_input"] += 1
@@ -104,6 +122,7 @@ def serve(p: MecServiceParams, junction: Junction, log=None) -> dict:
             msg = run_mec(mec, d, junction, fault)
             seq = -1
             payload = None
+            env = b""
             if msg is not None:
                 try:
                     payload = codec.encode(msg)
@@ -111,13 +130,18 @@ def serve(p: MecServiceParams, junction: Junction, log=None) -> dict:
                     stats["encode_errors"] += 1
             if payload is not None:
                 seq = signer.next_seq
-                pub_lext.put(signer.sign(payload, msg.stamp))
+                env = signer.sign(payload, msg.stamp)
+                pub_lext.put(env)
                 stats["published"] += 1
-            pub_sync.put(msgspec.msgpack.encode(SyncMessage(d.t, payload is not None, seq)))
+            sync = SyncMessage(d.t, payload is not None, seq, env=env)
+            pub_sync.put(msgspec.msgpack.encode(sync))
             if log is not None and stats["batches"] % 100 == 0:
                 log(f"t = {d.t:.1f} s: {stats['published']} messages published")
     finally:
         for sub in (sub_det, sub_ping, sub_ctl):
             sub.undeclare()
         session.close()
+        stats["control"] = gate.counts()
+        stats["queue_dropped"] = {"detections": detections.dropped, "ping": pings.dropped,
+                                  "control": control.dropped}  # fmt: skip
     return stats

@@ -5,24 +5,28 @@ the vehicle opens it and hands only authenticated, fresh, new payloads to the pl
 
 Envelope (one MessagePack array, :class:`Envelope`, version :data:`ENVELOPE_VERSION`)::
 
-    [version, signer, t_gen, seq, digest, payload, signature]
+    [version, signer, t_gen, seq, digest, payload, signature, session]
 
-    version    int    format tag, currently 1
+    version    int    format tag, currently 2 (1: without session, no longer accepted)
     signer     str    signer id, 1-64 characters [A-Za-z0-9._-] (the key's file name stem)
     t_gen      float  generation time [s] on the sender's clock (the planner's clock in simulation)
-    seq        int    sequence number, per signer, strictly increasing, 0 <= seq < 2**63
+    seq        int    sequence number, per signer and session, strictly increasing,
+                      0 <= seq < 2**63
     digest     bytes  SHA-256 of payload (32 bytes)
     payload    bytes  the message itself
     signature  bytes  ECDSA P-256 / SHA-256 as r || s (2 x 32 bytes, big endian), or nil when
                       the envelope is unsigned (:func:`wrap_unsigned`, no-security mode)
+    session    int    the sender's epoch, 0 <= session < 2**63: by default the time the
+                      :class:`Signer` was made, in ns since 1970 (a restarted sender starts a
+                      newer session, at sequence number 0 again)
 
 The signature covers the canonical byte string (:func:`to_be_signed`) ::
 
     b"cavplan-v2x-sec\\0" | u8 version | u16 len(signer) | signer (UTF-8) | f64 t_gen | u64 seq
-    | digest                                              (all integers and floats big endian)
+    | u64 session | digest                                (all integers and floats big endian)
 
 so it binds the header and, through the digest, the payload; the MessagePack layout itself is not
-signed (re-encoding the same values is harmless). Overhead: about 120 bytes per message.
+signed (re-encoding the same values is harmless). Overhead: about 130 bytes per message.
 
 :meth:`Verifier.open` rejects a message and counts it under the first check that fails, in order:
 
@@ -34,7 +38,9 @@ signed (re-encoding the same values is harmless). Overhead: about 120 bytes per 
                     not verify (tampered header, other key, wrong length).
 ``future``          t_gen > t_now + future_tolerance (sender clock ahead or forged time).
 ``stale``           t_now - t_gen > max_age (delayed or recorded message).
-``replayed``        seq not above the last accepted seq of that signer (duplicates included).
+``replayed``        (session, seq) not above the last accepted (session, seq) of that signer:
+                    duplicates, older numbers of the session, and any message of a session
+                    older than the newest accepted one of that signer.
 
 Freshness and sequence state change only for authenticated messages, so forged traffic cannot
 block a genuine sender. With ``require_signature=False`` (no-security mode) unsigned envelopes
@@ -42,11 +48,17 @@ are accepted after the digest, freshness and sequence checks on their *unauthent
 signed envelopes are still verified in full. The sequence state then grows by one entry per
 claimed signer id.
 
+A restarted sender (a new :class:`Signer`, a newer session) is accepted with its first message;
+replays of its old session stay refused. The session is signed: only a trusted signer can start
+one, so a forged newer session fails its signature like any forgery. Sessions are ordered by
+their number, i.e. by the sender's wall clock at start: a sender whose clock went back between
+two starts is refused until the receiver restarts too (give :class:`Signer` the ``session``).
+
 Limits: no certificates, no PKI chain, no revocation, no encryption — the trust store is a set of
 public keys read from PEM files (:func:`cavplan.v2x.keys.load_trust_store`), the signer id is
-the file name. The sequence state lives in memory: a sender that restarts at seq 0 is rejected
-as ``replayed`` until the receiver restarts too (give :class:`Signer` a larger ``first_seq``).
-Freshness needs the sender's and receiver's clocks within ``future_tolerance`` of each other.
+the file name. The sequence state lives in memory. Freshness needs the sender's and receiver's
+clocks within ``future_tolerance`` of each other. A trusted signer's number jump (within a
+session, or to a far newer session) is accepted: only the key's holder can sign one.
 """
 
 from __future__ import annotations
@@ -56,6 +68,7 @@ import math
 import re
 import struct
 import threading
+import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from enum import Enum
@@ -71,13 +84,14 @@ from cryptography.hazmat.primitives.asymmetric.utils import (
 )
 from pydantic import BaseModel, ConfigDict, Field
 
-ENVELOPE_VERSION = 1
+ENVELOPE_VERSION = 2
 DOMAIN_TAG = b"cavplan-v2x-sec\x00"  # domain separation of the signed bytes
 SIGNER_ID_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}"
 SEQ_MAX = 2**63 - 1
+SESSION_MAX = 2**63 - 1
 _COORD = 32  # bytes of one P-256 signature coordinate (r or s)
 _ECDSA = ec.ECDSA(hashes.SHA256())
-_TIME_SEQ = struct.Struct(">dQ")
+_TIME_SEQ_SESSION = struct.Struct(">dQQ")
 _SIGNER_RE = re.compile(SIGNER_ID_PATTERN)
 
 
@@ -91,6 +105,7 @@ class Envelope(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fiel
     digest: Annotated[bytes, msgspec.Meta(min_length=32, max_length=32)]
     payload: bytes
     signature: bytes | None
+    session: Annotated[int, msgspec.Meta(ge=0, le=SESSION_MAX)]
 
 
 class Rejection(str, Enum):
@@ -171,7 +186,9 @@ def check_signer_id(signer_id: str) -> str:
     return signer_id
 
 
-def to_be_signed(version: int, signer: str, t_gen: float, seq: int, digest: bytes) -> bytes:
+def to_be_signed(
+    version: int, signer: str, t_gen: float, seq: int, digest: bytes, session: int = 0
+) -> bytes:
     """The canonical bytes the signature covers (layout in the module docstring)."""
     sid = signer.encode()
     return b"".join(
@@ -179,7 +196,7 @@ def to_be_signed(version: int, signer: str, t_gen: float, seq: int, digest: byte
             DOMAIN_TAG,
             struct.pack(">BH", version, len(sid)),
             sid,
-            _TIME_SEQ.pack(t_gen, seq),
+            _TIME_SEQ_SESSION.pack(t_gen, seq, session),
             digest,
         )
     )
@@ -196,16 +213,28 @@ def _check_args(payload: bytes, t_gen: float, seq: int) -> tuple[bytes, float]:
     return bytes(payload), t_gen
 
 
-def wrap_unsigned(payload: bytes, t_gen: float, signer_id: str = "unsigned", seq: int = 0) -> bytes:
+def wrap_unsigned(
+    payload: bytes, t_gen: float, signer_id: str = "unsigned", seq: int = 0, session: int = 0
+) -> bytes:
     """An unsigned envelope (signature nil) of ``payload`` generated at ``t_gen`` [s]."""
     payload, t_gen = _check_args(payload, t_gen, seq)
+    _check_session(session)
     digest = hashlib.sha256(payload).digest()
-    env = Envelope(ENVELOPE_VERSION, check_signer_id(signer_id), t_gen, seq, digest, payload, None)
+    env = Envelope(ENVELOPE_VERSION, check_signer_id(signer_id), t_gen, seq, digest, payload, None,
+                   session)  # fmt: skip
     return msgspec.msgpack.encode(env)
 
 
+def _check_session(session: int) -> int:
+    if not isinstance(session, int) or not 0 <= session <= SESSION_MAX:
+        raise ValueError(f"session {session!r} is not an integer in 0 … 2**63 − 1")
+    return session
+
+
 class Signer:
-    """Signs payloads as ``signer_id``, numbering them ``first_seq``, ``first_seq + 1``, …
+    """Signs payloads as ``signer_id``, numbering them ``first_seq``, ``first_seq + 1``, … in
+    the session ``session`` (default: the time of making it, in ns since 1970; see the module
+    docstring).
 
     ``private_key`` is an ECDSA P-256 private key (:func:`cavplan.v2x.keys.load_private_key`);
     ``None`` makes unsigned, numbered envelopes (no-security mode). Thread-safe.
@@ -216,12 +245,14 @@ class Signer:
         signer_id: str,
         private_key: ec.EllipticCurvePrivateKey | None,
         first_seq: int = 0,
+        session: int | None = None,
     ) -> None:
         if private_key is not None and not _is_p256(private_key, ec.EllipticCurvePrivateKey):
             raise TypeError("private_key must be an ECDSA P-256 (secp256r1) private key")
         if not 0 <= first_seq <= SEQ_MAX:
             raise ValueError(f"first_seq {first_seq} is outside 0 … 2**63 − 1")
         self.signer_id = check_signer_id(signer_id)
+        self.session = _check_session(time.time_ns() if session is None else session)
         self._key = private_key
         self._next_seq = first_seq
         self._lock = threading.Lock()
@@ -243,17 +274,19 @@ class Signer:
             self._next_seq = seq + 1
         signature = None
         if self._key is not None:
-            tbs = to_be_signed(ENVELOPE_VERSION, self.signer_id, t_gen, seq, digest)
+            tbs = to_be_signed(ENVELOPE_VERSION, self.signer_id, t_gen, seq, digest, self.session)
             r, s = decode_dss_signature(self._key.sign(tbs, _ECDSA))
             signature = r.to_bytes(_COORD, "big") + s.to_bytes(_COORD, "big")
-        env = Envelope(ENVELOPE_VERSION, self.signer_id, t_gen, seq, digest, payload, signature)
+        env = Envelope(ENVELOPE_VERSION, self.signer_id, t_gen, seq, digest, payload, signature,
+                       self.session)  # fmt: skip
         return self._encoder.encode(env)
 
 
 class Verifier:
     """Opens envelopes against a trust store ``{signer id: P-256 public key}``; thread-safe.
 
-    Keeps the last accepted sequence number per signer and :attr:`counts` by outcome.
+    Keeps the last accepted (session, sequence number) per signer and :attr:`counts` by
+    outcome.
     """
 
     def __init__(
@@ -268,7 +301,7 @@ class Verifier:
         self.trust = dict(trust)
         self.params = params if params is not None else VerifierParams()
         self._decoder = msgspec.msgpack.Decoder(Envelope)
-        self._last_seq: dict[str, int] = {}
+        self._last: dict[str, tuple[int, int]] = {}
         self._counts = VerifierCounts()
         self._lock = threading.Lock()
 
@@ -307,10 +340,11 @@ class Verifier:
         if t_now - env.t_gen > p.max_age:
             return self._count(Rejection.STALE)
         with self._lock:
-            if env.seq <= self._last_seq.get(env.signer, -1):
+            last = self._last.get(env.signer)
+            if last is not None and (env.session, env.seq) <= last:
                 self._counts.replayed += 1
                 return Rejection.REPLAYED
-            self._last_seq[env.signer] = env.seq
+            self._last[env.signer] = (env.session, env.seq)
             self._counts.accepted += 1
         return Verified(env.payload, env.signer, env.t_gen, env.seq, env.signature is not None)
 
@@ -337,7 +371,7 @@ class Verifier:
             return Rejection.BAD_SIGNATURE
         r = int.from_bytes(env.signature[:_COORD], "big")
         s = int.from_bytes(env.signature[_COORD:], "big")
-        tbs = to_be_signed(env.version, env.signer, env.t_gen, env.seq, env.digest)
+        tbs = to_be_signed(env.version, env.signer, env.t_gen, env.seq, env.digest, env.session)
         try:
             self.trust[env.signer].verify(encode_dss_signature(r, s), tbs, _ECDSA)
         except (InvalidSignature, ValueError):

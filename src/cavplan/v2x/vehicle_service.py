@@ -14,8 +14,16 @@ own verifier and decoder, p_rel, the planner and the lateral NMPC). Lock-stepped
   a [m/s²] and, at a planning tick, the plan record).
 
 MessagePack throughout (float64 exact), so the three processes give the same decisions as one.
-The vehicle loop ends on ``shutdown`` on ``P/control``, after ``idle_timeout`` [s] without
-input, or after ``max_runtime`` [s].
+The vehicle loop ends on an authentic ``shutdown`` on ``P/control`` (signed by a key of
+``control_trust``, :class:`cavplan.v2x.zenoh_link.ControlGate`; others are counted and
+ignored), after ``idle_timeout`` [s] without input, or after ``max_runtime`` [s].
+
+Under a flood the subscriber queues are bounded (drops counted), what is not a message of the
+world (not a MessagePack map with a ``kind``; the first byte is checked before the queue) gets
+no answer and is counted (``bad_input``),
+and :class:`RemoteCav` sends a request again (same id) every :data:`RETRY_S` until it is
+answered: the vehicle answers a repeated ``step`` or ``finish`` with the answer it gave
+(``repeated``), without stepping twice.
 """
 
 from __future__ import annotations
@@ -41,9 +49,24 @@ from cavplan.sim.vehicle import VehicleModel
 from cavplan.v2x.codec import CodecError, make_codec
 from cavplan.v2x.link import LinkError
 from cavplan.v2x.security import Verifier
-from cavplan.v2x.zenoh_link import ZenohParams, open_session, queue_subscriber
+from cavplan.v2x.zenoh_link import (
+    ControlGate,
+    ZenohParams,
+    open_session,
+    queue_subscriber,
+    shutdown_requested,
+)
 
 _enc = msgspec.msgpack.Encoder()
+RETRY_S = 0.1  # [s] RemoteCav sends an unanswered request again after this long
+INBOX_SIZE = 8192  # messages P/cav/in holds: a flood's arrivals during one step, not the step's
+_MAP = frozenset([*range(0x80, 0x90), 0xDE, 0xDF])  # first bytes of a MessagePack map
+
+
+def _maybe_request(data: bytes) -> bool:
+    """Whether ``data`` may be a message of the world (a MessagePack map): the cheap check
+    before the vehicle's queue, so that a flood of other bytes costs one call each."""
+    return bool(data) and data[0] in _MAP
 
 
 def _arr(a) -> list[float]:
@@ -133,11 +156,30 @@ class VehicleLoop:
         self.junction = junction
         self.episode: _Episode | None = None
         self.stats = {"episodes": 0, "steps": 0}
+        self.ignored = {"bad_input": 0, "repeated": 0}
+        self._last: tuple[tuple, bytes] | None = None  # (id, kind) and answer of the last step
+        self.counters = None  # () -> dict: the process's input counters, in each finish answer
 
-    def handle(self, data: bytes) -> bytes:
-        m = None
+    def handle(self, data: bytes) -> bytes | None:
+        """The answer to ``data``, None (no answer, counted) for what is not a message of the
+        world."""
         try:
             m = msgspec.msgpack.decode(data)
+        except msgspec.DecodeError:
+            m = None
+        if not isinstance(m, dict) or not isinstance(m.get("kind"), str):
+            self.ignored["bad_input"] += 1
+            return None
+        kind, key = m["kind"], (m.get("id"), m["kind"])
+        if kind in ("step", "finish") and self._last is not None and self._last[0] == key:
+            self.ignored["repeated"] += 1  # a retry whose first answer was lost
+            return self._last[1]
+        out = self._answer(m)
+        self._last = (key, out) if kind in ("step", "finish") and key[0] is not None else None
+        return out
+
+    def _answer(self, m: dict) -> bytes:
+        try:
             kind = m["kind"]
             if kind == "reset":
                 token = m.get("episode")
@@ -152,6 +194,8 @@ class VehicleLoop:
                 self.stats["steps"] += 1
             elif kind == "finish":
                 reply, self.episode = self.episode.finish(), None
+                inputs = {**self.ignored, **(self.counters() if self.counters else {})}
+                reply["stats"]["vehicle_inputs"] = inputs  # since the process started
             else:
                 reply = {"kind": "error", "msg": f"unknown message kind {kind!r}"}
         except Exception as exc:  # report to the world, keep serving
@@ -162,34 +206,45 @@ class VehicleLoop:
 
 
 def serve_vehicle(p: ZenohParams, junction: Junction, idle_timeout: float = 60.0,
-                  max_runtime: float = 3600.0) -> dict:  # fmt: skip
-    """Run the vehicle loop (module docstring) until it ends; returns counters."""
+                  max_runtime: float = 3600.0,
+                  control_trust: dict | None = None) -> dict:  # fmt: skip
+    """Run the vehicle loop (module docstring) until it ends; returns counters.
+    ``control_trust``: the world's public key(s) ``{signer id: key}`` for ``P/control``."""
     session = open_session(p)
-    sub_in, inbox = queue_subscriber(session, f"{p.prefix}/cav/in")
+    sub_in, inbox = queue_subscriber(session, f"{p.prefix}/cav/in", INBOX_SIZE,
+                                     accept=_maybe_request)  # fmt: skip
     sub_ctl, control = queue_subscriber(session, f"{p.prefix}/control")
     pub = session.declare_publisher(f"{p.prefix}/cav/out")
+    gate = ControlGate(control_trust or {})
     loop = VehicleLoop(junction)
+    loop.counters = lambda: {"cav_in_dropped": inbox.dropped, "not_a_request": inbox.refused,
+                             "control": gate.counts()}  # fmt: skip
     reason = "max_runtime"
     t0 = last = time.monotonic()
     try:
         while time.monotonic() - t0 < max_runtime:
-            if not control.empty() and control.get_nowait() == b"shutdown":
+            if shutdown_requested(control, gate, f"{p.prefix}/control"):
                 reason = "shutdown"
                 break
             try:
                 data = inbox.get(timeout=0.05)
             except queue.Empty:
+                data = None
+            reply = None if data is None else loop.handle(data)
+            if reply is None:  # nothing, or not the world's: not input
                 if time.monotonic() - last > idle_timeout:
                     reason = "idle"
                     break
                 continue
             last = time.monotonic()
-            pub.put(loop.handle(data))
+            pub.put(reply)
     finally:
         for sub in (sub_in, sub_ctl):
             sub.undeclare()
         session.close()
-    return {**loop.stats, "reason": reason}
+    ignored = {**loop.ignored, "bad_input": loop.ignored["bad_input"] + inbox.refused}
+    return {**loop.stats, **ignored, "reason": reason, "control": gate.counts(),
+            "queue_dropped": {"cav_in": inbox.dropped, "control": control.dropped}}  # fmt: skip
 
 
 class RemoteCav:
@@ -223,17 +278,30 @@ class RemoteCav:
                     raise
 
     def _call(self, msg: dict, timeout: float | None = None) -> dict:
-        """Send ``msg`` and wait for the answer with its id (older answers are skipped)."""
+        """Send ``msg`` and wait for the answer with its id (older answers and what is not an
+        answer are skipped); sent again every :data:`RETRY_S` while unanswered."""
         self._id += 1
-        self._world.pub_cav.put(_enc.encode({**msg, "id": self._id}))
-        deadline = time.monotonic() + (timeout or self._timeout)
+        data = _enc.encode({**msg, "id": self._id})
+        self._world.pub_cav.put(data)
+        now = time.monotonic()
+        deadline, resend = now + (timeout or self._timeout), now + RETRY_S
         while True:
-            left = deadline - time.monotonic()
+            now = time.monotonic()
+            if now >= resend:
+                self._world.pub_cav.put(data)
+                resend = now + RETRY_S
+            wait = min(deadline, resend) - now
             try:
-                reply = msgspec.msgpack.decode(self._world.cav_out.get(timeout=max(left, 1e-3)))
+                raw = self._world.cav_out.get(timeout=max(wait, 1e-3))
             except queue.Empty:
-                raise LinkError("the vehicle process did not answer") from None
-            if reply.get("id") != self._id:
+                if time.monotonic() >= deadline:
+                    raise LinkError("the vehicle process did not answer") from None
+                continue
+            try:
+                reply = msgspec.msgpack.decode(raw)
+            except msgspec.DecodeError:
+                continue
+            if not isinstance(reply, dict) or reply.get("id") != self._id:
                 continue
             if reply.get("kind") == "error":
                 raise LinkError(f"vehicle process: {reply['msg']}")

@@ -6,15 +6,22 @@ Key expressions under a prefix P (default ``cavplan``):
 - ``P/lext``: MEC → vehicle, the signed envelope (:mod:`cavplan.v2x.security`) of the encoded
   L_ext (:mod:`cavplan.v2x.codec`) — the message a real vehicle would subscribe to;
 - ``P/sync``: MEC → world, one small message per processed batch (its time stamp, whether an
-  L_ext was published and with which envelope sequence number): the simulation's lock step,
-  so a fault that publishes nothing does not stall the simulator;
+  L_ext was published, with which envelope sequence number, and that envelope): the
+  simulation's lock step, so a fault that publishes nothing does not stall the simulator;
 - ``P/ping``: world → MEC, :class:`ResetMessage` (new episode, its fault), answered on
   ``P/sync`` with ``pong``: the handshake before each episode;
-- ``P/control``: ``shutdown`` ends the MEC process.
+- ``P/control``: ``shutdown`` ends the MEC and the vehicle process.
+
+``P/ping`` and ``P/control`` are signed by the world (:func:`seal_control`: an envelope of
+:mod:`cavplan.v2x.security` by :data:`CONTROL_SIGNER`, whose payload names the key expression,
+generated on the wall clock); the services open them with a :class:`ControlGate` (trusted
+signer, signature, fresh, not replayed, this key expression, per claimed signer at most
+``rate`` per second) and count and ignore the rest.
 
 Sessions run with multicast and gossip scouting off and explicit endpoints (default: the world
 listens on ``tcp/127.0.0.1:7447`` and the MEC connects), so nothing leaves the configured
-addresses.
+addresses; a session without ``listen`` endpoints listens nowhere (Zenoh's peer default would
+be ``tcp/[::]:0``, a random port on every interface).
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from cavplan.sim.mec import ExternalMessage, SimulatedLink
 from cavplan.v2x.codec import Codec, CodecError
 from cavplan.v2x.link import InfraDetections, LinkError, Sealed, encode_detections
-from cavplan.v2x.security import Verifier
+from cavplan.v2x.security import Signer, Verifier, VerifierParams
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -87,6 +94,10 @@ class ZenohParams(BaseModel):
                                    description="wait for the MEC to answer [s]")  # fmt: skip
     step_timeout: float = Field(5.0, gt=0, allow_inf_nan=False,
                                 description="wait for one MEC answer [s]")  # fmt: skip
+    foreign_per_batch: int = Field(
+        32, ge=0, description="foreign L_ext envelopes passed on per batch (ZenohLink)"
+    )
+    foreign_per_signer: int = Field(8, ge=0, description="of those, per claimed signer id")
 
     @field_validator("listen", "connect")
     @classmethod
@@ -112,8 +123,8 @@ def open_session(p: ZenohParams):
         conf = zenoh.Config()
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("scouting/gossip/enabled", "false")
-        if p.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(list(p.listen)))
+        # no listener unless one is named: a peer's default is tcp/[::]:0, every interface
+        conf.insert_json5("listen/endpoints", json.dumps(list(p.listen)))
         if p.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(p.connect)))
         return zenoh.open(conf)
@@ -122,18 +133,54 @@ def open_session(p: ZenohParams):
 
 
 class SyncMessage(msgspec.Struct, array_like=True):
-    """MEC → world after each batch: time stamp [s], published?, envelope sequence number."""
+    """MEC → world after each batch: time stamp [s], published?, envelope sequence number,
+    and the envelope itself (what the MEC put on ``P/lext``; empty if nothing)."""
 
     t: float
     published: bool
     seq: int = -1
     pong: bool = False
+    env: bytes = b""
 
 
-def queue_subscriber(session, key: str):
-    """A subscriber on ``key`` whose payloads (bytes) go into a queue: (subscriber, queue)."""
-    q: queue.Queue = queue.Queue()
-    sub = session.declare_subscriber(key, lambda sample: q.put(bytes(sample.payload.to_bytes())))
+QUEUE_SIZE = 1024  # payloads a subscriber's queue holds; more are dropped and counted
+MAX_PAYLOAD = 16 * 2**20  # [B] larger payloads are dropped and counted
+
+
+class BoundedQueue(queue.Queue):
+    """A subscriber's queue: holds ``maxsize`` payloads, drops (and counts in ``dropped``)
+    what arrives while it is full, so a flood costs a bounded amount of memory and work."""
+
+    def __init__(self, maxsize: int = QUEUE_SIZE) -> None:
+        super().__init__(maxsize)
+        self.dropped = 0
+        self.refused = 0  # payloads the subscriber's ``accept`` refused
+
+    def offer(self, item) -> None:
+        try:
+            self.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+
+def queue_subscriber(session, key: str, maxsize: int = QUEUE_SIZE, max_payload: int = MAX_PAYLOAD,
+                     accept=None):  # fmt: skip
+    """A subscriber on ``key`` whose payloads (bytes) go into a :class:`BoundedQueue`:
+    (subscriber, queue). Payloads over ``max_payload`` bytes are dropped and counted too, and
+    those the cheap check ``accept(payload) -> bool`` refuses (counted in ``refused``)."""
+    q = BoundedQueue(maxsize)
+
+    def on(sample) -> None:
+        if q.full() or len(sample.payload) > max_payload:  # counted without copying it
+            q.dropped += 1
+            return
+        data = sample.payload.to_bytes()
+        if accept is not None and not accept(data):
+            q.refused += 1
+        else:
+            q.offer(data)
+
+    sub = session.declare_subscriber(key, on)
     return sub, q
 
 
@@ -145,11 +192,91 @@ class ResetMessage(msgspec.Struct):
     offset: float = 4.0
 
 
-class ZenohWorld:
-    """The simulator's Zenoh session for a run: publishes detections, receives L_ext."""
+CONTROL_SIGNER = "world"  # the signer id of the world's control messages
+# control messages are stamped with the wall clock (time.time()) of the same host, or of hosts
+# with synchronised clocks
+CONTROL_VERIFIER = VerifierParams(max_age=10.0, future_tolerance=2.0)
 
-    def __init__(self, params: ZenohParams) -> None:
+
+def seal_control(signer: Signer, key: str, body: bytes) -> bytes:
+    """The signed control message ``body`` for the key expression ``key``."""
+    return signer.sign(msgspec.msgpack.encode((key, body)), time.time())
+
+
+class ControlGate:
+    """A service's check of the world's control messages (module docstring): :meth:`open`
+    gives the body of an authentic, fresh, new message for the key expression, else None.
+
+    ``trust`` holds the world's public key(s) (empty: every message is refused, counted as
+    ``unknown_signer`` or ``unsigned``). Before the signature is checked, each trusted signer id
+    a message claims, and all other messages together, may spend ``rate`` checks per second (a
+    burst of ``burst``): a flood is dropped and counted (``rate_limited``) at the cost of
+    decoding it, and only a flood claiming the world's own id competes with the world."""
+
+    def __init__(self, trust: dict, rate: float = 20.0, burst: float = 20.0) -> None:
+        self.verifier = Verifier(trust, CONTROL_VERIFIER)
+        self.rate, self.burst = rate, burst
+        self.rate_limited = self.wrong_key = self.bad_body = 0
+        self._buckets: dict[str, tuple[float, float]] = {}  # claimed id: (tokens, time)
+
+    def _take(self, signer: str) -> bool:
+        now = time.monotonic()
+        signer = signer if signer in self.verifier.trust else ""  # bounded: |trust| + 1
+        tokens, last = self._buckets.get(signer, (self.burst, now))
+        tokens = min(self.burst, tokens + (now - last) * self.rate)
+        if tokens < 1.0:
+            self._buckets[signer] = (tokens, now)
+            return False
+        self._buckets[signer] = (tokens - 1.0, now)
+        return True
+
+    def open(self, data: bytes, key: str) -> bytes | None:
+        if not self._take(_peek_signer(data)):
+            self.rate_limited += 1
+            return None
+        ok = self.verifier.open(data, time.time())
+        if ok is None:
+            return None
+        try:
+            got, body = msgspec.msgpack.decode(ok.payload, type=tuple[str, bytes])
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            self.bad_body += 1
+            return None
+        if got != key:  # a control message of another key expression (or prefix) replayed here
+            self.wrong_key += 1
+            return None
+        return body
+
+    def counts(self) -> dict[str, int]:
+        """The verifier's counters and this gate's own; ``accepted``: the messages obeyed (an
+        authentic one for another key expression or with a bad body is refused)."""
+        out = self.verifier.counts.as_dict()
+        out["accepted"] -= self.wrong_key + self.bad_body
+        return {**out, "rate_limited": self.rate_limited, "wrong_key": self.wrong_key,
+                "bad_body": self.bad_body}  # fmt: skip
+
+
+def shutdown_requested(control: queue.Queue, gate: ControlGate, key: str) -> bool:
+    """Whether an authentic ``shutdown`` for ``key`` is among the messages waiting on
+    ``control`` (each one is opened by ``gate``: counted if refused)."""
+    for _ in range(max(control.maxsize, 1)):
+        try:
+            data = control.get_nowait()
+        except queue.Empty:
+            return False
+        if gate.open(data, key) == b"shutdown":
+            return True
+    return False
+
+
+class ZenohWorld:
+    """The simulator's Zenoh session for a run: publishes detections, receives L_ext; signs
+    its messages on ``P/ping`` and ``P/control`` with ``control_signer`` (None: unsigned, which
+    the services ignore)."""
+
+    def __init__(self, params: ZenohParams, control_signer: Signer | None = None) -> None:
         self.params = p = params
+        self.control_signer = control_signer
         self._session = open_session(p)
         self._sub_lext, self.lext = queue_subscriber(self._session, f"{p.prefix}/lext")
         self._sub_sync, self.sync = queue_subscriber(self._session, f"{p.prefix}/sync")
@@ -167,7 +294,9 @@ class ZenohWorld:
             while not q.empty():
                 q.get_nowait()
         while time.monotonic() < deadline:
-            self._pub_ping.put(msgspec.msgpack.encode(fault))
+            self._pub_ping.put(
+                self._seal(f"{self.params.prefix}/ping", msgspec.msgpack.encode(fault))
+            )
             try:
                 while True:
                     msg = msgspec.msgpack.decode(self.sync.get(timeout=0.2), type=SyncMessage)
@@ -180,9 +309,19 @@ class ZenohWorld:
             f"no MEC answered on {self.params.prefix}/ping within {limit:g} s (endpoints {where})"
         )
 
+    def _seal(self, key: str, body: bytes) -> bytes:
+        signer = self.control_signer
+        return body if signer is None else seal_control(signer, key, body)
+
     def shutdown_services(self) -> None:
         """Ask the MEC and vehicle processes to exit (both listen on ``P/control``)."""
-        self._session.put(f"{self.params.prefix}/control", b"shutdown")
+        key = f"{self.params.prefix}/control"
+        self._session.put(key, self._seal(key, b"shutdown"))
+
+    def dropped(self) -> dict[str, int]:
+        """Payloads the subscriber queues dropped while full, per key (since the start)."""
+        return {"lext": self.lext.dropped, "sync": self.sync.dropped,
+                "cav_out": self.cav_out.dropped}  # fmt: skip
 
     def close(self) -> None:
         for sub in (self._sub_lext, self._sub_sync, self._sub_cav):
@@ -190,10 +329,29 @@ class ZenohWorld:
         self._session.close()
 
 
+FOREIGN_SEQ = 2**64  # link tie-break of foreign envelopes: after the MEC's at equal arrival
+ECHOES = 64  # the MEC's last envelopes whose copy on P/lext is expected once (not foreign)
+
+
 @dataclass
 class ZenohLink:
     """:class:`cavplan.v2x.link.MecLink` of one episode to a MEC process over Zenoh (module
-    docstring); ``world`` is the run's session, reset for this episode by the caller."""
+    docstring); ``world`` is the run's session, reset for this episode by the caller.
+
+    The MEC's envelope of a batch comes with its sync message and goes onto the simulated
+    radio link (latency, loss). Everything else heard on ``P/lext`` (an attacker, another
+    sender; not the MEC's own copy) is *foreign*: it goes on to the vehicle's verifier in the
+    batch it arrives in — nothing is held for reordering, whatever sequence number it claims —
+    with the radio link's minimum latency and without drawing on its random numbers (so an
+    attack does not change the loss and latency of the MEC's messages). At most
+    ``foreign_per_batch`` foreign envelopes per batch, ``foreign_per_signer`` per claimed
+    signer id, pass; the rest is dropped and counted (``flood_dropped``), as is what the full
+    subscriber queues dropped (``queue_dropped``).
+
+    A MEC that does not answer a batch within ``step_timeout`` is given up (``dead``): the
+    link no longer waits, and passes on what still arrives. Once a MEC answers again (one
+    restarted: a new session of its signer, see :mod:`cavplan.v2x.security`), the link waits
+    for its answers again: the lock step resumes."""
 
     world: ZenohWorld
     link: SimulatedLink
@@ -202,28 +360,87 @@ class ZenohLink:
     dead: bool = False
     timeouts: int = 0
     malformed: int = 0
-    _pending: dict[int, list[bytes]] = field(default_factory=dict)
+    foreign: int = 0
+    flood_dropped: int = 0
+    superseded: int = 0
+    _heard: bool = False  # dead, but a MEC has answered since
+    _echo: dict[bytes, None] = field(default_factory=dict)
+    _dropped0: dict[str, int] = field(default_factory=dict)
 
-    def _drain_lext(self, block_for: float = 0.0) -> None:
-        q = self.world.lext
-        try:
-            data = q.get(timeout=block_for) if block_for > 0 else q.get_nowait()
-            while True:
-                self._pending.setdefault(_peek_seq(data), []).append(data)
+    def __post_init__(self) -> None:
+        self._dropped0 = self.world.dropped()
+
+    def _own(self, msg: SyncMessage) -> None:
+        """``msg``'s envelope is the MEC's: its copy on ``P/lext`` is expected (not foreign)."""
+        self._echo[msg.env] = None
+        while len(self._echo) > ECHOES:
+            del self._echo[next(iter(self._echo))]
+
+    def _genuine(self, msg: SyncMessage, t: float) -> None:
+        """The MEC's envelope of ``msg`` onto the radio link (sent at t [s])."""
+        if msg.pong or not msg.published or not msg.env:
+            return
+        self._own(msg)
+        self.link.send(Sealed(msg.seq, msg.env), t)
+
+    def _forward_foreign(self, t: float) -> None:
+        """What else arrived on ``P/lext``, on to the verifier (class docstring)."""
+        p, q = self.world.params, self.world.lext
+        arrival = t + self.link.params.latency_min
+        per_signer: dict[str, int] = {}
+        passed = 0
+        for _ in range(q.maxsize):  # bounded: at most what the queue holds
+            try:
                 data = q.get_nowait()
-        except queue.Empty:
-            pass
+            except queue.Empty:
+                break
+            if data in self._echo:  # the MEC's own copy, once (a second one is a replay)
+                del self._echo[data]
+                continue
+            signer = _peek_signer(data)
+            if passed >= p.foreign_per_batch or per_signer.get(signer, 0) >= p.foreign_per_signer:
+                self.flood_dropped += 1
+                continue
+            per_signer[signer] = per_signer.get(signer, 0) + 1
+            passed += 1
+            self.foreign += 1
+            self.link.inject(Sealed(FOREIGN_SEQ + self.foreign, data), arrival)
+
+    def _send_newest(self, msgs: list[SyncMessage], t: float) -> None:
+        """Of the MEC's envelopes in ``msgs`` (in arrival order) the newest onto the radio
+        link: sent at the same time, older ones could arrive after it and be refused as
+        replayed; the planner keeps only the newest L_ext anyway (``superseded``)."""
+        msgs = [m for m in msgs if not m.pong and m.published and m.env]
+        for m in msgs[:-1]:
+            self._own(m)
+            self.superseded += 1
+        if msgs:
+            self._genuine(msgs[-1], t)
+
+    def _take_syncs(self, t: float) -> bool:
+        """The newest envelope of the sync messages already there (a MEC answering late, or
+        one restarted after the link gave up waiting); whether any MEC answered."""
+        q, msgs = self.world.sync, []
+        for _ in range(q.maxsize):
+            try:
+                msgs.append(msgspec.msgpack.decode(q.get_nowait(), type=SyncMessage))
+            except queue.Empty:
+                break
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                continue
+        self._send_newest(msgs, t)
+        return any(not m.pong for m in msgs)
 
     def publish(self, detections: InfraDetections) -> None:
         self.world.pub_det.put(encode_detections(detections))
-        if self.dead:  # the MEC has stopped answering: take whatever still arrives
-            self._drain_lext()
-            for seq in sorted(self._pending):
-                for data in self._pending.pop(seq):
-                    self.link.send(Sealed(seq, data), detections.t)
+        t = detections.t
+        if self.dead and not self._heard:  # the MEC stopped answering: take what arrives
+            self._heard = self._take_syncs(t)
+            self._forward_foreign(t)
             return
+        # in lock step, or a MEC answers again (restarted): wait for its answer to this batch
         deadline = time.monotonic() + self.world.params.step_timeout
-        sync = None
+        sync, late = None, []
         while sync is None:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -234,20 +451,17 @@ class ZenohLink:
                 break
             except (msgspec.DecodeError, msgspec.ValidationError):
                 continue
-            if not msg.pong and msg.t == detections.t:
+            if not msg.pong and msg.t == t:
                 sync = msg
+            else:  # a late answer to an earlier batch: its envelope goes on all the same
+                late.append(msg)
         if sync is None:
-            self.dead, self.timeouts = True, self.timeouts + 1
-            return
-        if sync.published:
-            self._drain_lext()
-            while sync.seq not in self._pending and time.monotonic() < deadline:
-                self._drain_lext(block_for=0.05)
-        # every envelope received goes on to the vehicle's verifier: this batch's, and any
-        # that came late or claim an older number (a replay, a forgery on P/lext)
-        for seq in sorted(k for k in self._pending if k <= sync.seq):
-            for data in self._pending.pop(seq):
-                self.link.send(Sealed(seq, data), detections.t)
+            self.dead, self.timeouts, self._heard = True, self.timeouts + 1, False
+            self._send_newest(late, t)
+        else:
+            self.dead = False  # (again) in lock step
+            self._send_newest([*late, sync], t)
+        self._forward_foreign(t)
 
     def deliver_raw(self, t_now: float) -> list[bytes]:
         """The envelopes the radio link has delivered by t_now [s], unchecked (for a vehicle
@@ -273,6 +487,12 @@ class ZenohLink:
             "lost": self.link.lost,
             "mec_timeouts": self.timeouts,
             "decode_errors": self.malformed,
+            "foreign": self.foreign,
+            "flood_dropped": self.flood_dropped,
+            "superseded": self.superseded,
+            "queue_dropped": {
+                k: v - self._dropped0.get(k, 0) for k, v in self.world.dropped().items()
+            },
             "verifier": self.verifier.counts.as_dict(),
         }
 
@@ -280,11 +500,11 @@ class ZenohLink:
         pass
 
 
-def _peek_seq(data: bytes) -> int:
-    """The envelope's sequence number without verifying it (−1 if unreadable): only used to
-    pair an envelope with its sync message; the verifier checks everything on delivery."""
+def _peek_signer(data: bytes) -> str:
+    """The envelope's claimed signer id, unverified ("" if unreadable): only used to share out
+    the verifier's work among claimed senders; the verifier checks everything on delivery."""
     try:
-        fields = msgspec.msgpack.decode(data)
-        return int(fields[3])
-    except (msgspec.DecodeError, TypeError, ValueError, IndexError, KeyError):
-        return -1
+        signer = msgspec.msgpack.decode(data)[1]
+    except (msgspec.DecodeError, TypeError, IndexError, KeyError):
+        return ""
+    return signer[:64] if isinstance(signer, str) else ""
