@@ -22,9 +22,11 @@ import msgspec
 import numpy as np
 import psutil
 import pytest
+from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 
 import cavplan.v2x.remote as remote
+import cavplan.v2x.zenoh_link as zl_mod
 from cavplan.config import PlannerConfig
 from cavplan.environment.objects import ObjectState
 from cavplan.planning.planner import Planner
@@ -33,7 +35,7 @@ from cavplan.sim.episode import run_episode
 from cavplan.sim.mec import ExternalMessage, LinkParams, SimulatedLink
 from cavplan.sim.scenario import parse_scenario
 from cavplan.v2x.codec import NativeCodec
-from cavplan.v2x.keys import generate_keys
+from cavplan.v2x.keys import KeyFileError, check_link_key_file, generate_keys, write_link_key
 from cavplan.v2x.link import InfraDetections, decode_detections
 from cavplan.v2x.remote import zenoh_run
 from cavplan.v2x.security import Signer, Verifier
@@ -41,6 +43,8 @@ from cavplan.v2x.zenoh_link import (
     CONTROL_SIGNER,
     BoundedQueue,
     ControlGate,
+    LinkOpener,
+    LinkSealer,
     ResetMessage,
     SyncMessage,
     ZenohLink,
@@ -49,6 +53,7 @@ from cavplan.v2x.zenoh_link import (
     queue_subscriber,
     seal_control,
 )
+from test_cli import assert_one_line_error, run
 
 
 def _free_endpoint() -> str:
@@ -239,6 +244,14 @@ def _final_counts(log: str, who: str) -> tuple[dict, dict]:
     return ({"accepted": int(accepted), **ast.literal_eval(refused)}, ast.literal_eval(drops))
 
 
+def _mac_line(log: str, who: str) -> tuple[int, int]:
+    """(bad MACs, replayed) from a service's last line."""
+    line = [x for x in log.splitlines() if x.startswith(f"{who}: ")][-1]
+    found = re.search(r"(\d+) bad MACs, (\d+) replayed; stopped", line)
+    assert found, line
+    return int(found.group(1)), int(found.group(2))
+
+
 class Attacker:
     """Someone on the Zenoh network (it connects to ``endpoints``): it hears the world's pings
     and publishes on the services' key expressions; ``sent`` counts by class."""
@@ -246,10 +259,17 @@ class Attacker:
     def __init__(self, endpoints: tuple[str, ...], prefix: str) -> None:
         self.session = open_session(ZenohParams(connect=endpoints))
         self.prefix = prefix
-        keys = ("lext", "control", "ping", "cav/in")
+        keys = ("lext", "control", "ping", "cav/in", "cav/out", "sync", "detections")
         self.pub = {k: self.session.declare_publisher(f"{prefix}/{k}") for k in keys}
         self._sub, self.pings = queue_subscriber(self.session, f"{prefix}/ping")
+        # the simulation's MAC'd wires, overheard (the world's, the MEC's, the vehicle's frames)
+        self.heard: dict[str, BoundedQueue] = {}
+        self._subs = []
+        for k in ("cav/in", "cav/out", "sync", "detections"):
+            sub, self.heard[k] = queue_subscriber(self.session, f"{prefix}/{k}", maxsize=1 << 16)
+            self._subs.append(sub)
         self.sent: Counter = Counter()
+        self.mine: set[bytes] = set()
         t_end = time.monotonic() + 20.0  # connected to every endpoint (bounded)
         while len(list(self.session.info.peers_zid())) < len(endpoints):
             assert time.monotonic() < t_end, "the attacker could not connect"
@@ -257,11 +277,13 @@ class Attacker:
         time.sleep(0.5)  # the subscription comes up
 
     def put(self, key: str, kind: str, data: bytes) -> None:
+        self.mine.add(data)  # its own subscriptions hear it too: not a genuine frame
         self.pub[key].put(data)
         self.sent[key, kind] += 1
 
     def close(self) -> None:
-        self._sub.undeclare()
+        for sub in (self._sub, *self._subs):
+            sub.undeclare()
         self.session.close()
 
 
@@ -278,10 +300,21 @@ def _attack_rounds(att: Attacker, seen: list[bytes], stop: threading.Event, code
     assert genuine_pings
     ctl, ping = f"{att.prefix}/control", f"{att.prefix}/ping"
     ghost_reset = msgspec.msgpack.encode(ResetMessage("ghost", 0.0))
+    heard: dict[str, list[bytes]] = {k: [] for k in att.heard}  # the genuine frames, in order
+    wrong = LinkSealer(os.urandom(32))  # another key (the attacker does not have the run's)
+    rogue_pem = (
+        ATTACKER_KEY.public_key()
+        .public_bytes(serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo)
+        .decode()
+    )
     done = 0
     deadline = time.monotonic() + 120.0
     while not stop.is_set() and time.monotonic() < deadline:
         time.sleep(0.002)
+        for k, q in att.heard.items():
+            while not q.empty():
+                if (data := q.get_nowait()) not in att.mine:
+                    heard[k].append(data)
         n = len(seen)
         if n < 12 or n <= done:
             continue
@@ -289,6 +322,7 @@ def _attack_rounds(att: Attacker, seen: list[bytes], stop: threading.Event, code
         if t_gen >= t_stop:
             return
         done = n
+        _attack_the_simulation_wires(att, heard, wrong, codec, rogue, t_gen, rogue_pem)
         payload = codec.encode(_ghost(t_gen))
         att.put("lext", "random", os.urandom(200))
         att.put("lext", "untrusted", rogue.sign(payload, t_gen))
@@ -302,6 +336,63 @@ def _attack_rounds(att: Attacker, seen: list[bytes], stop: threading.Event, code
         att.put("ping", "plain", ghost_reset)
         att.put("ping", "replay", genuine_pings[-1])
         att.put("cav/in", "random", os.urandom(200))
+
+
+def _frame_payload(frame: bytes) -> bytes:
+    return frame[zl_mod._MAC_HEAD :]
+
+
+def _tampered(frame: bytes) -> bytes:
+    """``frame`` with its last payload byte changed (its tag no longer matches)."""
+    return frame[:-1] + bytes([frame[-1] ^ 0x01])
+
+
+def _attack_the_simulation_wires(
+    att: Attacker, heard: dict, wrong: LinkSealer, codec, rogue: Signer, t_gen: float, pem: str
+) -> None:
+    """One round on the MAC'd wires (the world's requests to the vehicle and detections to the
+    MEC, the vehicle's replies and the MEC's lock step): per wire a frame MAC'd with another
+    key under the genuine sender's id with a counter far ahead ("forged"), a plain message
+    ("plain"), the last genuine frame with a byte changed ("tampered"), a genuine frame at
+    least 3 old ("replay"; on P/cav/in also the episode's reset, heard at its start)."""
+    if any(len(heard[k]) < 4 for k in heard):
+        return
+    p = att.prefix
+    last_req = msgspec.msgpack.decode(_frame_payload(heard["cav/in"][-1]))
+    forged = {  # what each would do if taken: wrong commands, a ghost lock step, ...
+        "cav/out": _enc(
+            {"kind": "step", "id": last_req.get("id", 0), "delta": 0.4, "a": -6.0, "info": None}
+        ),
+        "sync": _enc(
+            SyncMessage(
+                t_gen + 0.1, True, 10**9, env=rogue.sign(codec.encode(_ghost(t_gen)), t_gen)
+            )
+        ),
+        "cav/in": _enc(
+            {
+                "kind": "reset",
+                "scenario": parse_scenario(ATTACK_SCN).model_dump_json(),
+                "trust": {"mec": pem},
+                "asn1": None,
+                "config": None,
+                "episode": "forged",
+            }
+        ),
+        "detections": _enc(msgspec.msgpack.decode(_frame_payload(heard["detections"][-1]))),
+    }
+    for k, body in forged.items():
+        genuine = heard[k][-1]
+        wrong.sender = genuine[2:10]  # the genuine sender's id, a counter far ahead
+        wrong._counters[f"{p}/{k}"] = 10**12 + wrong._counters.get(f"{p}/{k}", 0)
+        att.put(k, "forged", wrong.seal(f"{p}/{k}", body))
+        att.put(k, "plain", body)
+        att.put(k, "tampered", _tampered(genuine))
+        att.put(k, "replay", heard[k][-4])
+    att.put("cav/in", "replay", heard["cav/in"][0])  # the episode's reset
+
+
+def _enc(obj) -> bytes:
+    return msgspec.msgpack.encode(obj)
 
 
 def _recording(factory, seen: list[bytes], made: list):
@@ -411,8 +502,21 @@ def test_attacks_on_a_three_process_run_are_rejected_and_counted(tmp_path, expos
     assert sum(n for k, n in mec_ctl.items() if k != "accepted") == mec_sent, mec_ctl
     veh_sent = sum(n for (key, _), n in sent.items() if key == "control")
     assert sum(n for k, n in veh_ctl.items() if k != "accepted") == veh_sent, veh_ctl
-    assert f"{sent['cav/in', 'random']} bad inputs" in veh_log
     assert sum(mec_drops.values()) == sum(veh_drops.values()) == 0
+
+    # the simulation's wires (MAC'd with the run's key): forged, plain, tampered and random
+    # frames fail the MAC, replays are refused; none is acted on (the decisions above)
+    def bad(key: str) -> int:
+        return sum(sent[key, kind] for kind in ("forged", "plain", "tampered", "random"))
+
+    for key in ("cav/in", "cav/out", "sync", "detections"):
+        assert sent[key, "forged"] >= 20 and sent[key, "replay"] >= 20, sent
+    assert "0 bad inputs" in veh_log  # nothing reached the vehicle loop
+    assert _mac_line(veh_log, "vehicle") == (bad("cav/in"), sent["cav/in", "replay"]), veh_log
+    assert _mac_line(mec_log, "mec") == (bad("detections"), sent["detections", "replay"]), mec_log
+    for key in ("sync", "cav/out"):
+        got = st["link_mac"][key.replace("/", "_")]
+        assert got == {"bad_mac": bad(key), "replayed": sent[key, "replay"]}, (key, got, sent)
     print("attack", dict(sent), st, "mec", mec_ctl, "vehicle", veh_ctl)
 
 
@@ -469,6 +573,7 @@ def test_a_flood_at_full_rate_is_dropped_and_counted_and_the_episode_completes(t
     veh_ctl, veh_drops = _final_counts(veh_log, "vehicle")
     assert veh_log.strip().endswith("stopped (shutdown)") and veh_ctl["accepted"] == 1
     bad = int(re.search(r"(\d+) bad inputs", veh_log).group(1))
+    bad += _mac_line(veh_log, "vehicle")[0]  # (with the run's link key: they fail the MAC)
     assert 0 < bad + veh_drops["cav_in"] <= sent["cav/in"]
     assert 0 < sum(n for k, n in veh_ctl.items() if k != "accepted") + veh_drops["control"]
     assert (
@@ -520,7 +625,8 @@ def test_a_restarted_mec_is_accepted_and_replays_of_its_old_session_are_not(tmp_
             link = made[0]
             n_old = link.link.sent
             events["killed"] = time.monotonic()
-            cmd = remote.mec_command(endpoint, keys / "mec.key.pem", prefix, None)
+            cmd = remote.mec_command(endpoint, keys / "mec.key.pem", prefix, None,
+                                     link_key=r.link_key_file)  # fmt: skip
             new.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
             if not wait(lambda: link.link.sent > n_old):
                 return
@@ -586,3 +692,93 @@ def test_the_control_gate_obeys_only_the_worlds_fresh_messages_for_its_key():
         gate.open(data, "p/control")
     c = gate.counts()
     assert c["bad_signature"] == 1 + 15 and c["rate_limited"] == 181 + 15
+
+
+# ---------------------------------------------------------------------------- the link MAC
+
+
+def test_the_link_mac_takes_only_authentic_new_frames_of_its_key_expression():
+    """A frame of the run's key once, in order; refused and counted — a replay, an older
+    counter, the same frame on another key expression, a changed payload, tag or counter,
+    another key, a truncated or plain message; a forged frame with a far-ahead counter does
+    not move the sender's counter; a new sender (a restarted MEC) starts afresh."""
+    key = os.urandom(32)
+    world, other = LinkSealer(key), LinkSealer(key)
+    opener = LinkOpener(key, "p/cav/in")
+    first, second = world.seal("p/cav/in", b"a"), world.seal("p/cav/in", b"b")
+    assert opener.open(first) == b"a" and opener.open(second) == b"b"
+    assert opener.open(first) is None and opener.open(second) is None  # replayed
+    assert opener.counts() == {"bad_mac": 0, "replayed": 2}
+    forged = LinkSealer(os.urandom(32), sender=world.sender)
+    forged._counters["p/cav/in"] = 10**12
+    refused = [
+        world.seal("p/detections", b"c"),  # another key expression
+        _tampered(world.seal("p/cav/in", b"d")),
+        forged.seal("p/cav/in", b"e"),
+        b"\x81\xa4kind\xa4step",  # a plain message
+        first[:20],
+        b"",
+    ]
+    sealed = world.seal("p/cav/in", b"f")
+    head = zl_mod._MAC_HEAD
+    refused.append(sealed[: head - 1] + bytes([sealed[head - 1] ^ 1]) + sealed[head:])  # tag
+    refused.append(sealed[:10] + (2**63).to_bytes(8, "big") + sealed[18:])  # counter
+    assert [opener.open(f) for f in refused] == [None] * len(refused)
+    assert opener.counts() == {"bad_mac": len(refused), "replayed": 2}
+    assert opener.open(sealed) == b"f"  # counter 6 of the world: newer than 2
+    assert opener.open(other.seal("p/cav/in", b"g")) == b"g"  # another sender, its counter 1
+    assert opener.accepted == 4
+    with pytest.raises(ValueError):
+        LinkSealer(b"short")
+
+
+def _link_key(tmp_path, name: str):
+    path = tmp_path / "link.key"
+    if name == "missing":
+        return path, "does not exist"
+    if name == "directory":
+        path.mkdir()
+        return path, "not a regular file but a directory"
+    if name == "fifo":
+        if not hasattr(os, "mkfifo"):
+            pytest.skip("needs FIFOs")
+        os.mkfifo(path, 0o600)
+        return path, "not a regular file but a FIFO"
+    write_link_key(path, os.urandom(32))
+    if name == "group_readable":
+        os.chmod(path, 0o640)
+        return path, f"chmod 600 {path}"
+    if name == "short":
+        path.write_text("00" * 16)
+        return path, "at least 64 hex digits"
+    if name == "not_hex":
+        path.write_bytes(b"\xff" * 64)
+        return path, "at least 64 hex digits"
+    raise AssertionError(name)
+
+
+BAD_LINK_KEYS = ["missing", "directory", "fifo", "group_readable", "short", "not_hex"]
+DEAD_ENDPOINT = "tcp/127.0.0.1:9"  # nothing listens; never reached by the checks
+
+
+@pytest.mark.parametrize("service", ["mec", "vehicle"])
+@pytest.mark.parametrize("name", BAD_LINK_KEYS)
+def test_a_bad_link_key_file_is_refused_with_one_line(service, name, tmp_path, capsys):
+    path, needle = _link_key(tmp_path, name)
+    t0 = time.monotonic()
+    code, out, err = run([service, "--link-key", str(path), "--connect", DEAD_ENDPOINT,
+                          "--idle-timeout", "1", "--max-runtime", "1"], capsys)  # fmt: skip
+    assert_one_line_error(code, out, err)
+    assert "--link-key" in err and needle in " ".join(err.split()), err
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_the_run_writes_its_link_key_for_the_owner_only(tmp_path):
+    """The key file the world writes: mode 0600, 32 bytes, read back by the services' check;
+    an unreadable one (EACCES) is refused too."""
+    path = write_link_key(tmp_path / "link.key", key := os.urandom(32))
+    assert os.stat(path).st_mode & 0o777 == 0o600 and check_link_key_file(path) == key
+    if os.geteuid() != 0:
+        os.chmod(path, 0o000)
+        with pytest.raises(KeyFileError, match="cannot read link key"):
+            check_link_key_file(path)

@@ -293,7 +293,8 @@ def flood_absorption(endpoint: str, rates=FLOOD_RATES, seconds: float = 120.0,
     planner = Planner(load_builtin("occluded_yield_junction"))
     deadline = 1.0 / scn.plan_rate
     vehicle_ep, prefix = _free_endpoint(), "cavplan-bench-flood"
-    rows, before = [], {"bad_input": 0, "not_a_request": 0, "cav_in_dropped": 0, "repeated": 0}
+    rows, before = [], {"bad_input": 0, "not_a_request": 0, "cav_in_dropped": 0, "repeated": 0,
+                        "bad_mac": 0}  # fmt: skip
     with zenoh_run(endpoint, prefix=prefix, vehicle_process=True,
                    vehicle_listen=vehicle_ep) as r:  # fmt: skip
         for rate in rates:
@@ -349,13 +350,14 @@ def _flood_row(rate, sent, window, steps, plan_rate, deadline, ep, error, before
     got = {k: inputs.get(k, before[k]) - before[k] for k in before}
     before.update({k: inputs.get(k, before[k]) for k in before})
     span = window[1] - window[0]
-    received = got["bad_input"] + got["not_a_request"] + got["cav_in_dropped"]
+    # (with the run's link key, what is not the world's fails its MAC: bad_mac)
+    received = got["bad_input"] + got["not_a_request"] + got["bad_mac"] + got["cav_in_dropped"]
     p99 = float(np.percentile(times, 99))
     return {
         "rate": rate, "sent": None if sent is None else sent["sent"],
         "sent_per_s": None if sent is None else sent["sent"] / sent["seconds"],
         "received": received, "received_per_s": received / span if span else 0.0,
-        "bad_input": got["bad_input"] + got["not_a_request"],
+        "bad_input": got["bad_input"] + got["not_a_request"], "bad_mac": got["bad_mac"],
         "queue_dropped": got["cav_in_dropped"],
         "repeated_requests": got["repeated"],
         "cycles": int(times.size), "cycle_p50_ms": 1e3 * float(np.percentile(times, 50)),

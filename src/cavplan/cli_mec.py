@@ -45,6 +45,26 @@ def _check_control_trust(path: Path | None) -> dict:
         raise typer.BadParameter(str(exc), param_hint="--control-trust") from None
 
 
+def _check_link_key(path: Path | None) -> bytes | None:
+    """The secret of ``--link-key`` (None without), or a :class:`typer.BadParameter` for a
+    file that is missing, unreadable, not regular, readable by group or others, or no key."""
+    from cavplan.v2x.keys import KeyFileError, check_link_key_file
+
+    if path is None:
+        return None
+    try:
+        return check_link_key_file(path)
+    except KeyFileError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--link-key") from None
+
+
+LINK_KEY_HELP = (
+    "the run's link key (a file of 64 hex digits, mode 0600; `cavplan simulate --link zenoh` "
+    "makes one per run): P/detections, P/sync, P/cav/in and P/cav/out are HMAC'd, and what "
+    "fails the MAC is dropped and counted; none: those wires are plain"
+)
+
+
 def _echo_refused(who: str, stats: dict) -> None:
     """One line: the control messages refused by kind, and the subscriber queues' drops."""
     refused = {k: v for k, v in stats["control"].items() if k != "accepted" and v}
@@ -71,6 +91,7 @@ def mec(
             "P/control and P/ping messages it signed are obeyed; none: no such message"
         ),
     ] = None,
+    link_key: Annotated[Path | None, typer.Option(help=LINK_KEY_HELP)] = None,
     asn1: Annotated[
         Path | None, typer.Option(help="ASN.1 directory of the ETSI CPM: encode L_ext as CPM")
     ] = None,
@@ -118,7 +139,7 @@ def mec(
                               prefix=prefix),  # fmt: skip
             key_file=key_file, signer_id=signer_id, asn1_dir=asn1, fault=fault,
             fault_start=fault_start, idle_timeout=idle_timeout, max_runtime=max_runtime,
-            control_trust=control_trust,
+            control_trust=control_trust, link_key=link_key,
         )  # fmt: skip
     except ValidationError as exc:
         err = exc.errors()[0]
@@ -130,6 +151,7 @@ def mec(
         except KeyFileError as exc:
             raise typer.BadParameter(str(exc), param_hint="--key-file") from None
     _check_control_trust(control_trust)
+    _check_link_key(link_key)
     try:
         stats = serve(params, load_builtin("occluded_yield_junction"), log=typer.echo)
     except (LinkError, CodecError) as exc:
@@ -137,7 +159,8 @@ def mec(
     _echo_refused("mec", stats)
     typer.echo(
         f"mec: {stats['batches']} batches, {stats['published']} messages published, "
-        f"{stats['bad_input']} bad inputs; stopped ({stats['reason']})"
+        f"{stats['bad_input']} bad inputs, {stats['bad_mac']} bad MACs, "
+        f"{stats['mac_replayed']} replayed; stopped ({stats['reason']})"
     )
 
 
@@ -157,6 +180,7 @@ def vehicle(
             "P/control messages it signed are obeyed; none: no such message"
         ),
     ] = None,
+    link_key: Annotated[Path | None, typer.Option(help=LINK_KEY_HELP)] = None,
     idle_timeout: Annotated[
         float, typer.Option(help="exit after this long without input [s]")
     ] = 60.0,
@@ -178,12 +202,14 @@ def vehicle(
     params = ZenohParams(connect=tuple(connect or [DEFAULT_ENDPOINT]),
                          listen=tuple(listen or ()), prefix=prefix)  # fmt: skip
     trust = _check_control_trust(control_trust)
+    secret = _check_link_key(link_key)
     try:
         stats = serve_vehicle(params, load_builtin("occluded_yield_junction"), idle_timeout,
-                              max_runtime, control_trust=trust)  # fmt: skip
+                              max_runtime, control_trust=trust, link_key=secret)  # fmt: skip
     except LinkError as exc:
         raise typer.BadParameter(str(exc)) from None
     _echo_refused("vehicle", stats)
     typer.echo(f"vehicle: {stats['episodes']} episodes, {stats['steps']} steps, "
-               f"{stats['bad_input']} bad inputs, {stats['repeated']} repeated requests; "
+               f"{stats['bad_input']} bad inputs, {stats['repeated']} repeated requests, "
+               f"{stats['bad_mac']} bad MACs, {stats['mac_replayed']} replayed; "
                f"stopped ({stats['reason']})")  # fmt: skip

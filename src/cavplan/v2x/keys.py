@@ -264,3 +264,55 @@ def check_key_dir(
             why += f"; the store has it as {', '.join(holders)}, but the signer is {signer_id!r}"
         raise KeyFileError(f"the trust store lacks the public half of {private_path}: {why}")
     return key, trust
+
+
+# ---------------------------------------------------------------------------- the link key
+# The run's shared secret of the link MAC (cavplan.v2x.zenoh_link.LinkSealer): a file of 64 hex
+# digits (32 bytes; `openssl rand -hex 32`), mode 0600, that `cavplan simulate --link zenoh`
+# writes into its run directory and hands to `cavplan mec` / `cavplan vehicle --link-key FILE`.
+
+LINK_KEY_BYTES = 32  # = cavplan.v2x.zenoh_link.LINK_KEY_BYTES
+MAX_LINK_KEY_FILE_BYTES = 4096
+
+
+def write_link_key(path: Path, key: bytes) -> Path:
+    """Write ``key`` as hex digits to ``path`` (mode 0600)."""
+    try:
+        _write_file(Path(path), key.hex().encode() + b"\n", 0o600)
+    except OSError as exc:
+        raise KeyFileError(f"cannot write link key {path}: {exc.strerror or exc}") from None
+    return Path(path)
+
+
+def check_link_key_file(path: Path) -> bytes:
+    """The secret in the link key file ``path``, refused with a :class:`KeyFileError` if the
+    file is missing or unreadable, not a regular file, accessible by group or others (mode &
+    0o077), or not at least 64 hex digits."""
+    from cavplan.io.safe_open import check_regular, read_bytes
+
+    path = Path(path)
+    try:
+        st = check_regular(path, MAX_LINK_KEY_FILE_BYTES)
+        if st.st_mode & PRIVATE_KEY_MODE_MASK:
+            raise KeyFileError(
+                f"link key {path} is accessible by group or others (mode "
+                f"{stat.S_IMODE(st.st_mode):04o}): run chmod 600 {path}"
+            )
+        data = read_bytes(path, MAX_LINK_KEY_FILE_BYTES)
+        if os.stat(path).st_mode & PRIVATE_KEY_MODE_MASK:  # changed while it was read
+            raise KeyFileError(f"link key {path} is accessible by group or others: run chmod "
+                               f"600 {path}")  # fmt: skip
+    except FileNotFoundError:
+        raise KeyFileError(f"link key {path} does not exist") from None
+    except OSError as exc:  # unreadable; FileReadError: not a regular file, too large
+        raise KeyFileError(f"cannot read link key {path}: {exc.strerror or exc}") from None
+    try:
+        key = bytes.fromhex(data.decode("ascii").strip())
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) < LINK_KEY_BYTES:
+        raise KeyFileError(
+            f"link key {path}: not a secret of at least {2 * LINK_KEY_BYTES} hex digits (make "
+            "one with `openssl rand -hex 32`, then chmod 600 it)"
+        )
+    return key

@@ -16,7 +16,10 @@ on ``P/ping`` starts a new episode (fresh tracks and the episode's fault) and is
 Messages on ``P/control`` and ``P/ping`` count only if signed by a key of ``control_trust``
 (:class:`cavplan.v2x.zenoh_link.ControlGate`; without it none does); the rest is counted
 (``stats["control"]``) and ignored. Every subscriber queue is bounded (drops counted in
-``stats["queue_dropped"]``).
+``stats["queue_dropped"]``). With ``link_key`` (the run's secret,
+:func:`cavplan.v2x.keys.check_link_key_file`) only authentic new frames on ``P/detections`` are
+taken (:class:`cavplan.v2x.zenoh_link.LinkOpener`; the rest counted in ``stats["bad_mac"]`` and
+``stats["mac_replayed"]``) and ``P/sync`` is sent as frames; without it both are plain.
 """
 
 from __future__ import annotations
@@ -31,12 +34,15 @@ from pydantic import BaseModel, ConfigDict, Field
 from cavplan.road.junction import Junction
 from cavplan.sim.mec import MecParams, MecServer
 from cavplan.v2x.codec import CodecError, make_codec
-from cavplan.v2x.keys import load_private_key, load_trust_store
+from cavplan.v2x.keys import check_link_key_file, load_private_key, load_trust_store
 from cavplan.v2x.link import MecFaultSpec, decode_detections, run_mec
 from cavplan.v2x.security import Signer
 from cavplan.v2x.zenoh_link import (
     ControlGate,
+    LinkOpener,
+    LinkSealer,
     ResetMessage,
+    SealedPublisher,
     SyncMessage,
     ZenohParams,
     open_session,
@@ -56,6 +62,9 @@ class MecServiceParams(BaseModel):
         None, description="the world's public key(s) (.pub.pem or a directory) for P/control "
         "and P/ping; None: none are obeyed"
     )  # fmt: skip
+    link_key: Path | None = Field(
+        None, description="the run's link key file (P/detections, P/sync MAC'd); None: plain"
+    )
     signer_id: str = Field("mec", description="signer id in the envelopes")
     asn1_dir: Path | None = Field(None, description="ASN.1 directory: encode L_ext as CPM")
     mec: MecParams = MecParams()
@@ -68,13 +77,16 @@ class MecServiceParams(BaseModel):
 
 def serve(p: MecServiceParams, junction: Junction, log=None) -> dict:
     """Run the MEC loop (module docstring) until it ends; returns counters."""
+    link_key = check_link_key_file(p.link_key) if p.link_key is not None else None
     session = open_session(p.zenoh)
     pre = p.zenoh.prefix
-    sub_det, detections = queue_subscriber(session, f"{pre}/detections")
+    opener = None if link_key is None else LinkOpener(link_key, f"{pre}/detections")
+    sub_det, detections = queue_subscriber(session, f"{pre}/detections", opener=opener)
     sub_ping, pings = queue_subscriber(session, f"{pre}/ping")
     sub_ctl, control = queue_subscriber(session, f"{pre}/control")
     pub_lext = session.declare_publisher(f"{pre}/lext")
-    pub_sync = session.declare_publisher(f"{pre}/sync")
+    pub_sync = SealedPublisher(session.declare_publisher(f"{pre}/sync"), f"{pre}/sync",
+                               None if link_key is None else LinkSealer(link_key))  # fmt: skip
     codec = make_codec(p.asn1_dir)
     key = load_private_key(p.key_file) if p.key_file is not None else None
     signer = Signer(p.signer_id, key)
@@ -142,6 +154,8 @@ def serve(p: MecServiceParams, junction: Junction, log=None) -> dict:
             sub.undeclare()
         session.close()
         stats["control"] = gate.counts()
+        stats["bad_mac"] = 0 if opener is None else opener.bad_mac
+        stats["mac_replayed"] = 0 if opener is None else opener.replayed
         stats["queue_dropped"] = {"detections": detections.dropped, "ping": pings.dropped,
                                   "control": control.dropped}  # fmt: skip
     return stats

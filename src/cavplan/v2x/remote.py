@@ -9,7 +9,11 @@ one episode and returns the factory :func:`cavplan.sim.episode.run_episode` take
 The children connect to that endpoint and listen nowhere (``vehicle_listen``: the vehicle also
 on that endpoint). The world signs its ``P/ping`` and ``P/control`` messages with a key pair of
 its own, made for the run (signer :data:`cavplan.v2x.zenoh_link.CONTROL_SIGNER`); the children
-get its public half (``--control-trust``) and obey nothing else.
+get its public half (``--control-trust``) and obey nothing else. ``P/detections``, ``P/sync``,
+``P/cav/in`` and ``P/cav/out`` are MAC'd (:class:`cavplan.v2x.zenoh_link.LinkSealer`) with a
+secret made for the run (32 bytes of :func:`secrets.token_bytes`), handed to the children in a
+file of mode 0600 in the run's private temporary directory (``--link-key FILE``; not on the
+command line, which ``ps`` shows).
 
 The keys are checked (:func:`cavplan.v2x.keys.check_key_dir`) before a process starts. A MEC
 that stops answering during an episode is in the link's counters as ``mec_lost`` (simulated
@@ -20,6 +24,7 @@ episode ``aborted`` with a :class:`LinkError` that says how it died.
 from __future__ import annotations
 
 import contextlib
+import secrets
 import signal
 import subprocess
 import sys
@@ -32,7 +37,14 @@ from cavplan.config import PlannerConfig
 from cavplan.sim.mec import SimulatedLink
 from cavplan.sim.scenario import Scenario
 from cavplan.v2x.codec import Codec, make_codec
-from cavplan.v2x.keys import check_key_dir, generate_keys, key_paths, load_private_key
+from cavplan.v2x.keys import (
+    LINK_KEY_BYTES,
+    check_key_dir,
+    generate_keys,
+    key_paths,
+    load_private_key,
+    write_link_key,
+)
 from cavplan.v2x.link import LinkError, MecLink
 from cavplan.v2x.security import Signer, Verifier, VerifierParams
 from cavplan.v2x.zenoh_link import (
@@ -144,6 +156,7 @@ class RemoteMec:
     trust_pem: dict[str, str]
     asn1_dir: Path | None = None
     vehicle: subprocess.Popen | None = None
+    link_key_file: Path | None = None  # the run's link key (mode 0600), for a restarted MEC
 
     def cav(self, scn: Scenario, config: PlannerConfig | None = None):
         """The vehicle process's proxy for an episode of ``scn`` (needs ``vehicle_process``);
@@ -177,14 +190,18 @@ class RemoteMec:
 
 
 def mec_command(endpoint: str, key_file: Path, prefix: str, asn1_dir: Path | None,
-                control_trust: Path | None = None) -> list[str]:  # fmt: skip
-    """The command line of the MEC child process (``control_trust``: the world's public key)."""
+                control_trust: Path | None = None,
+                link_key: Path | None = None) -> list[str]:  # fmt: skip
+    """The command line of the MEC child process (``control_trust``: the world's public key;
+    ``link_key``: the file of the run's link key)."""
     cmd = [sys.executable, "-m", "cavplan.cli", "mec", "--connect", endpoint, "--prefix", prefix]
     cmd += ["--key-file", str(key_file), "--signer-id", SIGNER_ID, "--idle-timeout", "120"]
     if asn1_dir is not None:
         cmd += ["--asn1", str(asn1_dir)]
     if control_trust is not None:
         cmd += ["--control-trust", str(control_trust)]
+    if link_key is not None:
+        cmd += ["--link-key", str(link_key)]
     return cmd
 
 
@@ -210,13 +227,18 @@ def zenoh_run(
         # its public half only for those)
         control_key, control_pub = generate_keys(tmp / "control", CONTROL_SIGNER)
         control_signer = Signer(CONTROL_SIGNER, load_private_key(control_key))
+        # the run's link key (P/detections, P/sync, P/cav/in, P/cav/out), in a file of mode
+        # 0600 in the private temporary directory (mode 0700), not on the command line
+        link_key = secrets.token_bytes(LINK_KEY_BYTES)
+        link_key_file = write_link_key(tmp / "link.key", link_key)
         world = ZenohWorld(ZenohParams(listen=(endpoint,), prefix=prefix,
                                        startup_timeout=startup_timeout),
-                           control_signer=control_signer)  # fmt: skip
+                           control_signer=control_signer, link_key=link_key)  # fmt: skip
         stack.callback(world.close)
         log_path = (log_dir or tmp) / "mec.log"
         log = stack.enter_context(open(log_path, "w"))  # noqa: SIM115
-        proc = subprocess.Popen(mec_command(endpoint, key_file, prefix, asn1_dir, control_pub),
+        proc = subprocess.Popen(mec_command(endpoint, key_file, prefix, asn1_dir, control_pub,
+                                            link_key_file),
                                 stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
 
         def stop() -> None:
@@ -233,7 +255,8 @@ def zenoh_run(
         if vehicle_process:
             vlog = stack.enter_context(open(log_path.with_name("vehicle.log"), "w"))  # noqa: SIM115
             vcmd = [sys.executable, "-m", "cavplan.cli", "vehicle", "--connect", endpoint,
-                    "--prefix", prefix, "--control-trust", str(control_pub)]  # fmt: skip
+                    "--prefix", prefix, "--control-trust", str(control_pub),
+                    "--link-key", str(link_key_file)]  # fmt: skip
             if vehicle_listen is not None:
                 vcmd += ["--listen", vehicle_listen]
             vproc = subprocess.Popen(vcmd, stdout=vlog, stderr=subprocess.STDOUT)
@@ -250,4 +273,4 @@ def zenoh_run(
             stack.callback(stop_vehicle)
         pems = {p.name[: -len(".pub.pem")]: p.read_text() for p in keys_dir.glob("*.pub.pem")}
         yield RemoteMec(world, proc, trust, codec, VerifierParams(), log_path, pems, asn1_dir,
-                        vproc)  # fmt: skip
+                        vproc, link_key_file)  # fmt: skip

@@ -24,6 +24,13 @@ no answer and is counted (``bad_input``),
 and :class:`RemoteCav` sends a request again (same id) every :data:`RETRY_S` until it is
 answered: the vehicle answers a repeated ``step`` or ``finish`` with the answer it gave
 (``repeated``), without stepping twice.
+
+With ``link_key`` (the run's secret, ``cavplan vehicle --link-key FILE``) only authentic new
+frames on ``P/cav/in`` are taken (:class:`cavplan.v2x.zenoh_link.LinkOpener`: the rest are
+counted, ``bad_mac`` and ``mac_replayed``, and never answered) and the answers on ``P/cav/out``
+are sent as frames (each send, a repeated answer too, with a new counter); without it both are
+plain. :class:`RemoteCav` seals each send of a request likewise (the world's
+:class:`cavplan.v2x.zenoh_link.ZenohWorld` with the link key).
 """
 
 from __future__ import annotations
@@ -51,6 +58,9 @@ from cavplan.v2x.link import LinkError
 from cavplan.v2x.security import Verifier
 from cavplan.v2x.zenoh_link import (
     ControlGate,
+    LinkOpener,
+    LinkSealer,
+    SealedPublisher,
     ZenohParams,
     open_session,
     queue_subscriber,
@@ -207,18 +217,28 @@ class VehicleLoop:
 
 def serve_vehicle(p: ZenohParams, junction: Junction, idle_timeout: float = 60.0,
                   max_runtime: float = 3600.0,
-                  control_trust: dict | None = None) -> dict:  # fmt: skip
+                  control_trust: dict | None = None,
+                  link_key: bytes | None = None) -> dict:  # fmt: skip
     """Run the vehicle loop (module docstring) until it ends; returns counters.
-    ``control_trust``: the world's public key(s) ``{signer id: key}`` for ``P/control``."""
+    ``control_trust``: the world's public key(s) ``{signer id: key}`` for ``P/control``;
+    ``link_key``: the run's secret of the link MAC (None: plain ``P/cav/in`` and ``P/cav/out``)."""
     session = open_session(p)
-    sub_in, inbox = queue_subscriber(session, f"{p.prefix}/cav/in", INBOX_SIZE,
-                                     accept=_maybe_request)  # fmt: skip
+    cav_in, cav_out = f"{p.prefix}/cav/in", f"{p.prefix}/cav/out"
+    opener = None if link_key is None else LinkOpener(link_key, cav_in)
+    sub_in, inbox = queue_subscriber(session, cav_in, INBOX_SIZE, accept=_maybe_request,
+                                     opener=opener)  # fmt: skip
     sub_ctl, control = queue_subscriber(session, f"{p.prefix}/control")
-    pub = session.declare_publisher(f"{p.prefix}/cav/out")
+    pub = SealedPublisher(session.declare_publisher(cav_out), cav_out,
+                          None if link_key is None else LinkSealer(link_key))  # fmt: skip
     gate = ControlGate(control_trust or {})
     loop = VehicleLoop(junction)
+
+    def mac() -> dict[str, int]:
+        return {"bad_mac": 0 if opener is None else opener.bad_mac,
+                "mac_replayed": 0 if opener is None else opener.replayed}  # fmt: skip
+
     loop.counters = lambda: {"cav_in_dropped": inbox.dropped, "not_a_request": inbox.refused,
-                             "control": gate.counts()}  # fmt: skip
+                             **mac(), "control": gate.counts()}  # fmt: skip
     reason = "max_runtime"
     t0 = last = time.monotonic()
     try:
@@ -243,7 +263,7 @@ def serve_vehicle(p: ZenohParams, junction: Junction, idle_timeout: float = 60.0
             sub.undeclare()
         session.close()
     ignored = {**loop.ignored, "bad_input": loop.ignored["bad_input"] + inbox.refused}
-    return {**loop.stats, **ignored, "reason": reason, "control": gate.counts(),
+    return {**loop.stats, **ignored, **mac(), "reason": reason, "control": gate.counts(),
             "queue_dropped": {"cav_in": inbox.dropped, "control": control.dropped}}  # fmt: skip
 
 

@@ -18,6 +18,14 @@ generated on the wall clock); the services open them with a :class:`ControlGate`
 signer, signature, fresh, not replayed, this key expression, per claimed signer at most
 ``rate`` per second) and count and ignore the rest.
 
+``P/detections``, ``P/sync``, ``P/cav/in`` and ``P/cav/out`` (the simulation's own wires) are
+authenticated with a secret the world makes for the run and shares with its children
+(:class:`LinkSealer`, :class:`LinkOpener`): each message is a frame of HMAC-SHA256 over the key
+expression, the sender's id and counter and the payload; a receiver drops and counts what fails
+the MAC or is no frame (``bad_mac``) and what is not newer than the last accepted message of its
+sender (``replayed``). Without a secret (a hand-run service without ``--link-key``) these wires
+are plain, as before.
+
 Sessions run with multicast and gossip scouting off and explicit endpoints (default: the world
 listens on ``tcp/127.0.0.1:7447`` and the MEC connects), so nothing leaves the configured
 addresses; a session without ``listen`` endpoints listens nowhere (Zenoh's peer default would
@@ -26,8 +34,12 @@ be ``tcp/[::]:0``, a random port on every interface).
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import queue
+import secrets
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -163,11 +175,103 @@ class BoundedQueue(queue.Queue):
             self.dropped += 1
 
 
+LINK_KEY_BYTES = 32  # the run's shared secret of the link MAC
+_MAC_MAGIC = b"\xc1M"  # 0xc1 is no MessagePack type: a frame is never taken for a message
+_MAC_HEAD = len(_MAC_MAGIC) + 8 + 8 + 32  # magic, sender id, counter, tag
+_MAC_CONTEXT = b"cavplan-link-mac-v1\0"
+MAX_MAC_SENDERS = 64  # sender ids a receiver remembers (a restarted MEC is a new sender)
+
+
+def _mac(key: bytes, keyexpr: bytes, sender: bytes, counter: bytes, payload: bytes) -> bytes:
+    head = _MAC_CONTEXT + len(keyexpr).to_bytes(2, "big") + keyexpr + sender + counter
+    return hmac.new(key, head + payload, hashlib.sha256).digest()
+
+
+class LinkSealer:
+    """A sender's frames of the link MAC (module docstring): ``magic | sender id (8 random
+    bytes, one per process) | counter (uint64, per key expression, from 1) | HMAC-SHA256 tag |
+    payload``, the tag over the key expression, sender id, counter and payload."""
+
+    def __init__(self, key: bytes, sender: bytes | None = None) -> None:
+        if len(key) < LINK_KEY_BYTES:
+            raise ValueError(f"a link key has at least {LINK_KEY_BYTES} bytes")
+        self._key = bytes(key)
+        self.sender = secrets.token_bytes(8) if sender is None else sender
+        self._counters: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def seal(self, keyexpr: str, payload: bytes) -> bytes:
+        with self._lock:
+            n = self._counters.get(keyexpr, 0) + 1
+            self._counters[keyexpr] = n
+        counter = n.to_bytes(8, "big")
+        tag = _mac(self._key, keyexpr.encode(), self.sender, counter, payload)
+        return _MAC_MAGIC + self.sender + counter + tag + payload
+
+
+class LinkOpener:
+    """A receiver's check of the frames on one key expression: :meth:`open` gives the payload
+    of an authentic frame newer than the last accepted one of its sender, else None, counted in
+    ``bad_mac`` (no frame, or a tag that does not match: constant-time compare) or
+    ``replayed`` (a counter not above its sender's last). Thread-safe (Zenoh's callbacks)."""
+
+    def __init__(self, key: bytes, keyexpr: str) -> None:
+        if len(key) < LINK_KEY_BYTES:
+            raise ValueError(f"a link key has at least {LINK_KEY_BYTES} bytes")
+        self._key, self._keyexpr = bytes(key), keyexpr.encode()
+        self.accepted = self.bad_mac = self.replayed = 0
+        self._last: dict[bytes, int] = {}  # sender id: last accepted counter (insertion order)
+        self._lock = threading.Lock()
+
+    def open(self, data: bytes) -> bytes | None:
+        if len(data) < _MAC_HEAD or not data.startswith(_MAC_MAGIC):
+            with self._lock:
+                self.bad_mac += 1
+            return None
+        i = len(_MAC_MAGIC)
+        sender, counter, tag = data[i : i + 8], data[i + 8 : i + 16], data[i + 16 : _MAC_HEAD]
+        payload = data[_MAC_HEAD:]
+        good = hmac.compare_digest(tag, _mac(self._key, self._keyexpr, sender, counter, payload))
+        n = int.from_bytes(counter, "big")
+        with self._lock:
+            if not good:
+                self.bad_mac += 1
+                return None
+            if n <= self._last.get(sender, 0):
+                self.replayed += 1
+                return None
+            self._last.pop(sender, None)
+            self._last[sender] = n
+            while len(self._last) > MAX_MAC_SENDERS:  # the oldest sender first
+                del self._last[next(iter(self._last))]
+            self.accepted += 1
+        return payload
+
+    def counts(self) -> dict[str, int]:
+        return {"bad_mac": self.bad_mac, "replayed": self.replayed}
+
+
+class SealedPublisher:
+    """A publisher whose payloads go out as frames of ``sealer`` (None: plain)."""
+
+    def __init__(self, publisher, keyexpr: str, sealer: LinkSealer | None) -> None:
+        self._pub, self._keyexpr, self._sealer = publisher, keyexpr, sealer
+
+    def put(self, data: bytes) -> None:
+        if self._sealer is not None:
+            data = self._sealer.seal(self._keyexpr, data)
+        self._pub.put(data)
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
 def queue_subscriber(session, key: str, maxsize: int = QUEUE_SIZE, max_payload: int = MAX_PAYLOAD,
-                     accept=None):  # fmt: skip
+                     accept=None, opener: LinkOpener | None = None):  # fmt: skip
     """A subscriber on ``key`` whose payloads (bytes) go into a :class:`BoundedQueue`:
-    (subscriber, queue). Payloads over ``max_payload`` bytes are dropped and counted too, and
-    those the cheap check ``accept(payload) -> bool`` refuses (counted in ``refused``)."""
+    (subscriber, queue). Payloads over ``max_payload`` bytes are dropped and counted too; with
+    ``opener`` only the payloads of authentic new frames go on (the opener counts the rest);
+    then those the cheap check ``accept(payload) -> bool`` refuses (counted in ``refused``)."""
     q = BoundedQueue(maxsize)
 
     def on(sample) -> None:
@@ -175,6 +279,10 @@ def queue_subscriber(session, key: str, maxsize: int = QUEUE_SIZE, max_payload: 
             q.dropped += 1
             return
         data = sample.payload.to_bytes()
+        if opener is not None:
+            data = opener.open(data)
+            if data is None:
+                return
         if accept is not None and not accept(data):
             q.refused += 1
         else:
@@ -272,19 +380,37 @@ def shutdown_requested(control: queue.Queue, gate: ControlGate, key: str) -> boo
 class ZenohWorld:
     """The simulator's Zenoh session for a run: publishes detections, receives L_ext; signs
     its messages on ``P/ping`` and ``P/control`` with ``control_signer`` (None: unsigned, which
-    the services ignore)."""
+    the services ignore); with ``link_key`` (the run's secret) its messages on ``P/detections``
+    and ``P/cav/in`` are MAC'd frames, and of ``P/sync`` and ``P/cav/out`` only authentic new
+    frames are taken (:meth:`mac_counts`: the rest)."""
 
-    def __init__(self, params: ZenohParams, control_signer: Signer | None = None) -> None:
+    def __init__(self, params: ZenohParams, control_signer: Signer | None = None,
+                 link_key: bytes | None = None) -> None:  # fmt: skip
         self.params = p = params
         self.control_signer = control_signer
         self._session = open_session(p)
+        sealer = None if link_key is None else LinkSealer(link_key)
+        self.openers: dict[str, LinkOpener] = {}
+        if link_key is not None:
+            for name in ("sync", "cav/out"):
+                self.openers[name] = LinkOpener(link_key, f"{p.prefix}/{name}")
         self._sub_lext, self.lext = queue_subscriber(self._session, f"{p.prefix}/lext")
-        self._sub_sync, self.sync = queue_subscriber(self._session, f"{p.prefix}/sync")
-        self.pub_det = self._session.declare_publisher(f"{p.prefix}/detections")
+        self._sub_sync, self.sync = queue_subscriber(self._session, f"{p.prefix}/sync",
+                                                     opener=self.openers.get("sync"))  # fmt: skip
+        det = f"{p.prefix}/detections"
+        self.pub_det = SealedPublisher(self._session.declare_publisher(det), det, sealer)
         self._pub_ping = self._session.declare_publisher(f"{p.prefix}/ping")
         # the vehicle process, if one runs (cavplan.v2x.vehicle_service)
-        self._sub_cav, self.cav_out = queue_subscriber(self._session, f"{p.prefix}/cav/out")
-        self.pub_cav = self._session.declare_publisher(f"{p.prefix}/cav/in")
+        self._sub_cav, self.cav_out = queue_subscriber(
+            self._session, f"{p.prefix}/cav/out", opener=self.openers.get("cav/out")
+        )
+        cav_in = f"{p.prefix}/cav/in"
+        self.pub_cav = SealedPublisher(self._session.declare_publisher(cav_in), cav_in, sealer)
+
+    def mac_counts(self) -> dict[str, dict[str, int]]:
+        """Frames refused on ``P/sync`` and ``P/cav/out`` (``bad_mac``, ``replayed``) since the
+        start ({} without a link key)."""
+        return {k.replace("/", "_"): o.counts() for k, o in self.openers.items()}
 
     def reset(self, fault: ResetMessage, timeout: float | None = None) -> None:
         """Start a new episode at the MEC and wait for its answer (LinkError on time-out)."""
@@ -366,9 +492,15 @@ class ZenohLink:
     _heard: bool = False  # dead, but a MEC has answered since
     _echo: dict[bytes, None] = field(default_factory=dict)
     _dropped0: dict[str, int] = field(default_factory=dict)
+    _mac0: dict[str, dict[str, int]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._dropped0 = self.world.dropped()
+        self._mac0 = self._mac_counts()
+
+    def _mac_counts(self) -> dict[str, dict[str, int]]:
+        counts = getattr(self.world, "mac_counts", None)  # (a world without the link MAC)
+        return {} if counts is None else counts()
 
     def _own(self, msg: SyncMessage) -> None:
         """``msg``'s envelope is the MEC's: its copy on ``P/lext`` is expected (not foreign)."""
@@ -492,6 +624,10 @@ class ZenohLink:
             "superseded": self.superseded,
             "queue_dropped": {
                 k: v - self._dropped0.get(k, 0) for k, v in self.world.dropped().items()
+            },
+            "link_mac": {
+                k: {c: n - self._mac0.get(k, {}).get(c, 0) for c, n in v.items()}
+                for k, v in self._mac_counts().items()
             },
             "verifier": self.verifier.counts.as_dict(),
         }
