@@ -14,8 +14,9 @@ blocked gets EOF and the case fails on its message instead of hanging the test r
 Time: a subprocess reports the CPU time of ``main()`` alone (start-up excluded) and must stay
 below CPU_BOUND_S (the issue's 2 s; CPU time, so a busy machine does not make it flaky, and a
 CPU-bound hang such as the alias bomb shows), its wall time below WALL_BOUND_S (interpreter
-and imports included: about 2 s here; the subprocess timeout ends a hang). An in-process case
-must end within WALL_BOUND_S wall time (lazy imports of lanelet2 or commonroad included).
+and imports included: about 2 s here, a hang guard; the subprocess timeout ends a hang). An
+in-process case must end within WALL_BOUND_S wall time (lazy imports of lanelet2 or commonroad
+included).
 """
 
 from __future__ import annotations
@@ -35,8 +36,11 @@ from test_campaign_report import _row
 from test_cli import assert_one_line_error, run
 
 CPU_BOUND_S = 2.0  # CPU seconds of main() in the subprocess (the issue's "within 2 s")
-WALL_BOUND_S = 8.0  # wall seconds, interpreter start-up and lazy imports included
-TIMEOUT_S = 20.0  # a subprocess still running then has hung
+# wall seconds, interpreter start-up and lazy imports included: a guard against hangs only
+# (the lazy import of the CommonRoad checker alone took 8.8 s on a loaded 2-core machine);
+# CPU_BOUND_S is the measure, and a blocked FIFO read is released after 4 s (wrong message)
+WALL_BOUND_S = 30.0
+TIMEOUT_S = 40.0  # a subprocess still running then has hung
 needs_fifo = pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs FIFOs")
 
 # main() in a child, its CPU time written to argv[1] at exit (none if it dies by a signal)

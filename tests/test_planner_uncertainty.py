@@ -228,7 +228,7 @@ def test_a_corrupt_field_never_turns_a_stop_into_a_merge(case, name, data):
     # never silently gone (a broken prediction along a lane the object is not on is not used,
     # so it is no corrupt field there)
     assert counted or dropped or field == "prediction"
-    if o.id not in sum(base.dropped_objects.values(), ()):
+    if o.id not in sum(base.dropped_objects.values(), ()) and field != "prediction":
         # an object the base used is not dropped for its corrupt field
         assert counted or "external_unused" in res.dropped_objects
 
