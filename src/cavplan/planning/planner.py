@@ -190,7 +190,7 @@ class Planner:
         )  # fmt: skip
 
     def _initial_state(self, inp: PlanningInput) -> tuple[np.ndarray, float]:
-        inp = self.clean_input(inp)
+        """(x₀, lateral offset) of an input cleaned by :meth:`clean_input`."""
         e = inp.ego
         vals = np.array([e.x, e.y, e.yaw, e.v, e.a, inp.t_now], dtype=float)
         if not np.all(np.isfinite(vals)):
@@ -591,7 +591,7 @@ class Planner:
         lim = self.config.limits
         if lim.jerk_max is None:
             return False
-        x0, _ = self._initial_state(inp)
+        x0, _ = self._initial_state(self.clean_input(inp))
         ctx = select_context(self.contexts, float(x0[0]))
         if ctx.kind != "merge" or float(x0[0]) >= self.junction.s_pga:
             return False

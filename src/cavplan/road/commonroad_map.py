@@ -61,6 +61,7 @@ from cavplan.road.map_junction import (
     MapError,
     chain_xy,
     junction_from_geometry,
+    read_map_file,
 )
 from cavplan.road.path import ReferencePath
 
@@ -152,14 +153,9 @@ def read_xml(path: Path, what: str, max_bytes: int = MAX_XML_BYTES) -> bytes:
     """The content of the CommonRoad XML file ``path`` (a ``what`` file): MapError if it is
     missing, no regular file (a FIFO would block), larger than ``max_bytes`` or declares a
     DOCTYPE (:func:`cavplan.io.safe_open.dtd_error`)."""
-    from cavplan.io.safe_open import dtd_error, read_bytes
+    from cavplan.io.safe_open import dtd_error
 
-    if not path.exists():
-        raise MapError(f"{path}: no such {what} file")
-    try:
-        data = read_bytes(path, max_bytes)
-    except OSError as exc:
-        raise MapError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+    data = read_map_file(path, what, max_bytes)
     if (why := dtd_error(data)) is not None:
         raise MapError(f"{path}: not a valid CommonRoad {what} ({why})")
     return data

@@ -40,7 +40,6 @@ import shapely
 from shapely.geometry import LineString, Polygon
 
 from cavplan.io.errors import first_line
-from cavplan.io.safe_open import read_bytes
 from cavplan.road.junction import Junction
 from cavplan.road.map_junction import (
     DEFAULT_SPEED_KMH,
@@ -49,6 +48,7 @@ from cavplan.road.map_junction import (
     MapError,
     chain_xy,
     junction_from_geometry,
+    read_map_file,
 )
 from cavplan.road.osm_check import check_osm
 from cavplan.road.path import ReferencePath
@@ -127,12 +127,7 @@ def export_lanelet2(junction: Junction, path: Path, origin: tuple[float, float] 
 def _checked_map(path: Path) -> tuple[bytes, tuple[float, float] | None]:
     """The content of the OSM file ``path``, checked before lanelet2 sees it
     (:func:`cavplan.road.osm_check.check_osm`), and its first node's (lat, lon)."""
-    if not path.exists():
-        raise MapError(f"{path}: no such map file")
-    try:
-        data = read_bytes(path, MAX_MAP_BYTES)
-    except OSError as exc:
-        raise MapError(f"{path}: cannot read the map ({exc.strerror or exc})") from None
+    data = read_map_file(path, "map", MAX_MAP_BYTES)
     return data, check_osm(data, str(path)).first_lat_lon
 
 
