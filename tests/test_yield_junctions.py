@@ -31,7 +31,7 @@ from lanelet2.core import (  # noqa: E402
 )
 from lanelet2.io import Origin  # noqa: E402
 from lanelet2.projection import LocalCartesianProjector  # noqa: E402
-from shapely.geometry import LineString  # noqa: E402
+from shapely.geometry import LineString, Point  # noqa: E402
 
 from cavplan.maps.any_map import read_lane_graph, route_junction  # noqa: E402
 from cavplan.maps.errors import MapError  # noqa: E402
@@ -86,6 +86,33 @@ def test_the_target_lane_is_the_lane_the_route_joins_on_a_two_lane_road():
     assert abs(d[0]) < 0.25
     other = LineString(graph[45114].centre).distance(LineString(j.target_lane.centre.xy[:10]))
     assert other > 2.5
+
+
+@pytest.mark.parametrize(
+    ("path", "route", "beside", "side"),
+    [(EXAMPLE, (45012, 45166), 45114, 1), (TIER4, (577, 584), 581, -1)],
+)
+def test_the_other_lane_of_a_two_lane_priority_road_is_found_beside_the_target_lane(
+    path, route, beside, side
+):
+    """Two lanes of the target lane's direction (the example's eastbound 45116 / 45114;
+    tier4's 575 / 581, left-hand traffic): the other one is a parallel lane on its side, its
+    centre where the map's lanelet is (independently: the distance of the merge point to that
+    lanelet's centre line), and no mirrored opposite lane lies on it."""
+    graph = read_lanelet2(path)
+    merge = find_merge(graph, graph.route(*route))
+    assert len(merge.parallel_chains) == 1 and beside in merge.parallel_chains[0]
+    assert not set(merge.parallel_chains[0]) & set(merge.target_chain)
+    j, _ = route_junction(graph, *route)
+    (par,) = j.parallel_lanes
+    p = j.ego_route.point_at([j.s_exit])
+    _, d = j.target_lane.centre.to_frenet(par.centre.point_at(par.centre.to_frenet(p)[0]))
+    expected = LineString(graph[beside].centre).distance(Point(p[0]))
+    assert side * d[0] == pytest.approx(expected, abs=0.3)
+    _, d_opp = j.target_lane.centre.to_frenet(
+        j.opposite_lane.centre.point_at(j.opposite_lane.centre.to_frenet(p)[0])
+    )
+    assert side * d_opp[0] > side * d[0] + 2.5  # beyond it
 
 
 def test_the_priority_road_chain_takes_the_priority_branch():

@@ -124,6 +124,10 @@ class RiskParams(_Frozen):
     set_k: float = Field(3.0, gt=0, lt=8, description="set-based bound in σ [-]")
 
 
+CUT_IN_OFFSET = 0.6  # [m] default cut_in_offset: twice the simulated sensors' position noise
+CUT_IN_TIME = 3.0  # [s] default cut_in_time: about a lane change's duration
+
+
 class EnvironmentParams(_Frozen):
     """How L_ego and L_ext are used in parallel (paper Sec. IV-A)."""
 
@@ -149,6 +153,16 @@ class EnvironmentParams(_Frozen):
     heading_gate_deg: float = Field(
         60.0, gt=0, le=180, description="max heading difference to a lane's direction [deg]"
     )
+    cut_in_offset: float = Field(
+        CUT_IN_OFFSET, gt=0,
+        description="a vehicle on another lane of the target lane's direction this far off its "
+        "lane's centre toward the target lane is predicted to enter it [m] "
+        "(cavplan.environment.cut_in)",
+    )  # fmt: skip
+    cut_in_time: float = Field(
+        CUT_IN_TIME, ge=0,
+        description="… or if its speed toward the target lane closes the gap within this [s]",
+    )  # fmt: skip
     fusion: Literal["parallel", "t2t_ci"] = Field(
         "parallel",
         description="redundant pairs: keep the more trusted (paper) or fuse them by covariance "

@@ -42,8 +42,14 @@ Rules, in order (each dropped object is reported with its reason):
    risk model; on the ego path ahead of the ego it is a lead vehicle (eq. 4); on the opposite lane
    it is ignored under the rational-driver assumption — unless it clearly violates the rules,
    moving in the target lane's direction (wrong way, overtaking): then it enters the risk model
-   projected onto the target lane, with no speed-limit assumption (``violators``); elsewhere it
-   is off the route.
+   projected onto the target lane, with no speed-limit assumption (``violators``); on another
+   lane of the target lane's direction (a multi-lane priority road) it is ignored as a
+   rational driver who keeps its lane ("other_lane") — unless it is predicted to enter the
+   target lane (:mod:`cavplan.environment.cut_in`: off its lane's centre toward the target
+   lane by more than ``cut_in_offset``, its box reaching in, or its speed toward it closing the
+   gap within ``cut_in_time``) or any of its fields is corrupt: then it enters the risk model
+   as a target-lane vehicle where it is (also as a lead vehicle once ahead of the CAV on the
+   target lane); elsewhere it is off the route.
 Predictions are compensated for the object's age, and bounded by the reachable interval of a
 rational driver. A virtual vehicle at the end of sight of the source in use is always added
 (unless ``RiskParams.virtual_vehicle`` is off: the oracle baseline).
@@ -57,6 +63,7 @@ import numpy as np
 import shapely
 
 from cavplan.config import PlannerConfig
+from cavplan.environment.cut_in import cut_in_geometry, entering
 from cavplan.environment.fusion import fuse_pair
 from cavplan.environment.objects import SPEED_BOUND, ObjectState, PlanningInput
 from cavplan.risk.model import ObjectPredictions
@@ -347,6 +354,25 @@ def extract_relevant_objects(
         # an unknown heading is the lane's direction, on every lane (no heading gate drops it)
         no_yaw = np.array([("yaw" in f) for f in flags] + [False] * (len(every) - len(final)))
         dpsi_t, dpsi_r = np.where(no_yaw, 0.0, dpsi_t), np.where(no_yaw, 0.0, dpsi_r)
+        # on another lane of the target lane's direction: predicted to enter the target lane?
+        # (cavplan.environment.cut_in; an object of untrusted fields is)
+        n_every = len(every)
+        on_parallel = np.zeros(n_every, dtype=bool)
+        cutting_in = np.zeros(n_every, dtype=bool)
+        dpsi_own = np.zeros(n_every)
+        untrusted = np.array([bool(f) for f in flags] + [False] * (n_every - len(final)))
+        v_all = np.array([o.v for o in every], dtype=float)
+        w_all = np.array([o.width for o in every], dtype=float)
+        for lane in junction.parallel_lanes:  # nearest first: where two touch, it wins
+            inside = shapely.intersects_xy(lane.polygon, xy[:, 0], xy[:, 1]) & ~on_parallel
+            if not inside.any():
+                continue
+            k = np.flatnonzero(inside)
+            g = cut_in_geometry(tl, lane, xy[k], yaw[k], v_all[k], w_all[k])
+            with np.errstate(invalid="ignore"):
+                cutting_in[k] = entering(g, env.cut_in_offset, env.cut_in_time) | untrusted[k]
+            dpsi_own[k] = np.where(no_yaw[k], 0.0, g.dpsi_own)
+            on_parallel |= inside
         where = {id(o): n for n, o in enumerate(every)}
 
     def row(o: ObjectState, bad: frozenset[str], s_lane: float, cos: float, lane: str,
@@ -420,6 +446,19 @@ def extract_relevant_objects(
             r = row(o, bad, float(s_r[n]), cos, "ego", ages=ages)
             lead_rows.append(with_partner(r, partner, s_r, dpsi_r, "ego").as_leader())
             on_ego.append(True)
+        elif on_parallel[n]:
+            if abs(dpsi_own[n]) > gate:
+                orphan("wrong_direction")
+            elif not cutting_in[n]:
+                orphan("other_lane")  # rational: it keeps its lane (cavplan.environment.cut_in)
+            else:  # predicted to enter the target lane: one of its vehicles where it is
+                cos = float(np.cos(dpsi_t[n]))
+                r = row(o, bad, float(s_t[n]), cos, tl.name, ages=ages)
+                r = on_target(with_partner(r, partner, s_t, dpsi_t, tl.name))
+                risk_rows.append(r)
+                if float(s_t[n]) - junction.target_offset > max(s_ego, junction.s_exit):
+                    lead_rows.append(r.as_leader())
+                    on_ego.append(False)
         elif on_opposite[n] and abs(dpsi_t[n]) <= gate:
             # clearly violating the rules (wrong way or overtaking on the opposite lane, in the
             # target lane's direction; or of unknown heading): no rational-driver assumption,

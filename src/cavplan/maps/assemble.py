@@ -74,11 +74,17 @@ def centre_path(xy: np.ndarray) -> ReferencePath:
     return centreline.to_path(centreline.smooth_centreline(xy, spacing=SPACING))
 
 
+def _offset_at(centre: ReferencePath, lane, xy: np.ndarray) -> float:
+    """The lateral offset [m] from ``centre`` (+ left) of ``lane``'s centre beside ``xy``."""
+    near = lane.centre.point_at(lane.centre.to_frenet(xy)[0][:1])
+    return float(centre.to_frenet(near)[1][0])
+
+
 def junction_from_geometry(
     ego_route: ReferencePath, s_exit: float, s_stop: float, upstream_xy: np.ndarray,
     opposite_xy: np.ndarray | None, w_target: float, w_minor: float, house, v_kmh: float,
     pga_after_exit: float, infra_fov_length: float | None, source: str = "map",
-    opposite_side: int = 1,
+    opposite_side: int = 1, parallel_xy: tuple[np.ndarray, ...] = (),
 ) -> Junction:  # fmt: skip
     """The Junction of a map's geometry (module docstring).
 
@@ -92,7 +98,9 @@ def junction_from_geometry(
     (the route must reach it); ``infra_fov_length`` [m]: the infrastructure's reach upstream of
     the merge point (None: the JunctionParams default); ``source`` names the map in errors;
     ``opposite_side``: the side of the target lane the opposite lane lies on (+1 left, as in
-    right-hand traffic, −1 right), where the mirrored one goes."""
+    right-hand traffic, −1 right), where the mirrored one goes (beyond the other lanes of the
+    target lane's direction on that side); ``parallel_xy``: the centres ((K, 2) [m], in
+    their driving direction) of those other lanes, of width ``w_target``, nearest first."""
     if infra_fov_length is None:
         infra_fov_length = JunctionParams().infra_fov_length
     if not 0.0 < s_stop < s_exit:
@@ -105,8 +113,14 @@ def junction_from_geometry(
     s_merge_target = float(target_centre.to_frenet(merge_xy)[0][0])
     target_lane = _make_lane(target_centre, w_target, "target")
     side = -1.0 if opposite_side < 0 else 1.0
+    parallel = []
+    for k, xy in enumerate(parallel_xy, start=1):
+        centre = ReferencePath.from_polyline(xy, spacing=SPACING)
+        parallel.append(_make_lane(centre, w_target, f"parallel{k}"))
     if opposite_xy is None:
-        opposite_xy = target_centre.offset(side * w_target).xy[::-1]
+        # beyond the other lanes of this direction on that side
+        n_side = sum(1 for ln in parallel if _offset_at(target_centre, ln, merge_xy) * side > 0)
+        opposite_xy = target_centre.offset(side * w_target * (1 + n_side)).xy[::-1]
     opp_centre = ReferencePath.from_polyline(opposite_xy, spacing=SPACING)
     opposite_lane = _make_lane(opp_centre, w_target, "opposite")
     ego_lane = _make_lane(ego_route, w_minor, "ego")
@@ -144,6 +158,11 @@ def junction_from_geometry(
     s_curve_start = float(ego_route.s[curving[0]]) if curving.size else s_stop
     # both directions of the main road
     infra = beside(s_merge_target - infra_fov_length, s_merge_target + 10.0)
+    for ln in parallel:  # and the other lanes of the target lane's direction
+        u = ln.centre.to_frenet(target_centre.point_at(np.array(
+            [max(s_merge_target - infra_fov_length, 0.0),
+             min(s_merge_target + 10.0, target_centre.length)])))[0]  # fmt: skip
+        infra = shapely.union(infra, along(ln.centre, float(u.min()), float(u.max())))
     params = JunctionParams(
         lane_width=w_target, minor_lane_width=w_minor, s_curve_radius=radius, turn_radius=radius,
         pga_after_exit=pga_after_exit, v_sl_kmh=v_kmh, infra_fov_length=infra_fov_length,
@@ -154,5 +173,5 @@ def junction_from_geometry(
         opposite_lane=opposite_lane, house=house, infra_fov=infra,
         priority_lanes=(along_target(0.0, s_pga + offset),), s_stop=s_stop,
         s_curve_start=s_curve_start, s_exit=s_exit, s_pga=s_pga, target_offset=offset,
-        v_sl=v_kmh / 3.6,
+        v_sl=v_kmh / 3.6, parallel_lanes=tuple(parallel),
     )  # fmt: skip

@@ -18,6 +18,8 @@ read from the map and what was assumed.
 * **lengths**: where the map ends before the lengths the planner needs — the priority road
   ``infra_fov_length`` upstream of the merge point (the sight distance), the route
   ``PAST_PGA`` past the PGA — the last lane is continued straight and a note says by how much;
+* **the other lanes of the target lane's direction** (a multi-lane priority road): their
+  chains' centre lines, continued straight to the sight distance like the priority road;
 * **the speed limit**: the first the map states on the merge lanelet, the feeder and the
   target chain (downstream first), else ``default_speed_kmh``; the note says which.
 
@@ -87,6 +89,23 @@ def _path(xy: np.ndarray, spans, half_width: float, source: str) -> ReferencePat
     if bad is not None:
         raise MapError(f"{source}: {bad}")
     return path
+
+
+def _parallel_path(graph: LaneGraph, chain, merge_xy, fov: float, w: float, notes: list[str]):
+    """The path of another lane of the target lane's direction (``chain``: lanelet ids in its
+    driving direction), continued straight before its start to ``fov`` + 5 m upstream of the
+    merge point ``merge_xy`` ((2,) [m]) where the map ends before (a note says so)."""
+    xy = chain_xy([graph[lid].centre for lid in chain])
+    spans = _spans(graph, chain)
+    rough = ReferencePath.from_polyline(xy, spacing=SPACING)
+    short = fov + 5.0 - float(rough.to_frenet(merge_xy[None, :])[0][0])
+    if short > 0.0:
+        xy = _extend(xy, short, at_start=True)
+        spans = [(lid, s0 + short, s1 + short) for lid, s0, s1 in spans]
+        notes.append(f"the lane beside the target lane (lanelet {chain[0]}) is continued "
+                     f"{short:.0f} m straight (the map ends) to the infrastructure's "
+                     f"{fov:g} m")  # fmt: skip
+    return _path(xy, spans, 0.5 * w, graph.source)
 
 
 def _turn_side(ego_route: ReferencePath, s_exit: float) -> int:
@@ -218,7 +237,15 @@ def junction_of(
                          _spans(graph, merge.opposite_chain), 0.5 * w_target, src)  # fmt: skip
         opp_xy = opp_path.xy
     else:
-        notes.append("no opposite lane found: the target lane mirrored to its left")
+        notes.append("no opposite lane found: the target lane mirrored to its left (beyond "
+                     "the lanes of its direction there)")  # fmt: skip
+    if merge.parallel_chains:
+        notes.append(f"the priority road has {1 + len(merge.parallel_chains)} lanes of the "
+                     "target lane's direction: vehicles on the others (lanelets "
+                     f"{', '.join(str(c[0]) for c in merge.parallel_chains)} on) count once "
+                     "they are predicted to enter the target lane")  # fmt: skip
+    parallel_xy = tuple(_parallel_path(graph, chain, merge_xy, fov, w_target, notes).xy
+                        for chain in merge.parallel_chains)  # fmt: skip
     speed, speed_source = _speed(graph, merge, default_speed_kmh)
     house = shapely.union_all(graph.occluders) if graph.occluders else Polygon()
     if not graph.occluders:
@@ -226,6 +253,7 @@ def junction_of(
     j = junction_from_geometry(
         ego_route, s_exit, s_stop, up_path.xy, opp_xy, w_target, w_minor, house, speed,
         pga_after_exit, fov, src, merge.opposite_side or _turn_side(ego_route, s_exit),
+        parallel_xy,
     )  # fmt: skip
     return j, JunctionReport(merge, speed, speed_source, stop_source, tuple(notes))
 

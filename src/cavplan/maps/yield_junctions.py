@@ -29,7 +29,13 @@ The rules (x, y [m], lengths [m], angles [rad]):
   median in between are passed over) within ``OPPOSITE_REACH``, chained up- and downstream
   along the straightest continuations (none: the target lane mirrored, as
   :func:`cavplan.maps.assemble.junction_from_geometry` does, to the side the route turns
-  away from).
+  away from);
+* **the other lanes of the target lane's direction** (a multi-lane priority road): on each
+  side of the merge point, the lanelets of the same direction (within ``OPPOSITE_ANGLE``)
+  the normal crosses before the first lane driven the other way, at least half a lane width
+  apart (up to ``MAX_PARALLEL`` a side), chained like the opposite lane. The lane the route
+  joins stays the target lane; vehicles on these lanes are the planner's concern only when
+  they are predicted to enter it (:mod:`cavplan.environment.relevance`).
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ PRIORITY_REACH = 150.0  # [m] upstream of the feeder a priority lanelet may lie
 JOINT_TOLERANCE = 1.0  # [m] centre lines meeting this close to a joint merge, not cross
 OPPOSITE_ANGLE = np.radians(30.0)  # [rad] a lane driven the other way: reverse heading ± this
 OPPOSITE_REACH = 20.0  # [m] how far beside the merge point the opposite lane is looked for
+MAX_PARALLEL = 3  # other lanes of the target lane's direction looked for on each side
 MAX_LANE_TURN = np.radians(60.0)  # [rad] a lane's chain stops at a lanelet turning more
 APPROACH_LENGTH = 80.0  # [m] the listed routes start this far before the yield where they can
 PAST_MERGE_LENGTH = 60.0  # [m] and end this far past the merge point where they can
@@ -68,7 +75,9 @@ class YieldMerge:
     its yield lanelet ``i_yield`` and of its merge lanelet ``i_merge``, the ``rule``, the
     ``feeder``, the ``target_chain`` (upstream first, ending with the feeder) and the
     ``opposite_chain`` (in its driving direction; empty: none found) with the side it lies on
-    (``opposite_side`` +1 left of the target lane, −1 right, 0 none found)."""
+    (``opposite_side`` +1 left of the target lane, −1 right, 0 none found) and the
+    ``parallel_chains``: the other lanes of the target lane's direction (each in its driving
+    direction)."""
 
     route: tuple[int, ...]
     i_yield: int
@@ -78,6 +87,7 @@ class YieldMerge:
     target_chain: tuple[int, ...]
     opposite_chain: tuple[int, ...]
     opposite_side: int = 0
+    parallel_chains: tuple[tuple[int, ...], ...] = ()
 
     @property
     def interior(self) -> tuple[int, ...]:
@@ -149,11 +159,11 @@ def _crossing(graph: LaneGraph, route: list[int], i_yield: int, i_merge: int, fe
     return None
 
 
-def _opposite_at(graph: LaneGraph, merge_id: int, exclude: set[int]) -> tuple[int, int] | None:
-    """(lanelet, side) of the lane driven opposite to the merge lanelet's start: the nearest
-    centre line crossed by the normal through its first point within ``OPPOSITE_REACH`` on
-    either side (side +1: left, −1: right) whose heading there is the reverse within
-    ``OPPOSITE_ANGLE``, the straightest where several are as near; None if there is none."""
+def _beside(graph: LaneGraph, merge_id: int, exclude: set[int]) -> list[tuple]:
+    """The lanelets crossed by the normal through the merge lanelet's first point within
+    ``OPPOSITE_REACH`` on either side: (distance [m] rounded to 0.1, turning [rad], id, side
+    (+1 left, −1 right), same direction (True) or reverse (False)), nearest first; lanelets
+    driven neither way (beyond ``OPPOSITE_ANGLE``) are left out."""
     merge = graph[merge_id]
     p0, h = merge.centre[0], merge.start_heading
     normal = np.array([-np.sin(h), np.cos(h)])
@@ -170,12 +180,44 @@ def _opposite_at(graph: LaneGraph, merge_id: int, exclude: set[int]) -> tuple[in
             a = np.asarray(ll.centre_line.interpolate(max(u - 0.5, 0.0)).coords[0])
             b = np.asarray(ll.centre_line.interpolate(min(u + 0.5, ll.length)).coords[0])
             heading = float(np.arctan2(b[1] - a[1], b[0] - a[0]))
-            if angle_between(heading, h + np.pi) <= OPPOSITE_ANGLE:
-                found.append((round(pt.distance(Point(p0)), 1), ll.turning, ll.id, side))
+            for same, ref in ((True, h), (False, h + np.pi)):
+                if angle_between(heading, ref) <= OPPOSITE_ANGLE:
+                    found.append((round(pt.distance(Point(p0)), 1), ll.turning, ll.id, side,
+                                  same))  # fmt: skip
+    return sorted(found)
+
+
+def _opposite_at(graph: LaneGraph, merge_id: int, exclude: set[int]) -> tuple[int, int] | None:
+    """(lanelet, side) of the lane driven opposite to the merge lanelet's start: the nearest
+    centre line crossed by the normal through its first point within ``OPPOSITE_REACH`` on
+    either side (side +1: left, −1: right) whose heading there is the reverse within
+    ``OPPOSITE_ANGLE``, the straightest where several are as near; None if there is none."""
+    found = [f for f in _beside(graph, merge_id, exclude) if not f[4]]
     if not found:
         return None
-    _, _, lid, side = min(found)
+    _, _, lid, side, _ = found[0]
     return lid, side
+
+
+def _parallel_at(graph: LaneGraph, merge_id: int, exclude: set[int]) -> list[int]:
+    """The other lanes of the target lane's direction at the merge point (module docstring):
+    on each side, the lanelets of the same direction crossed by the normal through the merge
+    lanelet's first point before the first lane driven the other way, each at least half the
+    merge lanelet's width beside the one before (an overlapping lanelet is no lane beside it;
+    of several as near the straightest), at most ``MAX_PARALLEL`` on each side."""
+    half = 0.5 * graph[merge_id].width_start
+    out = []
+    hits = _beside(graph, merge_id, exclude)
+    for side in (1, -1):
+        last, n = 0.0, 0
+        for dist, _, lid, on, same in hits:
+            if on != side or dist - last < half:
+                continue
+            if not same or n == MAX_PARALLEL:
+                break
+            out.append(lid)
+            last, n = dist, n + 1
+    return out
 
 
 def find_merge(graph: LaneGraph, route: list[int], target_upstream: float = 200.0) -> YieldMerge:
@@ -222,8 +264,14 @@ def find_merge(graph: LaneGraph, route: list[int], target_upstream: float = 200.
                 up = lane_chain(graph, opp, target_upstream, upstream=True)
                 down = lane_chain(graph, opp, target_upstream, upstream=False)
                 opp_chain = up + down[1:]
+            taken = set(route) | set(chain) | set(opp_chain)
+            parallel = []
+            for lid in _parallel_at(graph, route[k], taken):
+                up = lane_chain(graph, lid, target_upstream, upstream=True)
+                down = lane_chain(graph, lid, target_upstream, upstream=False)
+                parallel.append(tuple(up + down[1:]))
             return YieldMerge(tuple(route), i_yield, k, rule, feeder, tuple(chain),
-                              tuple(opp_chain), side)  # fmt: skip
+                              tuple(opp_chain), side, tuple(parallel))  # fmt: skip
         interior += here.length
         if k - i_yield > MAX_INTERIOR or interior > MAX_INTERIOR_LENGTH:
             break

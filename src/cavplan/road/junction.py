@@ -111,6 +111,9 @@ class Junction:
     s_pga: float
     target_offset: float
     v_sl: float
+    # the other lanes of the target lane's direction (a multi-lane priority road; none on the
+    # built-in junction), named "parallel1", "parallel2", … nearest first
+    parallel_lanes: tuple[Lane, ...] = ()
 
     def ego_to_target(self, s_ego: ArrayLike) -> FloatArray:
         """Target-lane arc length [m] of ego arc length ``s_ego`` [m] (meaningful for ≥ s_exit)."""

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from cavplan.config import CUT_IN_OFFSET
+from cavplan.environment.cut_in import cut_in_detections
 from cavplan.environment.lanes import assign_lanes, track_objects
 from cavplan.environment.objects import ObjectState
 from cavplan.environment.tracking import Detections, MultiTracker, TrackerParams
@@ -68,7 +70,8 @@ def default_infra_sensors(junction: Junction | None = None) -> tuple[InfraSensor
 
 def ego_lanes(junction: Junction) -> tuple[Lane, ...]:
     """Lanes the ego perception tracks along, in order of preference."""
-    return (junction.target_lane, junction.opposite_lane, junction.ego_lane)
+    return (junction.target_lane, junction.opposite_lane, junction.ego_lane,
+            *junction.parallel_lanes)  # fmt: skip
 
 
 def sense(
@@ -82,8 +85,11 @@ def sense(
     lanes: tuple[Lane, ...],
     sensor: SensorParams,
     fov_polygon=None,
+    cut_in_offset: float = CUT_IN_OFFSET,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Detections of one sensor in lane coordinates: (lane names (M,), s (M,) [m], v (M,))."""
+    """Detections of one sensor in lane coordinates: (lane names (M,), s (M,) [m], v (M,));
+    one on another lane of the target lane's direction predicted to enter the target lane
+    (``cut_in_offset`` [m], :mod:`cavplan.environment.cut_in`) is on the target lane."""
     if truth.shape[0] == 0:
         return np.array([], dtype=str), np.zeros(0), np.zeros(0)
     mask, noisy = detect(
@@ -91,6 +97,8 @@ def sense(
     )
     det = noisy[mask]
     idx, s, cos = assign_lanes(lanes, det[:, :2], det[:, 2])
+    idx, s, cos = cut_in_detections(lanes, idx, s, cos, det[:, :2], det[:, 2], widths[mask],
+                                    cut_in_offset)  # fmt: skip
     ok = idx >= 0
     names = np.array([lanes[i].name for i in idx[ok]], dtype=str)
     return names, s[ok], det[ok, 3] * cos[ok]

@@ -1,6 +1,7 @@
 """What cavplan understood of a user's map, drawn over the map: every lanelet (grey), the
 occluders, the CAV's route, the yield line, the merge point and the PGA, the target lane and
-the opposite lane, the infrastructure's field of view, and the sight distance from the yield
+the opposite lane, the other lanes of the target lane's direction (a multi-lane priority road),
+the infrastructure's field of view, and the sight distance from the yield
 line — the stretch of the target lane upstream of the merge point the CAV sees from there
 (:func:`cavplan.road.visibility.end_of_sight_upstream`, 200 m sensor range).
 
@@ -49,8 +50,10 @@ def plot_junction(graph: LaneGraph, junction: Junction, report: JunctionReport, 
         if hasattr(part, "exterior"):
             ax.fill(*part.exterior.xy, color="tab:cyan", alpha=0.15, zorder=2,
                     label="infrastructure FOV" if part is not None else None)  # fmt: skip
+    beside = [(ln, "tab:orange", "other lane, same direction" if k == 0 else None)
+              for k, ln in enumerate(j.parallel_lanes)]  # fmt: skip
     for lane, color, name in ((j.target_lane, "tab:red", "target lane"),
-                              (j.opposite_lane, "tab:green", "opposite lane")):  # fmt: skip
+                              (j.opposite_lane, "tab:green", "opposite lane"), *beside):  # fmt: skip
         ax.fill(*lane.polygon.exterior.xy, color=color, alpha=0.18, zorder=3)
         ax.plot(*lane.centre.xy.T, color=color, lw=1.2, zorder=4, label=name)
     ax.plot(*j.ego_route.xy.T, color="tab:blue", lw=2.0, zorder=5, label="CAV route")
