@@ -1,9 +1,14 @@
-"""Shared assertions of the map-loader tests (not a test module)."""
+"""Shared assertions and junctions of the map-loader and multi-lane tests (not a test
+module)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from shapely.geometry import Polygon
+
+from cavplan.maps.assemble import junction_from_geometry
+from cavplan.road.path import ReferencePath
 
 
 def assert_same_junction(j, b) -> None:
@@ -22,3 +27,27 @@ def assert_same_junction(j, b) -> None:
     assert j.target_lane.polygon.symmetric_difference(b.target_lane.polygon).area < 1e-2
     assert j.opposite_lane.polygon.symmetric_difference(b.opposite_lane.polygon).area < 1e-2
     assert j.params.turn_radius == pytest.approx(12.5, rel=0.05)
+
+
+W = 3.5  # [m] lane width of two_lane_junction
+
+
+def straight_path(y: float, x0: float = -250.0, x1: float = 150.0) -> ReferencePath:
+    x = np.linspace(x0, x1, 801)
+    return ReferencePath.from_polyline(np.column_stack([x, np.full_like(x, y)]), spacing=0.25)
+
+
+def two_lane_junction(parallel_y: float = W):
+    """A right turn from the south into an eastbound lane (y = 0) of a two-lane road whose
+    other eastbound lane is at y = ``parallel_y``; the route joins at (20, 0)."""
+    up = np.column_stack([np.full(141, 10.0), np.linspace(-150.0, -10.0, 141)])
+    a = np.linspace(np.pi, np.pi / 2, 40)[1:]  # quarter circle, radius 10, centre (20, -10)
+    arc = np.column_stack([20.0 + 10.0 * np.cos(a), -10.0 + 10.0 * np.sin(a)])
+    east = np.column_stack([np.linspace(20.5, 150.0, 260), np.zeros(260)])
+    route = ReferencePath.from_polyline(np.vstack([up, arc, east]), spacing=0.25)
+    s_exit = float(route.to_frenet(np.array([[20.0, 0.0]]))[0][0])
+    s_stop = float(route.to_frenet(np.array([[10.0, -12.0]]))[0][0])
+    upstream = np.column_stack([np.linspace(-250.0, 20.0, 541), np.zeros(541)])
+    par = straight_path(parallel_y).xy
+    return junction_from_geometry(route, s_exit, s_stop, upstream, None, W, W, Polygon(), 30.0,
+                                  10.0, 120.0, "test", 1, (par,))  # fmt: skip

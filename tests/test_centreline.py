@@ -384,3 +384,27 @@ def test_min_radius_violation_on_a_smoothed_sharp_corner():
     assert min_radius_violation(res, 1.75) == RadiusViolation(found.s, found.radius, 1.75, None)
     with pytest.raises(ValueError):
         min_radius_violation(res, -1.0)
+
+
+def test_min_radius_violation_names_a_bend_tighter_than_the_vehicle_turns():
+    """A 4 m arc in lanelet 123 fits a 3.5 m lane (half width 1.75 m) but not a car whose
+    minimum turning radius is 5.09 m: reported there, with that radius; a 6 m arc passes; an arc
+    tighter than both is reported as too tight for the lane (its offset lines fail first)."""
+
+    def spans(r):  # the straight is lanelet 101, the quarter arc of radius r lanelet 123
+        return [(101, 0.0, 10.0 - 1e-6), (123, 10.0 - 1e-6, 10.0 + r * np.pi / 2)]
+
+    path = arc_path(4.0, 10.0, np.pi / 2)
+    assert min_radius_violation(path, 1.75, spans(4.0)) is None
+    found = min_radius_violation(path, 1.75, spans(4.0), turning_radius=5.09)
+    assert found is not None and found.lanelet_id == 123
+    assert found.radius == pytest.approx(4.0) and found.turning_radius == 5.09
+    assert str(found).startswith("lanelet 123 at s = ")
+    assert str(found).endswith(
+        "radius 4.00 m, tighter than the vehicle's minimum turning radius 5.09 m"
+    )
+    assert min_radius_violation(arc_path(6.0, 10.0, np.pi / 2), 1.75, spans(6.0), 5.09) is None
+    both = min_radius_violation(arc_path(1.2, 10.0, np.pi / 2), 1.75, spans(1.2), 5.09)
+    assert str(both).endswith("radius 1.20 m, tighter than half the lane width 1.75 m")
+    with pytest.raises(ValueError):
+        min_radius_violation(path, 1.75, turning_radius=-1.0)

@@ -42,9 +42,13 @@ def test_junctions_json_lists_every_yield_route(capsys):
     assert ok["yield_line"]["s"] < ok["merge_point"]["s"]
     assert example[(45012, 45150)]["reason"] == "crossing"
     tier4 = {(r["from"], r["to"]): r for r in files[1]["routes"]}
-    assert tier4[(577, 584)]["qualifies"]
-    assert tier4[(577, 584)]["speed_limit_kmh"] == pytest.approx(50.0)
-    assert {r["reason"] for r in files[1]["routes"] if not r["qualifies"]} == {"traffic light"}
+    # its left turn bends with radius 3.85 m, tighter than the CAV's 5.09 m: refused, named
+    refused = tier4[(577, 584)]
+    assert not refused["qualifies"] and refused["reason"] == "geometry"
+    assert "lanelet 577 at s = " in refused["message"]
+    assert "minimum turning radius 5.09 m" in refused["message"]
+    reasons = {r["reason"] for r in files[1]["routes"] if not r["qualifies"]}
+    assert reasons == {"traffic light", "geometry"}
 
 
 def test_junctions_table(capsys, monkeypatch):

@@ -220,8 +220,8 @@ def test_a_t_junction_built_here_matches_its_hand_geometry(tmp_path):
     the PGA 10 m past the merge point, the eastbound lane from x = −150; 30 km/h from the
     max-speed sign; occluders 25 × 22 m + 10 × 15 m; the CAV's centre at s = 5 m. Car A
     passes x = 0 at −X_A / V_A (beyond its 4 s trajectory: constant speed); B where
-    X_B + V_B t − DEC_B t²/2 = 0; C (westbound) at X_C / V_C; D stands on the minor road and
-    is left out."""
+    X_B + V_B t − DEC_B t²/2 = 0; C (westbound) at X_C / V_C; D stands on the minor road: left
+    out of the IDM's traffic (a note)."""
     path = tmp_path / "t.xml"
     t_junction(path)
     case = load_commonroad(path)
@@ -317,7 +317,9 @@ def test_closed_loop_on_the_commonroad_t_junction_yields_then_merges(closed_loop
     on the empty road, measured): the CAV stands at the yield line, lets both pass and merges
     behind B; no collision. The cavplan scenario carries the file's vehicles and start."""
     scn, m, case = closed_loop["scn"], closed_loop["m"], closed_loop["case"]
-    assert [v.model_dump() for v in scn.vehicles] == [asdict(v) for v in case.vehicles]
+    assert [{k: v.model_dump()[k] for k in asdict(o)} for v, o in zip(scn.vehicles,
+            case.vehicles, strict=True)] == [asdict(o) for o in case.vehicles]  # fmt: skip
+    assert all(v.change_x is None for v in scn.vehicles)
     assert scn.ego_s0 == case.ego_s0 and scn.traffic == "idm" and scn.recorded == ()
     assert m["outcome"] == "merged" and not m["collision"]
     t_b = max(v.t_merge for v in case.vehicles if v.lane == "target")
@@ -494,15 +496,15 @@ def test_the_commonroad_io_objects_give_the_same_case_as_the_path(tmp_path):
 
 
 def test_replay_is_the_default_with_recorded_trajectories_only(tmp_path):
-    """The T junction's cars have trajectories: replay, every main-road car recorded (also one
-    the IDM would leave out); with only initial states (the predictions dropped), or with no
-    cars at all: idm."""
+    """The T junction's cars have trajectories: replay, every car on the main road or the
+    CAV's approach recorded (also ones the IDM leaves out: D, standing on the approach); with
+    only initial states (the predictions dropped), or with no cars at all: idm."""
     path = tmp_path / "t.xml"
     t_junction(path)
     scenario, pps = CommonRoadFileReader(str(path)).open()
     pp = pps.find_planning_problem_by_id(7)
     scn = case_scenario(case_from_scenario(scenario, pp))
-    assert scn.traffic == "replay" and [r.id for r in scn.recorded] == [41, 42, 43]
+    assert scn.traffic == "replay" and [r.id for r in scn.recorded] == [41, 42, 43, 44]
     assert len(scn.recorded[1].x) == 201 and scn.recorded[1].dt == pytest.approx(0.1)
     for obs in scenario.dynamic_obstacles:
         obs.prediction = None
@@ -511,6 +513,51 @@ def test_replay_is_the_default_with_recorded_trajectories_only(tmp_path):
     t_junction(empty, cars=False)
     assert case_scenario(load_commonroad(empty)).traffic == "idm"
     assert case_scenario(load_commonroad(path), "idm").recorded == ()
+
+
+def test_a_car_on_the_cav_s_approach_is_replayed_on_the_minor_lane(tmp_path):
+    """Car D stands on the approach (lanelet 1, heading along it, 2.5 m from its start): it is
+    recorded on lane "minor" (the ego lane) and replayed — at t = 0.1 s at its recorded
+    centre, in the "minor" LaneTraffic at its arc length s = 2.5 m on the ego route — while
+    the IDM's traffic (re-created from the main road) leaves it out with a note; car E, which
+    starts on the main road and turns off it, stays a main-road car."""
+    from cavplan.sim import replay as rp
+    from cavplan.sim.traffic import IDMParams
+
+    path = tmp_path / "t.xml"
+    t_junction(path, turning=True)
+    case = load_commonroad(path)
+    lane = {r.obstacle_id: r.lane for r in case.recorded}
+    assert lane == {41: "target", 42: "target", 43: "opposite", 44: "minor", 45: "target"}
+    assert 44 not in case.obstacle_ids
+    assert any("obstacle 44 is on the CAV's approach" in n for n in case.notes)
+    assert case_scenario(case, "idm").vehicles == case_scenario(case, "replay").vehicles
+    scn, j = case_scenario(case, "replay"), case.junction
+    lanes = {"target": j.target_lane, "opposite": j.opposite_lane, "minor": j.ego_lane}
+    frame = rp.replay_frame(rp.replay_table(scn.recorded, lanes), lanes, 0.1)
+    d = frame.names.index("minor44")
+    np.testing.assert_allclose([frame.x[d], frame.y[d]], [-R, -W / 2 - R - APPROACH + 2.5],
+                               atol=1e-9)  # fmt: skip
+    minor = rp.lane_traffic(frame, lanes, IDMParams(), (j.s_exit, j.target_offset))["minor"]
+    assert minor.ids.tolist() == [44] and minor.s[0] == pytest.approx(2.5, abs=1e-6)
+
+
+def test_the_derived_salzwedel_problem_starts_behind_its_side_road_s_traffic():
+    """derive_yield.py's rule, checked on cavplan's reading of the file: the 16 recorded
+    vehicles on the CAV's approach (lane "minor") all exist at t = 0 (none enters later) and
+    lie, along the ego route, at least 15 m ahead of the CAV's centre (the planning problem's
+    position, B_VW ahead of cavplan's reference point); the start is 390 m before the turn,
+    within the Scenario's bounds (not clamped)."""
+    from pathlib import Path
+
+    path = Path(__file__).parent / "data/maps/commonroad/derived/DEU_Salzwedel-107_1_T-7.xml"
+    case = load_commonroad(path, 1)
+    minor = [r for r in case.recorded if r.lane == "minor"]
+    assert len(minor) == 16 and all(r.time_step0 == 0 for r in minor)
+    s0, _ = case.junction.ego_route.to_frenet(np.array([r.xy[0] for r in minor]))
+    assert np.min(s0) - (case.ego_s0 + B_VW) >= 15.0 - 1e-3
+    assert case.junction.s_stop - case.ego_s0 > 390.0
+    assert scenario_start(case)[2] == ()
 
 
 @pytest.mark.parametrize(("argv", "needle"), [

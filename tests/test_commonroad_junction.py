@@ -152,7 +152,7 @@ def test_bounds_not_offset_sample_by_sample_are_resampled_at_common_stations():
 @pytest.fixture(scope="module", params=list(REAL))
 def real(request, tmp_path_factory):
     path = tmp_path_factory.mktemp("cr") / f"{request.param}.xml"
-    j = load_lanelet2(*REAL[request.param])
+    j = load_lanelet2(*REAL[request.param], turning_radius=0.0)  # (the geometry, any car)
     ids = junction_scenario(j, path)
     return {"name": request.param, "j": j, "ids": ids, "path": path, "read": _read(path)}
 
@@ -212,9 +212,9 @@ def test_a_real_map_junction_reads_back_on_its_lanes(real):
 def test_adjacency_only_where_the_boundaries_coincide(real):
     """Where a target and an opposite piece are adjacent, their shared boundaries lie within
     0.05 m of each other (each vertex near the other line, where they overlap); on the
-    mapping example the opposite lane shares the target's left boundary (6e-4 m apart), so
-    both pairs are adjacent on the left; on the Autoware intersection its opposite lane is
-    up to 12.8 m from it and no pair is."""
+    mapping example the priority road's other eastbound lane lies left of the target lane
+    and the mirrored opposite lane beyond it (7.2 m), on the Autoware intersection its
+    opposite lane is up to 12.8 m from it: no pair is adjacent."""
     scn, _ = real["read"]
     ids = real["ids"]
     pairs = 0
@@ -230,7 +230,7 @@ def test_adjacency_only_where_the_boundaries_coincide(real):
                     assert line_b.distance(p) < 0.05
             assert line_a.distance(Point(lb.left_vertices[0])) < 0.05
         assert la.adj_right is None and lb.adj_right is None
-    assert pairs == {"mapping_example": 2, "autoware_intersection": 0}[real["name"]]
+    assert pairs == 0
 
 
 # ------------------------------------------------------------------------------ (c) closed loop

@@ -117,3 +117,29 @@ def test_shift_drops_passed_targets():
     curve = next(c for c in CONTEXTS if c.kind == "curve")
     (tmpl,) = curve.templates
     assert shift_template(tmpl, curve.assumptions.curve.s_start + 1.0, 1.0, 0.3) == []
+
+
+def test_v_max_on_a_real_route_is_eq2_at_the_radius_of_its_own_geometry():
+    """Moelln problem 3 (the shipped derived scenario): over its start bend (s ≤ 15 m) and its
+    merge turn (50–75 m) S_C's v_max is √(a⊥,max · R_min), R_min the smallest radius of circles
+    through route points 1 m apart (the geometry, not the path's stored κ): ≈ 6.8 m → 3.1 m/s
+    and ≈ 6.3 m → 3.0 m/s. The planner's curve speed sees the map's bends."""
+    pytest.importorskip("commonroad")
+    from cavplan.bench_real import PACKAGE_MAPS
+    from cavplan.maps.commonroad import load_commonroad
+
+    j = load_commonroad(PACKAGE_MAPS / "commonroad" / "DEU_Moelln-4_4_T-1.xml", 3).junction
+    v_max = precompute_contexts(j, CFG)[0].constraints.v_max
+    s = np.arange(0.0, j.ego_route.length, 0.25)
+    a, b, c = (j.ego_route.point_at(s[k : s.size - 8 + k]) for k in (0, 4, 8))
+    u, w = b - a, c - a
+    cross = np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])  # twice the triangle's area
+    radius = np.prod([np.hypot(*(q - p).T) for p, q in ((a, b), (b, c), (c, a))], 0) / (2 * cross)
+    mid = s[4:-4]
+    for lo, hi, r_expect in ((0.0, 15.0, 6.8), (50.0, 75.0, 6.3)):
+        inside = (mid >= lo) & (mid <= hi)
+        k = np.argmin(radius[inside])
+        r_min, s_min = radius[inside][k], mid[inside][k]
+        assert r_min == pytest.approx(r_expect, abs=0.1)
+        limit = float(v_max(np.array([s_min]))[0])
+        assert limit == pytest.approx(np.sqrt(CFG.limits.a_perp_max * r_min), rel=0.01)

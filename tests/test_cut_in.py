@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from shapely.geometry import Polygon
 
 from cavplan.config import PlannerConfig
 from cavplan.environment.cut_in import (
@@ -26,36 +25,11 @@ from cavplan.environment.cut_in import (
 )
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.environment.relevance import extract_relevant_objects
-from cavplan.maps.assemble import junction_from_geometry
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import _make_lane
-from cavplan.road.path import ReferencePath
+from junction_checks import W, straight_path, two_lane_junction
 
-W = 3.5  # [m] lane width
-
-
-def _straight(y: float, x0: float = -250.0, x1: float = 150.0) -> ReferencePath:
-    x = np.linspace(x0, x1, 801)
-    return ReferencePath.from_polyline(np.column_stack([x, np.full_like(x, y)]), spacing=0.25)
-
-
-def _junction(parallel_y: float = W):
-    """A right turn from the south into an eastbound lane (y = 0) of a two-lane road whose
-    other eastbound lane is at y = ``parallel_y``; the route joins at (20, 0)."""
-    up = np.column_stack([np.full(141, 10.0), np.linspace(-150.0, -10.0, 141)])
-    a = np.linspace(np.pi, np.pi / 2, 40)[1:]  # quarter circle, radius 10, centre (20, -10)
-    arc = np.column_stack([20.0 + 10.0 * np.cos(a), -10.0 + 10.0 * np.sin(a)])
-    east = np.column_stack([np.linspace(20.5, 150.0, 260), np.zeros(260)])
-    route = ReferencePath.from_polyline(np.vstack([up, arc, east]), spacing=0.25)
-    s_exit = float(route.to_frenet(np.array([[20.0, 0.0]]))[0][0])
-    s_stop = float(route.to_frenet(np.array([[10.0, -12.0]]))[0][0])
-    upstream = np.column_stack([np.linspace(-250.0, 20.0, 541), np.zeros(541)])
-    par = _straight(parallel_y).xy
-    return junction_from_geometry(route, s_exit, s_stop, upstream, None, W, W, Polygon(), 30.0,
-                                  10.0, 120.0, "test", 1, (par,))  # fmt: skip
-
-
-J = _junction()
+J = two_lane_junction()
 PLANNER = Planner(J, PlannerConfig())
 S_MERGE = J.s_exit + J.target_offset  # the merge point on the target lane [m]
 TL, PL = J.target_lane, J.parallel_lanes[0]
@@ -74,7 +48,10 @@ def test_geometry_is_the_hand_computed_one():
     """Target lane y = 0, own lane y = 3.5 (both eastbound, 3.5 m wide); a 1.8 m wide car at
     y = 2.8 heading −0.1 rad at 10 m/s: 0.7 m toward the target lane, its near side
     2.8 − 0.9 − 1.75 = 0.15 m from the target lane's edge, 10 sin 0.1 m/s toward it."""
-    tl, own = _make_lane(_straight(0.0), W, "target"), _make_lane(_straight(W), W, "parallel1")
+    tl, own = (
+        _make_lane(straight_path(0.0), W, "target"),
+        _make_lane(straight_path(W), W, "parallel1"),
+    )
     g = cut_in_geometry(tl, own, np.array([[10.0, 2.8]]), np.array([-0.1]), np.array([10.0]),
                         np.array([1.8]))  # fmt: skip
     assert g.toward[0] == pytest.approx(0.7, abs=1e-6)
@@ -82,7 +59,7 @@ def test_geometry_is_the_hand_computed_one():
     assert g.v_lat[0] == pytest.approx(10 * np.sin(0.1), abs=1e-9)
     assert g.s_target[0] == pytest.approx(260.0, abs=1e-6)
     # mirrored: the own lane on the right of the target lane
-    right = _make_lane(_straight(-W), W, "parallel1")
+    right = _make_lane(straight_path(-W), W, "parallel1")
     m = cut_in_geometry(tl, right, np.array([[10.0, -2.8]]), np.array([0.1]), np.array([10.0]),
                         np.array([1.8]))  # fmt: skip
     assert (m.toward[0], m.gap[0], m.v_lat[0]) == pytest.approx((g.toward[0], g.gap[0],

@@ -56,3 +56,26 @@ def test_on_the_junction_route_centre_is_positive():
     vals = d_lane(xy[:, 0], xy[:, 1], yaw, j.ego_lane.left, j.ego_lane.right, L, W)
     assert vals.shape == (50,)
     np.testing.assert_allclose(vals, 1.75 - 0.95, atol=1e-3)
+
+
+# a 20 m curve; a tight turn like tier4's (its lane 2.75 m wide)
+@pytest.mark.parametrize(("radius", "width"), [(20.0, 3.5), (5.0, 2.75)])
+def test_box_on_the_centre_line_of_a_circular_lane_by_hand(radius, width):
+    """A lane turning left on a circle of radius R (boundaries: exact circles R ∓ w/2), the box
+    centred on the centre line, heading along it: the left (inner) corners lie
+    √((R − W/2)² + (L/2)²) from the circle's centre, the right (outer) ones
+    √((R + W/2)² + (L/2)²), so d_Lane = min of their distances inside the boundaries; on a
+    5 m radius the outer corners of a 4.8 m × 1.9 m box leave a 2.75 m lane (−0.04 m)."""
+    theta = np.linspace(-0.5 * np.pi, 1.0 * np.pi, 6001)
+
+    def circle(r):
+        return ReferencePath.from_polyline(np.stack([r * np.cos(theta), r * np.sin(theta)], 1))
+
+    left, right = circle(radius - width / 2), circle(radius + width / 2)
+    inner = np.hypot(radius - W / 2, L / 2) - (radius - width / 2)
+    outer = (radius + width / 2) - np.hypot(radius + W / 2, L / 2)
+    for a in (0.0, 0.4, 1.3):
+        x, y, yaw = radius * np.cos(a), radius * np.sin(a), a + np.pi / 2
+        assert d_lane(x, y, yaw, left, right, L, W) == pytest.approx(min(inner, outer), abs=2e-3)
+    if radius == 5.0:
+        assert min(inner, outer) == pytest.approx(-0.041, abs=1e-3)

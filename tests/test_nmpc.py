@@ -127,7 +127,8 @@ def test_solution_satisfies_the_constraints_and_matches_ipopt(route, s0, v):
     ref = _ref(route, s0, v)
     sol = mpc.solve(x0, ref)
     assert sol.ok, sol.status
-    assert sol.max_a_perp <= P.a_perp_max + P.feas_tol * P.a_perp_max
+    a_perp = np.abs(fm.lateral_acceleration(sol.X[1:, 3], sol.X[1:, 5], P.wheelbase, P.v_char))
+    assert np.all(a_perp <= nmpc.a_perp_bounds(x0, P, ref) * (1 + P.feas_tol))
     assert np.all(np.abs(sol.X[:, 5]) <= P.delta_max + 1e-6)
     assert np.all(np.abs(sol.U[:, 0]) <= P.delta_rate_max * (1 + P.feas_tol))
     # the dynamics hold exactly (single shooting)
@@ -139,20 +140,47 @@ def test_solution_satisfies_the_constraints_and_matches_ipopt(route, s0, v):
 
 
 def test_binding_lateral_acceleration_is_held_as_a_constraint(route, mpc):
-    """In the curve at a speed above √(a⊥,max/κ) the tracking cost alone would exceed a⊥,max;
-    the solution keeps it at the bound (and slows down or widens the path instead)."""
+    """In the curve at a speed above √(a⊥,max/κ), the plan at that speed (within eq. 2): the
+    tracking cost alone would exceed a⊥,max; the solution keeps it at the bound (and slows
+    down or widens the path instead)."""
     s0 = 123.0
-    v = 1.15 * np.sqrt(P.a_perp_max / abs(float(route.kappa_at([s0])[0])))
+    v_max = np.sqrt(P.a_perp_max / abs(float(route.kappa_at([s0])[0])))
+    v = 1.15 * v_max
     delta = np.arctan(P.wheelbase * (1 + (v / P.v_char) ** 2) * float(route.kappa_at([s0])[0]))
     x0 = nmpc.frenet_state(route, s0, 0.0, float(route.heading_at([s0])[0]), v, 0.0, delta)
+    ref = _ref(route, s0, v_max)
     unconstrained = nmpc.LateralMpc(P.model_copy(update={"a_perp_max": 100.0}))
-    free = unconstrained.solve(x0, _ref(route, s0, v))
+    free = unconstrained.solve(x0, ref)
     assert free.max_a_perp > 1.1 * P.a_perp_max  # the bound would be violated without it
-    sol = mpc.solve(x0, _ref(route, s0, v))
-    bound = nmpc.a_perp_bounds(x0, P)
+    sol = mpc.solve(x0, ref)
+    bound = nmpc.a_perp_bounds(x0, P, ref)
     a_perp = np.abs(fm.lateral_acceleration(sol.X[1:, 3], sol.X[1:, 5], P.wheelbase, P.v_char))
     assert np.all(a_perp <= bound * (1 + P.feas_tol))
     assert np.max(a_perp[20:]) <= P.a_perp_max * (1 + P.feas_tol)
+
+
+def test_a_plan_faster_than_eq2_gets_the_bound_its_speed_needs_on_the_path(route, mpc):
+    """A plan at 1.5 × √(a⊥,max/κ) on the built-in right turn (radius 12.5 m, κ = −0.08 1/m),
+    as the planner makes one while it sheds an initial excess over v_max, from a start with the
+    wheels straight: the bound at every node is (v∥ − v_tol)² · 0.08 + a⊥,max (by hand); a plan
+    within v_max + v_tol keeps a⊥,max. The path is then held (|d| < 0.35 m) where a⊥,max alone
+    widens it by over a metre."""
+    s0, kappa = 133.0, 1.0 / 12.5
+    v_max = np.sqrt(P.a_perp_max / kappa)
+    v = 1.5 * v_max
+    x0 = nmpc.frenet_state(route, s0, 0.0, float(route.heading_at([s0])[0]), v, 0.0, 0.0)
+    ref = _ref(route, s0, v)
+    assert ref.s_bar[-1] < 157.0  # the horizon stays on the arc
+    expected = (v - P.v_tolerance) ** 2 * kappa + P.a_perp_max
+    np.testing.assert_allclose(nmpc.a_perp_bounds(x0, P, ref), expected, rtol=1e-9)
+    within = _ref(route, s0, v_max + 0.5 * P.v_tolerance)
+    np.testing.assert_array_equal(nmpc.a_perp_bounds(x0, P, within), P.a_perp_max)
+    sol = mpc.solve(x0, ref)
+    comfort_only = nmpc.LateralMpc(P.model_copy(update={"v_tolerance": 1e3})).solve(x0, ref)
+    assert sol.ok and comfort_only.ok
+    assert np.max(np.abs(sol.X[:, 1])) < 0.35
+    assert np.max(np.abs(comfort_only.X[:, 1])) > 1.0
+    assert sol.max_a_perp <= expected * (1 + P.feas_tol)
 
 
 @pytest.mark.parametrize("d0,dpsi0", [(0.3, 0.0873), (-0.3, -0.0873), (0.3, -0.0873)])

@@ -203,3 +203,27 @@ def test_fault_free_campaign_episodes_keep_trust_in_the_mec(index, cause):
     assert row["fault"] == "none"
     assert row["p_rel_min"] >= P_MIN, cause
     assert row["outcome"] == "merged" and not row["collision"]
+
+
+def test_on_a_two_lane_road_a_car_on_the_other_lane_is_compared_along_the_road():
+    """A two-lane road (junction_checks.two_lane_junction): an L_ext car on the other lane of
+    the target lane's direction is plausible (the MEC tracks that lane), and the same car put
+    on the target lane by the ego (its detection mid lane change, 3.5 m to the side) is one
+    match, no offset — positions there are compared along the road."""
+    from junction_checks import two_lane_junction
+
+    jm = two_lane_junction()
+    par, tl = jm.parallel_lanes[0].centre, jm.target_lane.centre
+    ego_xy = jm.ego_route.point_at(np.array([jm.s_stop]))[0]
+
+    def at(centre, s, oid, source):
+        x, y = centre.point_at(np.array([s]))[0]
+        return ObjectState(oid, float(x), float(y), 0.0, 8.0, source, 0.0, sigma_pos=0.4)
+
+    s_t = jm.s_exit + jm.target_offset - 40.0
+    s_p = float(par.to_frenet(tl.point_at(np.array([s_t])))[0][0])
+    est = ReliabilityEstimator(jm)
+    est.update(0.0, ego_xy, (at(tl, s_t, "ego1", "ego"),), (at(par, s_p, "mec1", "external"),),
+               0.0)  # fmt: skip
+    assert est.last.implausible == 0 and est.last.offset == 0
+    assert est.last.matched == 1

@@ -4,7 +4,10 @@ them (within 1e-6 m); on a circular lane the recorded states exactly, halfway be
 chord's midpoint (the sampling error of the recording, R (1 − cos(θ/2)), θ = v dt / R), and
 the lane coordinates within the centre line's own sampling; no vehicle before its first state;
 past its last one it continues at its last speed along its lane, or vanishes if it had left
-the lane; in an episode the frames show the recording."""
+the lane; in an episode the frames show the recording. On the CAV's approach (lane "minor",
+the ego lane): a recorded lead vehicle at its recorded pose, in the "minor" LaneTraffic while
+its centre is on the lane (in the target lane's past the merge point), in the ground truth
+also off it; in closed loop the CAV stops behind one that brakes to a stop."""
 
 from __future__ import annotations
 
@@ -191,3 +194,157 @@ def test_replay_needs_recorded_trajectories_on_the_command_line():
         parse_scenario("gap:traffic=replay")
     with pytest.raises(ValueError, match="no vehicle ahead"):
         Scenario(name="x", traffic="replay", lead={"gap": 30.0})
+
+
+# ------------------------------------------------------------------------------ the CAV's approach
+
+ALL_LANES = {**LANES, "minor": J.ego_lane}  # (the simulator's: the ego lane is "minor")
+
+
+def on_route(s) -> tuple[np.ndarray, np.ndarray]:
+    """Points and headings of the ego route (the ego lane's centre) at arc lengths ``s`` [m]."""
+    return J.ego_route.point_at(s), J.ego_route.heading_at(s)
+
+
+def braking_lead(
+    s0: float = 45.0, v0: float = 8.0, t_brake: float = 1.0, b: float = 3.0,
+    t_go: float | None = None, a: float = 1.5, n: int = 51,
+) -> tuple[RecordedVehicle, np.ndarray]:  # fmt: skip
+    """A recorded car on the CAV's approach (lane "minor", dt 0.1 s from t = 0, n states):
+    from s = ``s0`` at ``v0``, braking ``b`` from ``t_brake`` to a stop at s0 + v0 t_brake +
+    v0²/(2b), standing there — until ``t_go`` (None: never), from when it pulls away at ``a``;
+    its recorded arc lengths."""
+    tk = 0.1 * np.arange(n)
+    tb = np.clip(tk - t_brake, 0.0, v0 / b)
+    s = s0 + v0 * np.minimum(tk, t_brake) + v0 * tb - 0.5 * b * tb**2
+    v = np.where(tk < t_brake, v0, np.maximum(v0 - b * (tk - t_brake), 0.0))
+    if t_go is not None:
+        tg = np.maximum(tk - t_go, 0.0)
+        s, v = s + 0.5 * a * tg**2, v + a * tg
+    xy, yaw = on_route(s)
+    return recorded(7, xy, yaw, v, lane="minor"), s
+
+
+def test_the_approach_is_straight_up_to_the_curve():
+    """(The premise of the approach tests: the built-in route runs along +y up to s = 120 m.)"""
+    s = np.linspace(0.0, J.s_curve_start, 50)
+    assert np.ptp(J.ego_route.heading_at(s)) < 1e-12 and J.s_curve_start == 120.0
+
+
+def test_a_recorded_lead_on_the_approach_is_where_it_was_recorded_and_on_the_minor_lane():
+    """The braking car on the approach, at every 10 ms step of its first 3 s: its centre is
+    the recording's, linear in time between the 0.1 s states (on a straight lane: the route's
+    point at the linearly interpolated arc length, within 1e-6 m), its speed likewise; it is
+    in the "minor" LaneTraffic at that s, on no main-road lane's."""
+    car, s = braking_lead()
+    table = replay_table([car], ALL_LANES)
+    tk = 0.1 * np.arange(s.size)
+    for m in range(301):
+        t = m * PHYSICS_DT
+        f = replay_frame(table, ALL_LANES, t)
+        s_t = np.interp(t, tk, s)
+        assert f.names == ["minor7"] and f.on_lane.all()
+        np.testing.assert_allclose([f.x[0], f.y[0]], on_route([s_t])[0][0], atol=1e-6)
+        assert f.v[0] == pytest.approx(np.interp(t, tk, car.v), abs=1e-9)
+        lanes = lane_traffic(f, ALL_LANES, IDMParams(), (J.s_exit, J.target_offset))
+        assert lanes["minor"].ids.tolist() == [7] and lanes["minor"].s[0] == pytest.approx(s_t)
+        assert lanes["target"].n == 0 and lanes["opposite"].n == 0
+
+
+def test_a_recorded_vehicle_turning_off_the_approach_leaves_the_minor_lane_only():
+    """A car on the approach drifting 5.1 m to the right (+x) over 2 s: while |d| ≤ w/2 it is
+    in the "minor" LaneTraffic, beyond it is not — but still in the frame (the ground truth)
+    until its last state; after that it has turned off, and vanishes."""
+    tk = 0.1 * np.arange(21)
+    xy, yaw = on_route(40.0 + 8.0 * tk)
+    xy[:, 0] += np.linspace(0.0, 5.1, 21)  # (no state on the lane's edge |d| = w/2)
+    table = replay_table([recorded(3, xy, yaw, 8.0, lane="minor")], ALL_LANES)
+    half = 0.5 * J.ego_lane.width
+    for k in range(21):
+        f = replay_frame(table, ALL_LANES, 0.1 * k)
+        on = abs(xy[k, 0] - J.ego_route.point_at([0.0])[0, 0]) <= half
+        assert f.names == ["minor3"] and bool(f.on_lane[0]) == on
+        assert lane_traffic(f, ALL_LANES, IDMParams())["minor"].n == int(on)
+    assert replay_frame(table, ALL_LANES, 2.01).ids.size == 0
+
+
+def test_past_its_last_state_a_lead_goes_on_along_the_route_and_onto_the_target_lane():
+    """A car recorded on the approach from s = 100 m at 6 m/s for 2 s goes on along the ego
+    route at 6 m/s: at 6 s it is at the route's point s = 100 + 36 m, heading along it; once
+    past the merge point (s ≥ s_exit) it counts in the target lane's LaneTraffic at s +
+    target_offset (as the simulator's minor-road vehicle moves over), without ``merge`` in
+    the "minor" one; its ground-truth name stays "minor8"."""
+    tk = 0.1 * np.arange(21)
+    xy, yaw = on_route(100.0 + 6.0 * tk)
+    table = replay_table([recorded(8, xy, yaw, 6.0, lane="minor")], ALL_LANES)
+    f = replay_frame(table, ALL_LANES, 6.0)
+    expect_xy, expect_yaw = on_route([136.0])
+    np.testing.assert_allclose([f.x[0], f.y[0]], expect_xy[0], atol=1e-6)
+    assert f.yaw[0] == pytest.approx(float(expect_yaw[0]), abs=1e-6) and f.v[0] == 6.0
+    t_past = 2.0 + (J.s_exit + 3.0 - 112.0) / 6.0  # 3 m past the merge point
+    past = replay_frame(table, ALL_LANES, t_past)
+    lanes = lane_traffic(past, ALL_LANES, IDMParams(), (J.s_exit, J.target_offset))
+    assert past.names == ["minor8"] and lanes["minor"].n == 0
+    assert lanes["target"].ids.tolist() == [8]
+    assert lanes["target"].s[0] == pytest.approx(J.s_exit + 3.0 + J.target_offset, abs=1e-6)
+    assert lane_traffic(past, ALL_LANES, IDMParams())["minor"].ids.tolist() == [8]
+
+
+def test_a_replay_without_the_lane_of_a_recorded_vehicle_says_so():
+    car, _ = braking_lead()
+    with pytest.raises(ValueError, match="on lane 'minor', which the replay was not given"):
+        replay_table([car], LANES)
+
+
+@pytest.fixture(scope="module")
+def behind_a_braking_lead():
+    """Closed loop (12 s, traffic replay): the CAV from s = 20 m at 8.33 m/s behind the
+    recorded car of :func:`braking_lead`, which brakes 3 m/s² from 1 s to a stop at s = 45 +
+    8 + 8²/6 = 63.7 m (by 3.7 s), stands there until 8 s and then pulls away at 1.5 m/s²."""
+    car, s = braking_lead(t_go=8.0, n=121)
+    scn = Scenario(name="lead", traffic="replay", recorded=(car,), duration=12.0, ego_s0=20.0,
+                   jitter_ego_v=0.0)  # fmt: skip
+    return run_episode(scn, 0), car, s
+
+
+def test_an_episode_has_the_recorded_lead_in_its_ground_truth(behind_a_braking_lead):
+    """Every frame (10 Hz: the planning ticks fall on the recording's 0.1 s states) holds
+    "minor7" once (the replay's "minor" lane, not also an IDM vehicle ahead), at its recorded
+    pose and speed."""
+    ep, car, s = behind_a_braking_lead
+    for f in ep.frames:
+        assert f.other_ids == ("minor7",)
+        row = f.others[f.other_ids.index("minor7")]
+        k = round(f.t / 0.1)
+        np.testing.assert_allclose(row[:2], [car.x[k], car.y[k]], atol=1e-6)
+        assert row[3] == pytest.approx(car.v[k], abs=1e-9)
+    assert len(ep.frames) == 121  # t = 0, 0.1, …, 12 s
+
+
+def test_the_cav_stops_behind_a_recorded_lead_that_brakes_to_a_stop(behind_a_braking_lead):
+    """It perceives the lead through its sensors (nobody brakes for it: the recording does
+    not react), slows to walking pace behind it while it stands (below 0.5 m/s) and follows
+    it once it pulls away: no collision, the gap between the boxes never below 1 m, the CAV
+    behind the lead throughout."""
+    ep, car, s = behind_a_braking_lead
+    assert not ep.collision and ep.outcome == "timeout", ep.outcome
+    assert ep.min_gap > 1.0
+    standing = (ep.t > 3.7) & (ep.t < 8.0)
+    assert ep.state[standing, 3].min() < 0.5 and ep.state[-1, 3] > 2.0
+    lead_rear = np.interp(ep.t, 0.1 * np.arange(s.size), s) - 0.5 * car.length
+    assert np.all(ep.s + 0.5 * 4.8 < lead_rear)  # (the CAV's box is centred on its reference)
+
+
+def test_the_cav_keeps_a_gap_to_a_recorded_car_standing_ahead():
+    """A recorded car standing on the approach at s = 60 m for good, the CAV standing 10 m
+    behind it (centres): within 20 s it does not touch it, and it keeps most of the standstill
+    gap (SafetyParams.standstill_gap, 2 m; before it the planner followed a standing leader up
+    to the bumpers, and the tracked estimate's error closed the rest at about 11 s)."""
+    xy, yaw = on_route(np.full(2, 60.0))
+    car = recorded(9, xy, yaw, 0.0, lane="minor")
+    scn = Scenario(name="standing", traffic="replay", recorded=(car,), duration=20.0,
+                   ego_s0=50.0, ego_v0=0.0, jitter_ego_v=0.0)  # fmt: skip
+    ep = run_episode(scn, 0, record_frames=False)
+    assert not ep.collision, (ep.t[-1], ep.collision_fault)
+    bumpers = 60.0 - 0.5 * car.length - (np.asarray(ep.s) + 0.5 * 4.8)
+    assert bumpers.min() >= 1.0

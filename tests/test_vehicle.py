@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavplan.sim.vehicle import VehicleModel, lateral_acceleration, step, yaw_rate
+from cavplan.sim.vehicle import (
+    VehicleModel,
+    lateral_acceleration,
+    min_turning_radius,
+    step,
+    yaw_rate,
+)
 
 P = VehicleModel()
 
@@ -69,3 +75,16 @@ def test_batch_equals_single_and_rejects_nan():
         np.testing.assert_allclose(batch[i], step(xs[i], us[i], 0.01, P))
     with pytest.raises(ValueError):
         step(np.array([0, 0, np.nan, 1, 0, 0]), np.zeros(2), 0.01, P)
+
+
+def test_min_turning_radius_is_the_tightest_circle_driven():
+    """At full lock δ_max and walking pace the model drives a circle of radius l/δ_max
+    (2.8 m / 0.55 = 5.09 m) up to the (v/v_char)² term; any speed drives a wider one."""
+    r_min = min_turning_radius(P)
+    assert r_min == pytest.approx(2.8 / 0.55)
+    for v in (0.5, 3.0, 8.0):
+        x = _run([0, 0, 0, v, P.delta_max, 0], [P.delta_max, 0.0], 2.0)
+        # the centre of the circle is (0, R): the distance to it is R
+        radius = float(np.hypot(x[0], x[1] - r_min * (1 + (v / P.v_char) ** 2)))
+        assert radius == pytest.approx(r_min * (1 + (v / P.v_char) ** 2), rel=1e-6)
+        assert radius >= r_min

@@ -103,7 +103,7 @@ def test_the_other_lane_of_a_two_lane_priority_road_is_found_beside_the_target_l
     merge = find_merge(graph, graph.route(*route))
     assert len(merge.parallel_chains) == 1 and beside in merge.parallel_chains[0]
     assert not set(merge.parallel_chains[0]) & set(merge.target_chain)
-    j, _ = route_junction(graph, *route)
+    j, _ = route_junction(graph, *route, turning_radius=0.0)  # (tier4 turns tighter than the car)
     (par,) = j.parallel_lanes
     p = j.ego_route.point_at([j.s_exit])
     _, d = j.target_lane.centre.to_frenet(par.centre.point_at(par.centre.to_frenet(p)[0]))
@@ -171,11 +171,11 @@ def test_local_x_local_y_coordinates_are_the_nodes_tags():
     rel = next(r for r in root.iter("relation") if r.get("id") == "578")
     bounds = {m.get("role"): ways[m.get("ref")] for m in rel.iter("member")}
     first = np.mean([local[bounds["left"][0]], local[bounds["right"][0]]], axis=0)
-    j, report = load_lanelet2_report(TIER4, 577, 584)
+    j, report = load_lanelet2_report(TIER4, 577, 584, turning_radius=0.0)  # (the map's only)
     p = j.ego_route.point_at([j.s_exit])[0]
     assert np.hypot(*(p - first)) < 0.3
     assert "local_x/local_y" in report.notes[0]
-    j_ll, _ = load_lanelet2_report(TIER4, 577, 584, coordinates="latlon")
+    j_ll, _ = load_lanelet2_report(TIER4, 577, 584, coordinates="latlon", turning_radius=0.0)
     assert np.hypot(*(j_ll.ego_route.point_at([j_ll.s_exit])[0] - first)) > 1000.0
 
 
@@ -409,3 +409,31 @@ def test_a_listed_route_is_what_its_from_and_to_give_back(path):
         assert graph.route(r.route[0], r.route[-1]) == list(r.route)
         if r.merge is not None:
             assert find_merge(graph, graph.route(r.route[0], r.route[-1])) == r.merge
+
+
+def test_interaction_style_lat_lon_about_the_origin_0_0(tmp_path):
+    """INTERACTION's maps give lat/lon as the UTM projection with the origin (0, 0) of their
+    local x/y (their own loaders read them with ``UtmProjector(Origin(0, 0))``); their maps
+    cannot be redistributed, so Lanelet2's example map is written that way here: the route
+    45012 → 45166 gives the same junction (lengths within the projections' scale error, UTM's
+    0.9996–1.001 on the equator near zone 31's edge)."""
+    from lanelet2.core import BasicPoint3d
+    from lanelet2.projection import UtmProjector
+
+    tree = ET.parse(EXAMPLE)
+    here = LocalCartesianProjector(Origin(49.0034565, 8.4242759))
+    utm = UtmProjector(Origin(0.0, 0.0))
+    for n in tree.getroot().iter("node"):
+        p = here.forward(GPSPoint(float(n.get("lat")), float(n.get("lon"))))
+        g = utm.reverse(BasicPoint3d(p.x + 1000.0, p.y + 1000.0, 0.0))
+        n.set("lat", f"{g.lat:.12f}"), n.set("lon", f"{g.lon:.12f}")
+    path = tmp_path / "DR_like.osm"
+    tree.write(path)
+    graph = read_lanelet2(path)
+    assert abs(float(np.mean([ll.centre[0, 0] for ll in graph.lanelets.values()]))) < 2000.0
+    mine, _ = route_junction(graph, 45012, 45166)
+    ref, _ = route_junction(read_lanelet2(EXAMPLE), 45012, 45166)
+    for name in ("s_stop", "s_exit", "s_pga", "target_offset"):
+        assert getattr(mine, name) == pytest.approx(getattr(ref, name), rel=2e-3), name
+    assert mine.ego_route.length == pytest.approx(ref.ego_route.length, rel=2e-3)
+    assert len(mine.parallel_lanes) == len(ref.parallel_lanes) == 1

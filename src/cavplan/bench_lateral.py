@@ -81,8 +81,8 @@ def run_lateral(problems: list[tuple], params: nmpc.NmpcParams, others: bool = F
             r["cost"].append(sol.cost)
             r["ok"].append(sol.ok)
             if name == "al-gn":
-                viol.append(nmpc.constraint_violation(sol.X, sol.U, params,
-                                                      nmpc.a_perp_bounds(x0, params)))  # fmt: skip
+                bound = nmpc.a_perp_bounds(x0, params, ref)
+                viol.append(nmpc.constraint_violation(sol.X, sol.U, params, bound))
         if progress:
             progress()
     out: dict = {"problems": len(problems), "horizon_steps": params.steps, "dt": params.dt}

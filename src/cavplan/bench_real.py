@@ -8,17 +8,22 @@ covers the merge from a stop (:mod:`cavplan.context.horizon`).
 * **Lanelet2 maps** (``.osm``): each route :func:`cavplan.maps.yield_junctions.yield_routes`
   finds that qualifies, its junction built as ``cavplan simulate --map`` builds it (the route
   cut or continued to the built-in approach), driven through the built-in scenarios
-  ``SCENARIOS`` (IDM traffic timed as on the built-in junction) × ``seeds``.
+  ``SCENARIOS`` (IDM traffic timed to the junction, :mod:`cavplan.sim.timing`: shifted by
+  the CAV's free-merge time there less the built-in junction's; ``timing_shift`` in the row)
+  — and, where the priority road has more lanes in the target lane's direction, also through
+  :data:`cavplan.sim.scenario.PARALLEL` ("beside", "cut_in") — × ``seeds``.
 * **CommonRoad scenarios** (``.xml``): each planning problem, as ``cavplan simulate
   --commonroad FILE --problem ID`` runs it: the recorded traffic replayed (non-reactive) where
   the file has trajectories, else re-created as IDM drivers; × ``seeds`` (the CAV's start
-  jitter differs per seed).
+  jitter differs per seed) — and each qualifying route of its road network whose merge
+  lanelet no planning problem has as its goal, like a Lanelet2 route (IDM traffic).
 
-Per route: loaded (or why not), episodes, merged, collisions by attribution (the CAV's; a
-recorded driver's who could not react, :mod:`cavplan.sim.attribution`), mean t_PGA, the
-smallest d_Lane, the largest |jerk|, and the drivability checker's verdict on the first
-episode's executed trajectory written as a CommonRoad solution (for a Lanelet2 route against
-the junction written as a CommonRoad scenario, :mod:`cavplan.io.commonroad_junction`).
+Per route: loaded (or why not), the scenarios run, episodes, merged, collisions by
+attribution (the CAV's; a recorded driver's who could not react,
+:mod:`cavplan.sim.attribution`), mean t_PGA, the smallest d_Lane, the largest |jerk|, and the
+drivability checker's verdict on the first episode's executed trajectory written as a
+CommonRoad solution (for a Lanelet2 route against the junction written as a CommonRoad
+scenario, :mod:`cavplan.io.commonroad_junction`).
 
 Routes run in worker processes (one route per task); results are rows of plain values.
 """
@@ -41,7 +46,8 @@ PACKAGE_MAPS = Path(__file__).parent / "data" / "maps"
 @dataclass(frozen=True)
 class RouteTask:
     """One route to drive: the ``path`` of its map, its ``kind`` ("lanelet2" or "commonroad"),
-    ``route`` (from, to) lanelet ids (Lanelet2) or ``problem`` (the planning-problem id)."""
+    ``route`` (from, to) lanelet ids (a route of the map's lane graph, IDM traffic) or
+    ``problem`` (a CommonRoad planning problem's id)."""
 
     path: str
     kind: str
@@ -55,8 +61,9 @@ def map_files(folder: Path) -> list[Path]:
 
 
 def route_tasks(paths: list[Path]) -> tuple[list[RouteTask], list[dict]]:
-    """(tasks, rows of maps or routes that did not load): every qualifying Lanelet2 route and
-    every CommonRoad planning problem of ``paths``."""
+    """(tasks, rows of maps or routes that did not load): every qualifying route and every
+    CommonRoad planning problem of ``paths`` (a CommonRoad route only where no problem's goal
+    lies on its merge lanelet)."""
     from cavplan.maps.any_map import map_format, read_lane_graph
     from cavplan.maps.errors import MapError
     from cavplan.maps.yield_junctions import yield_routes
@@ -74,20 +81,27 @@ def route_tasks(paths: list[Path]) -> tuple[list[RouteTask], list[dict]]:
                 from cavplan.maps.commonroad import read_scenario
 
                 _, pps = read_scenario(path)
+                goals: set[int] = set()
                 for pid in sorted(pps.planning_problem_dict):
                     tasks.append(RouteTask(str(path), kind, problem=int(pid)))
+                    lanelets = pps.planning_problem_dict[pid].goal.lanelets_of_goal_position
+                    goals |= {int(lid) for ids in (lanelets or {}).values() for lid in ids}
+                for r in yield_routes(read_lane_graph(path)):
+                    if r.merge is not None and r.route[r.merge.i_merge] not in goals:
+                        tasks.append(RouteTask(str(path), kind, (r.route[0], r.route[-1])))
         except MapError as e:
             failed.append({"file": str(path), "route": "", "loaded": False, "error": str(e)})
     return tasks, failed
 
 
 def _verdict(episode, junction_or_case, kind: str) -> str:
-    """The drivability checker's verdict on ``episode``'s executed trajectory."""
+    """The drivability checker's verdict on ``episode``'s executed trajectory (``kind``
+    "junction": against the junction written as a CommonRoad scenario)."""
     from cavplan.io.commonroad_check import check_solution
     from cavplan.io.commonroad_export import write_solution
 
     with tempfile.TemporaryDirectory(prefix="cavplan-bench-") as tmp:
-        if kind == "lanelet2":
+        if kind == "junction":
             from cavplan.io.commonroad_junction import junction_scenario
 
             scenario = Path(tmp) / "junction.xml"
@@ -111,20 +125,24 @@ def run_task(task: RouteTask, seeds: int, scenarios: tuple[str, ...] = SCENARIOS
     from cavplan.planning.planner import Planner
     from cavplan.sim.episode import run_episode
     from cavplan.sim.infrastructure_view import with_needed_view
-    from cavplan.sim.scenario import BUILTIN
+    from cavplan.sim.scenario import PARALLEL, suite
+    from cavplan.sim.timing import timed_to_junction
 
     label = f"{task.route[0]} {task.route[1]}" if task.route else f"problem {task.problem}"
     row: dict = {"file": task.path, "route": label, "kind": task.kind}
     try:
-        if task.kind == "lanelet2":
+        if task.route is not None:
             from cavplan.maps.any_map import read_lane_graph, route_junction
 
             graph = read_lane_graph(task.path)
             junction = with_needed_view(
                 lambda fov: route_junction(graph, *task.route, infra_fov_length=fov)[0]
             )
-            runs = [(BUILTIN[name], seed) for name in scenarios for seed in range(seeds)]
-            traffic, target = "idm", junction
+            names = (*scenarios, *(PARALLEL if junction.parallel_lanes else ()))
+            known = suite(len(junction.parallel_lanes))
+            timed, shift = timed_to_junction([known[name] for name in names], Planner(junction))
+            runs = [(scn, seed) for scn in timed for seed in range(seeds)]
+            traffic, target, checked_as = "idm", junction, "junction"
         else:
             from cavplan.maps.commonroad import (
                 case_from_scenario,
@@ -138,8 +156,10 @@ def run_task(task: RouteTask, seeds: int, scenarios: tuple[str, ...] = SCENARIOS
             case = with_needed_view(lambda fov: case_from_scenario(
                 scenario, pp, source=task.path, infra_fov_length=fov))  # fmt: skip
             traffic, target, junction = default_traffic(case), case, case.junction
+            checked_as = task.kind
             scn = case_scenario(case, traffic)
             runs = [(scn, seed) for seed in range(seeds)]
+            names, shift = (scn.name,), 0.0
         planner = Planner(junction)
     except (MapError, ValueError) as e:
         row.update(loaded=False, error=first_line(e))
@@ -150,12 +170,13 @@ def run_task(task: RouteTask, seeds: int, scenarios: tuple[str, ...] = SCENARIOS
         rows.append(episode_metrics(ep, planner))
         if k == 0:
             try:
-                verdict = _verdict(ep, target, task.kind)
+                verdict = _verdict(ep, target, checked_as)
             except Exception as e:  # a solution that cannot be written or checked: say why
                 verdict = f"not checked: {first_line(e)}"
     t_pga = [r["t_pga"] for r in rows if r.get("t_pga") is not None]
     row.update(
-        loaded=True, traffic=traffic, episodes=len(rows),
+        loaded=True, traffic=traffic, scenarios=",".join(names), timing_shift=shift,
+        episodes=len(rows),
         merged=sum(r["outcome"] == "merged" for r in rows),
         collisions_cav=sum(bool(r.get("collision_cav", r["collision"])) for r in rows),
         collisions_recorded_driver=sum(bool(r.get("collision_recorded_driver")) for r in rows),

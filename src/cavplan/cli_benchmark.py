@@ -81,7 +81,12 @@ def real(
     ] = None,
     seeds: Annotated[int, typer.Option(min=1, max=1000, help="seeds per scenario")] = 1,
     scenarios: Annotated[
-        str, typer.Option(help="built-in scenarios for Lanelet2 routes (comma-separated)")
+        str,
+        typer.Option(
+            help="built-in scenarios for Lanelet2 routes (comma-separated; a route whose "
+            "priority road has more lanes in the target lane's direction also runs 'beside' "
+            "and 'cut_in')"
+        ),
     ] = "no_traffic,gap,behind,stop",
     workers: Annotated[int, typer.Option(min=0, max=64, help="processes (0: one per core)")] = 0,
     out: Annotated[Path, typer.Option(help="folder for report.html, rows.json, pictures")] = (
@@ -90,7 +95,8 @@ def real(
     as_json: Annotated[bool, typer.Option("--json", help="print the rows as JSON")] = False,
 ) -> None:
     """Every qualifying yield-then-merge route of every map in --maps, in closed loop: Lanelet2
-    routes through the built-in scenarios (IDM traffic), CommonRoad planning problems with their
+    routes through the built-in scenarios (IDM traffic; with a parallel lane also 'beside' and
+    'cut_in'), CommonRoad planning problems with their
     recorded traffic replayed; per route loaded, merged, collisions by attribution, t_PGA, min
     d_Lane, max |jerk|, the drivability checker's verdict. Writes OUT/report.html (with each
     route's picture) and OUT/rows.json."""

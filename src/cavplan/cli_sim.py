@@ -121,20 +121,45 @@ def _commonroad_case(path: Path, problem: int | None, traffic: str | None):
         raise SimulationArgumentError(f"--commonroad: {e}") from None
 
 
+def _with_parallel_lanes(scns, junction, default_suite: bool):
+    """(scenarios, names): ``scns`` and, when they are the default suite and the junction has
+    a parallel lane, the scenarios of one (:data:`cavplan.sim.scenario.PARALLEL`, IDM traffic
+    only); a scenario with a vehicle on a lane the junction does not have (or on a parallel
+    lane under SUMO) is a one-line error."""
+    from cavplan.sim.scenario import PARALLEL, check_lanes
+
+    parallel = () if junction is None else junction.parallel_lanes
+    if default_suite and parallel and all(s.traffic == "idm" for s in scns):
+        scns = [*scns, *PARALLEL.values()]
+    lanes = ("target", "opposite", *(ln.name for ln in parallel))
+    for s in scns:
+        try:
+            check_lanes(s, lanes)
+        except ValueError as e:
+            raise SimulationArgumentError(str(e)) from None
+        if s.traffic == "sumo" and any(v.lane.startswith("parallel") for v in s.vehicles):
+            raise SimulationArgumentError(f"scenario '{s.name}': traffic 'sumo' drives the "
+                                          "target and opposite lanes only")  # fmt: skip
+    return scns, [s.name for s in scns]
+
+
 def _traffic_line(case, scn) -> str:
     """What drives the main road of a --commonroad run, and what was left out (one line)."""
-    off = len(case.scenario.dynamic_obstacles) - len(case.recorded)  # (all on it recorded)
-    out = f"{off} obstacle{'s' if off != 1 else ''} off the main road left out"
+    off = len(case.scenario.dynamic_obstacles) - len(case.recorded)  # (all on them recorded)
+    out = f"{off} obstacle{'s' if off != 1 else ''} off the main road and the approach left out"
+    approach = sum(r.lane == "minor" for r in case.recorded)  # on the CAV's approach
     if scn.traffic == "replay":
         return (
             f"--commonroad: planning problem {case.planning_problem_id}, traffic replay: "
-            f"{len(scn.recorded)} recorded vehicles replayed (non-reactive), {out}"
+            f"{len(scn.recorded)} recorded vehicles replayed (non-reactive; {approach} on the "
+            f"CAV's approach), {out}"
         )
-    dropped = len(case.recorded) - len(case.vehicles)  # (stopping before the merge point)
+    dropped = len(case.recorded) - approach - len(case.vehicles)  # (stopping before the merge)
     return (
         f"--commonroad: planning problem {case.planning_problem_id}, traffic {scn.traffic}: "
         f"{len(scn.vehicles)} vehicles re-created from their recordings, {out}"
         + (f", {dropped} stopping before the merge point left out" if dropped else "")
+        + (f", {approach} on the CAV's approach left out (replayed only)" if approach else "")
     )
 
 
@@ -179,7 +204,8 @@ def simulate(
         list[str] | None,
         typer.Argument(
             help="scenarios to run, NAME or NAME:key=value,... (default: the whole built-in "
-            "suite; see `cavplan scenarios`)",
+            "suite; see `cavplan scenarios`; on a --map junction whose priority road has more "
+            "lanes in the target lane's direction also 'beside' and 'cut_in')",
             show_default=False,
         ),
     ] = None,
@@ -310,14 +336,16 @@ def simulate(
     --commonroad FILE.xml runs the scenario of a CommonRoad file: the junction from its lanelet
     network (the route of its planning problem, --problem ID or the lowest id, must yield,
     then merge into the priority road), its dynamic obstacles on the main road as the
-    main-road traffic, the CAV's start from the planning problem. With recorded trajectories
-    the traffic is replayed as recorded, non-reactive (--traffic replay, the default then;
-    --traffic idm re-creates the vehicles as IDM drivers that react); a collision under replay
-    is the CAV's unless it stood or was hit from behind (a recorded driver's, who could not
-    react): summary.json and the table count both. The animated episode's executed trajectory
-    is written as a CommonRoad solution for its planning problem beside the scenario
-    (OUT/commonroad/: after a replay with the file's obstacles as recorded, else with the
-    traffic as executed); `cavplan check` gives the drivability checker's verdict on it.
+    main-road traffic (those on the CAV's approach too, with replay), the CAV's start from the
+    planning problem. With recorded trajectories the traffic is replayed as recorded,
+    non-reactive (--traffic replay, the default then; --traffic idm re-creates the main road's
+    vehicles as IDM drivers that react); a collision under replay is the CAV's unless it stood
+    or was hit from behind and did not itself drive into the other from behind (a recorded
+    driver's, who could not react): summary.json and the table count both. The animated
+    episode's executed trajectory is written as a CommonRoad solution for its planning
+    problem beside the scenario (OUT/commonroad/: after a replay with the file's obstacles as
+    recorded, else with the traffic as executed); `cavplan check` gives the drivability
+    checker's verdict on it.
 
     --traffic sumo lets SUMO drive the main-road vehicles (the CAV is synchronised into SUMO
     every physics step; the SUMO network is built from whichever junction runs).
@@ -400,6 +428,7 @@ def simulate(
                 else _map_junction(map_file, route, origin, coordinates))  # fmt: skip
     if junction is not None and link == "zenoh":
         raise SimulationArgumentError("--map needs --link inprocess")
+    scns, names = _with_parallel_lanes(scns, junction, not scenario and case is None)
     scns = [cm.planner_scenario(s, planner_name) for s in scns]
     seed_list = list(range(seed, seed + seeds))
     anim = _parse_animate(animate, names, seed_list)
@@ -426,6 +455,16 @@ def simulate(
 
         def step(msg: str) -> None:
             bar.update(task, advance=1, description=msg)
+
+        if case is None and map_file is not None:  # a user's junction: its own timing
+            from cavplan.planning.planner import Planner
+            from cavplan.sim.timing import timed_to_junction
+
+            step("timing the traffic to the junction")
+            scns, shift = timed_to_junction(scns, Planner(junction))
+            err.print(f"note: main-road traffic timed to this junction: {shift:+.1f} s against "
+                      "the built-in junction (the CAV's free merge there less the built-in's, "
+                      "cavplan.sim.timing)", markup=False, highlight=False)  # fmt: skip
 
         aborted = None  # a process died: what ran is written, then exit code 1
         if link == "zenoh":

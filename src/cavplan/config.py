@@ -71,6 +71,13 @@ class SafetyParams(_Frozen):
     contact_margin: float = Field(
         0.3, ge=0, description="margin of the contact check past the point of no return [m]"
     )
+    standstill_gap: float = Field(
+        2.0, ge=0,
+        description="bumper-to-bumper gap kept to a lead vehicle [m]: eq. 4's zone (no faster "
+        "than the leader) begins this much before s_pred − s⁺, since Δ_safe alone vanishes as "
+        "both stand still and a standing leader's estimate and the tracking error would close "
+        "a zero gap (beyond the paper)",
+    )  # fmt: skip
     speeding_tolerance: float = Field(
         1.1, ge=1, description="v/v_sl above which the rational-driver assumption is dropped"
     )

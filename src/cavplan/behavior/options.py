@@ -302,10 +302,11 @@ def _free_stops(
 
 
 def follow_gap(v_ego: np.ndarray, v_lead: np.ndarray, lead_length: float, cfg: PlannerConfig):
-    """s⁺ behind a leader: Δ_safe (ego follows) plus half the lengths [m]."""
+    """s⁺ behind a leader: Δ_safe (ego follows) plus half the lengths plus the standstill
+    gap [m]."""
     sf, lim = cfg.safety, cfg.limits
     d = safe_distance(v_ego, v_lead, sf.ego_reaction_time, -lim.a_min, sf.other_brake_lead)
-    return d + 0.5 * (cfg.vehicle.length + lead_length)
+    return d + 0.5 * (cfg.vehicle.length + lead_length) + sf.standstill_gap
 
 
 def follow_options(

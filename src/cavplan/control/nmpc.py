@@ -17,10 +17,13 @@ in the curve where a⊥,max binds). The reference heading is the path's, so φ �
 and d_ref = 0.
 
 Constraints at every node after the first (the first is the measured state): the lateral
-acceleration a⊥² ≤ a⊥,max² (eq. 13), stated to the solvers in the equivalent form
-−a⊥,max ≤ a⊥ ≤ a⊥,max (the square's gradient vanishes at a⊥ = 0, which a linearising solver
-cannot use); |δ| ≤ δ_max; a ∈ [a_min, a_max]; v ≥ 0; and |u_δ| ≤ δ̇_max on the inputs. They are
-true inequality constraints of the NLP — no penalty.
+acceleration a⊥² ≤ b_k² (eq. 13), stated to the solvers in the equivalent form −b_k ≤ a⊥ ≤ b_k
+(the square's gradient vanishes at a⊥ = 0, which a linearising solver cannot use); |δ| ≤ δ_max;
+a ∈ [a_min, a_max]; v ≥ 0; and |u_δ| ≤ δ̇_max on the inputs. They are true inequality
+constraints of the NLP — no penalty. The bound b_k is a⊥,max except where the tracked plan
+itself is faster than eq. 2 allows (the planner's grace for an initial excess over v_max, e.g. a
+start in a curve): there it is what holding the path at the plan's speed takes plus a⊥,max, so
+the lane is kept while the plan sheds the excess (:func:`a_perp_bounds`).
 
 The curvature along the horizon is the route's, linearised around where the longitudinal plan
 puts the vehicle: κ(s) ≈ κ̄_k + κ̄'_k (s − s̄_k) with s̄_k = s_0 + s∥(τ + t_k) − s∥(τ). This keeps
@@ -59,6 +62,7 @@ import casadi as ca
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from cavplan.config import LimitParams
 from cavplan.control import al_gn
 from cavplan.control import frenet_model as fm
 from cavplan.road.path import ReferencePath, wrap_angle
@@ -81,6 +85,12 @@ class NmpcParams(BaseModel):
     a_min: float = Field(-6.0, lt=0, description="hardest deceleration [m/s²]")
     a_max: float = Field(3.0, gt=0, description="strongest acceleration [m/s²]")
     a_perp_max: float = Field(1.45, gt=0, description="lateral acceleration bound [m/s²]")
+    v_tolerance: float = Field(
+        LimitParams.model_fields["v_tolerance"].default,
+        ge=0,
+        description="the planner's tolerance on v_max [m/s]: where a plan is faster than eq. 2 "
+        "by more, the a⊥ bound grows by what its speed needs on the path (a_perp_bounds)",
+    )
     w_v: float = Field(10.0, ge=0, description="speed tracking weight [s²/m²]")
     w_a: float = Field(1.0, ge=0, description="acceleration tracking weight [s⁴/m²]")
     w_ddelta: float = Field(1.0, gt=0, description="steering rate weight [s²/rad²]")
@@ -189,16 +199,29 @@ def _residuals(X: np.ndarray, ref: Reference) -> np.ndarray:
     return np.column_stack([X[1:, 3] - ref.v[1:], X[1:, 4] - ref.a[1:], X[1:, 1], X[1:, 2]])
 
 
-def a_perp_bounds(x0: np.ndarray, p: NmpcParams) -> np.ndarray:
-    """Bounds b_k ≥ a⊥,max [m/s²] of |a⊥| at the nodes 1 … N: a⊥,max, except where the measured
-    state already exceeds it (model mismatch, actuator lag): then the first nodes get what the
-    steering rate can take back, half of δ̇_max v_0² / (l q_0) per second, so that the OCP stays
-    feasible and the bound is reached as fast as the steering allows."""
+def a_perp_bounds(x0: np.ndarray, p: NmpcParams, ref: Reference | None = None) -> np.ndarray:
+    """Bounds b_k ≥ a⊥,max [m/s²] of |a⊥| at the nodes 1 … N: a⊥,max, except
+
+    * where the measured state already exceeds it (model mismatch, actuator lag): then the
+      first nodes get what the steering rate can take back, half of δ̇_max v_0² / (l q_0) per
+      second, so that the OCP stays feasible and the bound is reached as fast as the steering
+      allows;
+    * where the plan of ``ref`` is faster than eq. 2 allows on the path by more than the
+      planner's tolerance, v∥_k > sqrt(a⊥,max / |κ̄_k|) + v_tol (only while it sheds an
+      initial excess over v_max, e.g. from a start in a curve): there
+      b_k = (v∥_k − v_tol)² |κ̄_k| + a⊥,max, what holding the path at that speed takes
+      (a⊥ = v² κ on the path) plus a⊥,max to correct an offset with, so that the lane is not
+      traded for a⊥,max (|δ| ≤ δ_max still holds)."""
     v0, d0 = max(float(x0[3]), 0.0), float(x0[5])
     a0 = abs(float(fm.lateral_acceleration(v0, d0, p.wheelbase, p.v_char)))
     _, gd = fm.lateral_acceleration_grad(v0, d0, p.wheelbase, p.v_char)
     t = p.dt * np.arange(1, p.steps + 1)
-    return np.maximum(p.a_perp_max, a0 - 0.5 * p.delta_rate_max * float(gd) * t)
+    bound = np.maximum(p.a_perp_max, a0 - 0.5 * p.delta_rate_max * float(gd) * t)
+    if ref is None:
+        return bound
+    v_excess = np.maximum(np.asarray(ref.v[1:], dtype=float) - p.v_tolerance, 0.0)
+    demand = v_excess**2 * np.abs(np.asarray(ref.kappa[1:], dtype=float))
+    return np.where(demand > p.a_perp_max, np.maximum(bound, demand + p.a_perp_max), bound)
 
 
 def constraint_violation(
@@ -393,7 +416,7 @@ class LateralMpc:
         if not np.all(np.isfinite(x0)):
             return self._failed(x0, t0, "non-finite state", 0.0)
         X0, U0 = guess if guess is not None else self.initial_guess(x0, ref)
-        self._a_bound = a_perp_bounds(x0, p)
+        self._a_bound = a_perp_bounds(x0, p, ref)
         tic = time.perf_counter()
         try:
             if self.solver_name == "al-gn":

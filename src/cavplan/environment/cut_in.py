@@ -12,9 +12,11 @@ and width w [m] beside the target lane (offset d_T from its centre, lane width W
   [m] (d_own, the offset from its own lane's centre, counted positive toward the target lane;
   the default 0.6 m is twice the simulated sensors' position noise), or
 * its box reaches into the target lane: gap = |d_T| − W_T/2 − w/2 ≤ 0, or
-* (where its heading is reported, not only its lane's) its speed toward the target lane,
-  v_lat = v sin(ψ − ψ_T) toward it, closes the gap within ``cut_in_time`` [s]:
-  v_lat > 0 and gap ≤ v_lat · cut_in_time.
+* (where its heading is reported, not only its lane's) its speed off its own lane toward the
+  target lane, v_lat = v sin(ψ − ψ_own) toward it, closes the gap within ``cut_in_time``
+  [s]: v_lat > 0 and gap ≤ v_lat · cut_in_time. (Relative to its own lane, not to the
+  target lane: where the two converge, a vehicle following its lane heads toward the target
+  lane without leaving its own; it is caught once its box reaches in.)
 
 The perception (:func:`cavplan.environment.lanes.assign_lanes` users, e.g.
 :mod:`cavplan.sim.sensing`) applies the first two to each detection: one predicted to enter
@@ -69,7 +71,7 @@ def cut_in_geometry(
     gap = np.abs(d_t) - 0.5 * target.width - 0.5 * np.asarray(width, dtype=float)
     return CutInGeometry(
         s_target=s_t, dpsi_target=dpsi_t, toward=-side * d_own, gap=gap,
-        v_lat=-side * np.asarray(v, dtype=float) * np.sin(dpsi_t), dpsi_own=dpsi_own,
+        v_lat=-side * np.asarray(v, dtype=float) * np.sin(dpsi_own), dpsi_own=dpsi_own,
     )  # fmt: skip
 
 

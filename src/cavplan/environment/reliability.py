@@ -9,7 +9,9 @@ and base rate a give Beta(α = r + aW, β = s + (1 − a)W), and
 are the rules used here, evaluated once per planning cycle. The *mutual field of view* is
 where both sources should see a road user: inside the infrastructure FOV, on a lane the MEC
 tracks, and in the ego's line of sight (range and static occluders); an L_ext object behind
-a vehicle the ego itself sees is not counted as one the ego should see.
+a vehicle the ego itself sees is not counted as one the ego should see. On a road with several
+lanes of the target lane's direction, positions on them are compared along the road (their arc
+length on the target lane): a lane change puts one vehicle on either lane for a moment.
 
 Positive evidence (consistency):
 - ``w_match`` per pair of an L_ext and an L_ego object in the mutual FOV whose positions agree
@@ -135,9 +137,12 @@ class ReliabilityEstimator:
 
     def __post_init__(self) -> None:
         self.r = float(self.params.r0)
-        lanes: Sequence[Lane] = (self.junction.target_lane, self.junction.opposite_lane)
+        j = self.junction
+        lanes: Sequence[Lane] = (j.target_lane, j.opposite_lane, *j.parallel_lanes)
         self._lanes = shapely.union_all([ln.polygon for ln in lanes])
         self._region = self._lanes.intersection(self.junction.infra_fov)
+        self._one_way = shapely.union_all([ln.polygon for ln in (j.target_lane,
+                                                                 *j.parallel_lanes)])  # fmt: skip
         pts = []
         for ln in lanes:
             c = ln.centre
@@ -149,6 +154,20 @@ class ReliabilityEstimator:
     @property
     def p_rel(self) -> float:
         return float(p_rel_from_evidence(self.r, self.s, self.params))
+
+    def _along_road(self, xy: np.ndarray) -> np.ndarray:
+        """``xy`` (M, 2) [m] with the points on the lanes of the target lane's direction moved
+        onto the target lane's centre (at their arc length on it) where the road has several:
+        there positions are compared along the road, since a lane change puts one vehicle on
+        either lane for a moment (:mod:`cavplan.environment.cut_in`)."""
+        if not self.junction.parallel_lanes or xy.shape[0] == 0:
+            return xy
+        on = shapely.intersects_xy(self._one_way, xy[:, 0], xy[:, 1])
+        out = xy.copy()
+        if on.any():
+            centre = self.junction.target_lane.centre
+            out[on] = centre.point_at(centre.to_frenet(xy[on])[0])
+        return out
 
     def _mutual(self, ego_xy: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """(M,) points in the mutual FOV: on the MEC's lanes in the infrastructure FOV and in
@@ -232,8 +251,9 @@ class ReliabilityEstimator:
         )
         # greedy nearest-neighbour association of L_ext with the L_ego objects in the region
         pairs = []
+        axy, bxy = self._along_road(exy), self._along_road(gxy)  # compared along the road
         if len(ext_ok) and g_in.any():
-            d = np.hypot(exy[:, None, 0] - gxy[None, :, 0], exy[:, None, 1] - gxy[None, :, 1])
+            d = np.hypot(axy[:, None, 0] - bxy[None, :, 0], axy[:, None, 1] - bxy[None, :, 1])
             d[:, ~g_in] = np.inf
             yaw_e, yaw_g = (np.array([o.yaw for o in objs]) for objs in (ext_ok, ego_ok))
             dyaw = wrap_angle(yaw_e[:, None] - yaw_g[None, :])
@@ -254,7 +274,7 @@ class ReliabilityEstimator:
                     ev["negative"] += p.w_miss
         # a lone object near one of the other list (e.g. a split track: two of one list for
         # one of the other) is explained, not missed
-        near = np.hypot(exy[:, None, 0] - gxy[None, :, 0], exy[:, None, 1] - gxy[None, :, 1])
+        near = np.hypot(axy[:, None, 0] - bxy[None, :, 0], axy[:, None, 1] - bxy[None, :, 1])
         paired_e = {a for a, _ in pairs}
         paired_g = {b for _, b in pairs}
         unmatched_now: set[str] = set()

@@ -152,7 +152,7 @@ def _check_row(
             bad_vm = True
         for li in range(n_lead):
             vl = lead_v[li, g]
-            s_plus = safe_distance_scalar(vv, vl, gap[0], gap[1], gap[2]) + lead_half[li]
+            s_plus = safe_distance_scalar(vv, vl, gap[0], gap[1], gap[2]) + lead_half[li] + gap[3]
             if ss >= lead_mu[li, g] - s_plus and vv > vl + v_tol:
                 bad_dyn = True
             if ss > lead_mu[li, g] - lead_half[li]:

@@ -70,9 +70,11 @@ def route_junction(
     graph: LaneGraph, route_from: int, route_to: int, pga_after_exit: float = 10.0,
     infra_fov_length: float | None = None, target_upstream: float = 200.0,
     default_speed_kmh: float = DEFAULT_SPEED_KMH, approach: float | None = BUILTIN_APPROACH,
+    turning_radius: float | None = None,
 ) -> tuple[Junction, JunctionReport]:  # fmt: skip
     """The junction of the route ``route_from`` → ``route_to`` in ``graph`` and its report;
-    MapError (naming the lanelet and the reason) otherwise."""
+    MapError (naming the lanelet and the reason) otherwise (``approach``, ``turning_radius``:
+    see :func:`~cavplan.maps.build.junction_of`)."""
     from cavplan.io.errors import first_line
 
     for lid in (route_from, route_to):
@@ -84,7 +86,7 @@ def route_junction(
     merge = find_merge(graph, route, target_upstream)
     try:
         return junction_of(graph, merge, pga_after_exit, infra_fov_length, default_speed_kmh,
-                           approach)  # fmt: skip
+                           approach, turning_radius)  # fmt: skip
     except MapError:
         raise
     except Exception as exc:  # degenerate geometry

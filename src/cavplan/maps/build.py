@@ -7,6 +7,10 @@ read from the map and what was assumed.
   :mod:`cavplan.road.centreline` from the map's line), so curvature and the Frenet frame are
   defined;
   a bend tighter than half the lane width is an error naming the lanelet and the position;
+  on the ego route one tighter than the CAV's minimum turning radius (which no speed lets it
+  follow) is cut within the lane — smoothed with a wider deviation bound, up to where the
+  CAV's box (``VehicleParams.width``) keeps ``CUT_MARGIN`` from the lane's edge — and where
+  no such cut passes, it is that error;
 * **the yield line** ``s_stop``: the rule's stop line (ref_line) where it crosses the route
   before the merge point; without one ``YIELD_SETBACK`` before the route, from the yield
   lanelet on, enters the priority road (its lanes within ``ENTRY_REACH`` of the merge point),
@@ -34,6 +38,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
+from cavplan.config import VehicleParams
 from cavplan.maps.assemble import (
     DEFAULT_SPEED_KMH,
     SPACING,
@@ -53,6 +58,7 @@ PAST_PGA = 30.0  # [m] the route continues this far past the PGA (the episode en
 # continued to it, so the built-in scenarios (the CAV 60 m into its route at 8.33 m/s, the main
 # road's vehicles timed to that) mean on a map what they mean on the built-in junction
 BUILTIN_APPROACH = 149.27
+CUT_MARGIN = 0.1  # [m] kept between the CAV's box and the lane's edge where a bend is cut
 ENTRY_REACH = 40.0  # [m] without a stop line: the priority road within this of the merge point
 
 
@@ -79,13 +85,31 @@ def _extend(xy: np.ndarray, length: float, at_start: bool) -> np.ndarray:
     return np.vstack([far, xy]) if at_start else np.vstack([xy, far])
 
 
-def _path(xy: np.ndarray, spans, half_width: float, source: str) -> ReferencePath:
+def _path(xy: np.ndarray, spans, half_width: float, source: str,
+          turning_radius: float = 0.0, corridor: float = 0.0,
+          notes: list[str] | None = None) -> ReferencePath:  # fmt: skip
     """The smoothed reference path of the chained centre line ``xy`` (module docstring);
-    ``spans``: (lanelet id, s0, s1) along ``xy`` for the message of a too-tight bend."""
+    ``spans``: (lanelet id, s0, s1) along ``xy`` for the message of a too-tight bend (than half
+    the lane width, or than ``turning_radius`` [m], the CAV's on its route). A bend only the
+    turning radius forbids is cut within the lane where it can be: smoothed again with the
+    deviation bound widened step by step up to ``corridor`` [m] (how far the CAV's centre may
+    leave the lane's centre with its box still inside), the first that passes is taken and a
+    note (appended to ``notes``) says by how much."""
     from cavplan.road import centreline
 
     path = centre_path(xy)
-    bad = centreline.min_radius_violation(path, half_width, spans)
+    bad = centreline.min_radius_violation(path, half_width, spans, turning_radius)
+    if bad is not None and bad.radius > half_width and corridor > centreline.MAX_DEVIATION:
+        for bound in np.linspace(centreline.MAX_DEVIATION, corridor, 6)[1:]:
+            cut = centreline.to_path(centreline.smooth_centreline(xy, bound, SPACING))
+            if centreline.min_radius_violation(cut, half_width, spans, turning_radius) is None:
+                if notes is not None:
+                    where = f"lanelet {bad.lanelet_id}" if bad.lanelet_id is not None else "it"
+                    notes.append(f"the route's bend in {where} (radius {bad.radius:.2f} m) is "
+                                 f"tighter than the CAV's turning radius {turning_radius:.2f} "
+                                 f"m: the route cuts it within the lane, up to {bound:.2f} m "
+                                 "off the lane's centre")  # fmt: skip
+                return cut
     if bad is not None:
         raise MapError(f"{source}: {bad}")
     return path
@@ -166,11 +190,18 @@ def _yield_line(graph, merge: YieldMerge, ego_route: ReferencePath, s_exit: floa
 def junction_of(
     graph: LaneGraph, merge: YieldMerge, pga_after_exit: float = 10.0,
     infra_fov_length: float | None = None, default_speed_kmh: float = DEFAULT_SPEED_KMH,
-    approach: float | None = BUILTIN_APPROACH,
+    approach: float | None = BUILTIN_APPROACH, turning_radius: float | None = None,
 ) -> tuple[Junction, JunctionReport]:  # fmt: skip
     """The Junction of ``merge`` in ``graph`` and its report (module docstring); ``approach``
-    [m]: the yield line's distance from the route's start (None: the map's)."""
+    [m]: the yield line's distance from the route's start (None: the map's);
+    ``turning_radius`` [m]: the CAV's minimum turning radius, which the route must not bend
+    tighter than (None: the default vehicle's, :func:`cavplan.sim.vehicle.min_turning_radius`;
+    0: not checked)."""
     from cavplan.road.junction import JunctionParams
+    from cavplan.sim.vehicle import VehicleModel, min_turning_radius
+
+    if turning_radius is None:
+        turning_radius = min_turning_radius(VehicleModel())
 
     fov = JunctionParams().infra_fov_length if infra_fov_length is None else infra_fov_length
     src, notes = graph.source, list(graph.notes)
@@ -180,6 +211,8 @@ def junction_of(
                      f"the fallback right of way {merge.rule.id} holds")  # fmt: skip
     w_target = graph[merge.feeder].width_end
     w_minor = graph[route[merge.i_yield]].width_end
+    # how far the CAV's centre may leave the lane's centre with its box still inside
+    corridor = 0.5 * (w_minor - VehicleParams().width) - CUT_MARGIN
     for name, w, lid in (("priority", w_target, merge.feeder),
                          ("minor", w_minor, route[merge.i_yield])):  # fmt: skip
         if not (np.isfinite(w) and 1.5 <= w <= 10.0):
@@ -195,7 +228,7 @@ def junction_of(
         notes.append(f"the route is continued {short:.0f} m straight past lanelet {route[-1]} "
                      "(the map ends)")  # fmt: skip
     spans = _spans(graph, route)
-    ego_route = _path(ego_xy, spans, 0.5 * w_minor, src)
+    ego_route = _path(ego_xy, spans, 0.5 * w_minor, src, turning_radius, corridor, notes)
     merge_xy = graph[route[merge.i_merge]].centre[0]
     s_exit = float(ego_route.to_frenet(merge_xy[None, :])[0][0])
     s_stop, stop_source = _yield_line(graph, merge, ego_route, s_exit)
@@ -216,7 +249,7 @@ def junction_of(
                          f"built-in junction (continued {-cut:.0f} m straight before lanelet "
                          f"{route[0]}: the map ends)")  # fmt: skip
         spans = [(lid, s0 - cut, s1 - cut) for lid, s0, s1 in spans]
-        ego_route = _path(ego_xy, spans, 0.5 * w_minor, src)
+        ego_route = _path(ego_xy, spans, 0.5 * w_minor, src, turning_radius, corridor, notes)
         s_exit = float(ego_route.to_frenet(merge_xy[None, :])[0][0])
         s_stop, stop_source = _yield_line(graph, merge, ego_route, s_exit)
 

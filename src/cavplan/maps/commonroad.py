@@ -30,16 +30,18 @@ as it is. From the planning problem:
   30 km/h; the PGA ``pga_after_exit`` [m] past the merge point; the infrastructure's view from
   ``infra_fov_length`` [m] upstream of it to 10 m past).
 
-The dynamic obstacles on the main road (:mod:`cavplan.maps.commonroad_obstacles`: those whose
-initial position lies on a lanelet of the target or opposite lane; others are left out, listed
-in ``CommonRoadCase.notes``) are kept twice: their recorded states as
+The dynamic obstacles on the main road and on the CAV's approach
+(:mod:`cavplan.maps.commonroad_obstacles`: those whose initial position lies on a lanelet of
+the target or opposite lane, or of the route before the merge lanelet; others are left out,
+listed in ``CommonRoadCase.notes``) are kept as their recorded states,
 :class:`RecordedObstacle` (what ``--traffic replay`` replays, :mod:`cavplan.sim.replay`), and
-as :class:`MainRoadObstacle` records for the IDM: their lane, ``v`` their initial speed [m/s],
-``t_merge`` [s] the time their trajectory (beyond its end: at its last speed) passes the merge
-point, and for a target-lane vehicle whose trajectory leaves the lane before it
-a ``turn_off_x`` [m]. The CAV's start: the planning problem's initial state, whose position is
-CommonRoad's vehicle centre, b [m] (of :func:`closest_vehicle_type`) ahead of the rear axle that
-cavplan's reference point corresponds to, as ``ego_s0`` [m] on the route and ``ego_v0`` [m/s].
+those on the main road also as :class:`MainRoadObstacle` records for the IDM: their lane,
+``v`` their initial speed [m/s], ``t_merge`` [s] the time their trajectory (beyond its end:
+at its last speed) passes the merge point, and for a target-lane vehicle whose trajectory
+leaves the lane before it a ``turn_off_x`` [m]. The CAV's start: the planning problem's
+initial state, whose position is CommonRoad's vehicle centre, b [m] (of
+:func:`closest_vehicle_type`) ahead of the rear axle that cavplan's reference point
+corresponds to, as ``ego_s0`` [m] on the route and ``ego_v0`` [m/s].
 :mod:`cavplan.sim.commonroad_traffic` turns a case into a cavplan Scenario (the recorded
 vehicles replayed, or re-created and driven by the IDM; the start clamped into the Scenario's
 bounds).
@@ -73,9 +75,10 @@ class CommonRoadCase:
     """A loaded CommonRoad scenario: the junction, the main-road traffic and the CAV's start
     (module docstring). ``dt`` [s] is the scenario's time step, ``ego_s0`` [m] / ``ego_v0``
     [m/s] the start on the route as in the file (not clamped), ``obstacle_ids`` the CommonRoad
-    ids of ``vehicles``, ``recorded`` every main-road obstacle's states (also those the IDM
-    leaves out), ``scenario`` / ``planning_problem`` the commonroad-io objects the case was
-    made of (not modified), ``source`` their file (None: made in memory)."""
+    ids of ``vehicles``, ``recorded`` the states of every obstacle on the main road or the
+    CAV's approach (also those the IDM leaves out), ``scenario`` / ``planning_problem`` the
+    commonroad-io objects the case was made of (not modified), ``source`` their file (None:
+    made in memory)."""
 
     junction: Junction
     vehicles: tuple[MainRoadObstacle, ...]
@@ -94,8 +97,9 @@ class CommonRoadCase:
 
     @property
     def recorded_traffic(self) -> bool:
-        """Whether a main-road obstacle has a recorded trajectory (more than its initial
-        state): then ``--traffic replay`` is the default."""
+        """Whether an obstacle of ``recorded`` (main road or the CAV's approach) has a
+        recorded trajectory (more than its initial state): then ``--traffic replay`` is the
+        default."""
         return any(r.v.shape[0] > 1 for r in self.recorded)
 
 
@@ -250,7 +254,8 @@ def _junction(path, scenario, net, route, pga_after_exit, infra_fov_length, targ
     of the route in it (:func:`cavplan.maps.yield_junctions.find_merge`: the yield sign, any
     junction-interior lanelets, the merge lanelet, the feeder, the target and opposite chains)
     and its geometry (:func:`cavplan.maps.build.junction_of`, the route as the file has it). The
-    lanes: "target" / "opposite" → (their lanelet ids, the Junction's Lane)."""
+    lanes: "target" / "opposite" / "minor" (the route's lanelets before the merge lanelet, on
+    the ego lane) → (their lanelet ids, the Junction's Lane)."""
     from cavplan.maps.build import junction_of
     from cavplan.maps.commonroad_graph import commonroad_lane_graph
     from cavplan.maps.yield_junctions import find_merge
@@ -263,7 +268,8 @@ def _junction(path, scenario, net, route, pga_after_exit, infra_fov_length, targ
     merge = find_merge(graph, ids, target_upstream)
     j, _ = junction_of(graph, merge, pga_after_exit, infra_fov_length, approach=None)
     lanes = {"target": (set(merge.target_chain) | set(ids[merge.i_merge :]), j.target_lane),
-             "opposite": (set(merge.opposite_chain), j.opposite_lane)}  # fmt: skip
+             "opposite": (set(merge.opposite_chain), j.opposite_lane),
+             "minor": (set(ids[: merge.i_merge]), j.ego_lane)}  # fmt: skip
     return j, lanes
 
 

@@ -1,10 +1,16 @@
-"""The dynamic obstacles of a CommonRoad scenario on the main road, for
-:mod:`cavplan.maps.commonroad`: each as a :class:`MainRoadObstacle` (what the IDM re-creates)
-and as a :class:`RecordedObstacle` (its recorded states, what ``--traffic replay`` replays).
+"""The dynamic obstacles of a CommonRoad scenario on the main road and on the CAV's approach,
+for :mod:`cavplan.maps.commonroad`: each as a :class:`RecordedObstacle` (its recorded states,
+what ``--traffic replay`` replays) and, on the main road, as a :class:`MainRoadObstacle` (what
+the IDM re-creates).
 
-An obstacle is on the main road if its initial position lies on a lanelet of the target or the
-opposite lane and it heads along that lane (cos Δψ > 0); the others are left out, each with a
-note. SI units: positions [m] in the scenario's frame, headings [rad], speeds [m/s], times [s].
+An obstacle is on a lane if its initial position lies on one of the lane's lanelets and it
+heads along the lane (cos Δψ > 0): the target or the opposite lane (the main road), or
+"minor", the ego route's lanelets before the merge lanelet (the CAV's approach, the ego lane);
+where it is on both, the main road's lane counts. One on the approach is replayed only: the
+IDM re-creates the main road's traffic (the simulator's one IDM vehicle ahead of the CAV is a
+scenario's ``lead``, not made of a recording), so it is left out of the IDM's traffic with a
+note. The others are left out, each with a note. SI units: positions [m] in the scenario's
+frame, headings [rad], speeds [m/s], times [s].
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import numpy as np
 from cavplan.road.junction import Junction
 
 DEFAULT_SIZE = (4.5, 1.8)  # [m] length, width of an obstacle whose shape has no extent
+MINOR = "minor"  # the lane of an obstacle on the CAV's approach
 
 
 @dataclass(frozen=True)
@@ -39,11 +46,12 @@ class MainRoadObstacle:
 
 @dataclass(frozen=True, eq=False)
 class RecordedObstacle:
-    """The recorded states of a main-road obstacle, one per time step from ``time_step0`` on
-    (consecutive; a gap in the file is filled linearly): centre positions ``xy`` [m] (n, 2),
-    ``yaw`` [rad] (n,), ``v`` [m/s] (n,) (a state without a velocity: the speed of the
-    positions' central differences; without an orientation: their direction), the shape's
-    ``length`` and ``width`` [m] and the ``lane`` its initial position lies on."""
+    """The recorded states of an obstacle on the main road or on the CAV's approach, one per
+    time step from ``time_step0`` on (consecutive; a gap in the file is filled linearly):
+    centre positions ``xy`` [m] (n, 2), ``yaw`` [rad] (n,), ``v`` [m/s] (n,) (a state without
+    a velocity: the speed of the positions' central differences; without an orientation:
+    their direction), the shape's ``length`` and ``width`` [m] and the ``lane`` its initial
+    position lies on ("target", "opposite" or "minor")."""
 
     obstacle_id: int
     lane: str
@@ -101,10 +109,10 @@ def recorded_states(obs, dt: float) -> tuple[int, np.ndarray, np.ndarray, np.nda
 
 
 def main_road_obstacles(scenario, net, j: Junction, lanes: dict, notes: list[str]):
-    """(MainRoadObstacle records, their ids, RecordedObstacle of every main-road obstacle) of
-    the scenario's dynamic obstacles; ``lanes``: name → (lanelet ids, Lane). The IDM record
-    leaves out an obstacle that stops before the merge point (a note); the recording keeps
-    it."""
+    """(MainRoadObstacle records, their ids, RecordedObstacle of every obstacle on a lane) of
+    the scenario's dynamic obstacles; ``lanes``: name → (lanelet ids, Lane) of "target",
+    "opposite" and (optional) "minor". The IDM record leaves out an obstacle that stops before
+    the merge point and one on the approach (a note each); the recording keeps them."""
     merge_xy = j.ego_route.point_at(np.array([j.s_exit]))
     s_merge = {"target": float(j.s_exit + j.target_offset),
                "opposite": float(j.opposite_lane.centre.to_frenet(merge_xy)[0][0])}  # fmt: skip
@@ -116,17 +124,23 @@ def main_road_obstacles(scenario, net, j: Junction, lanes: dict, notes: list[str
         on = set(net.find_lanelet_by_position([xy0])[0])
         yaw = float(getattr(st0, "orientation", 0.0) or 0.0)
         lane = None
-        for name, (lane_ids, ln) in lanes.items():
+        for name in sorted(lanes, key=lambda n: n != MINOR):  # the main road's last: it counts
+            lane_ids, ln = lanes[name]
             s, _ = ln.centre.to_frenet(xy0[None, :])
             heading = float(np.interp(s[0], ln.centre.s, ln.centre.heading))
             if on & lane_ids and np.cos(heading - yaw) > 0.0:
                 lane = name
         if lane is None:
-            notes.append(f"obstacle {obs.obstacle_id} is not on the main road: left out")
+            notes.append(f"obstacle {obs.obstacle_id} is not on the main road or the CAV's "
+                         "approach: left out")  # fmt: skip
             continue
         k0, xy, yaws, vs = recorded_states(obs, dt)
         recorded.append(RecordedObstacle(int(obs.obstacle_id), lane, k0, xy, yaws, vs,
                                          *_size(obs.obstacle_shape)))  # fmt: skip
+        if lane == MINOR:
+            notes.append(f"obstacle {obs.obstacle_id} is on the CAV's approach: replayed only "
+                         "(traffic replay), left out of the IDM's traffic")  # fmt: skip
+            continue
         t = (k0 + np.arange(len(vs))) * dt
         record = _idm_record(obs.obstacle_id, lane, lanes[lane][1], xy, t, vs, s_merge[lane],
                              notes)  # fmt: skip

@@ -283,15 +283,17 @@ def load_lanelet2_report(
     pga_after_exit: float = 10.0, infra_fov_length: float | None = None,
     target_upstream: float = 200.0, coordinates: str = "auto",
     default_speed_kmh: float = DEFAULT_SPEED_KMH, approach: float | None = BUILTIN_APPROACH,
+    turning_radius: float | None = None,
 ) -> tuple[Junction, JunctionReport]:  # fmt: skip
     """The junction of the route ``route_from`` → ``route_to`` (lanelet ids) and the report of
-    what was read (:class:`~cavplan.maps.build.JunctionReport`; ``approach``: see
-    :func:`~cavplan.maps.build.junction_of`); MapError otherwise."""
+    what was read (:class:`~cavplan.maps.build.JunctionReport`; ``approach``,
+    ``turning_radius``: see :func:`~cavplan.maps.build.junction_of`); MapError otherwise."""
     from cavplan.maps.any_map import route_junction
 
     graph = read_lanelet2(path, origin, coordinates)
     return route_junction(graph, route_from, route_to, pga_after_exit, infra_fov_length,
-                          target_upstream, default_speed_kmh, approach)  # fmt: skip
+                          target_upstream, default_speed_kmh, approach,
+                          turning_radius)  # fmt: skip
 
 
 def load_lanelet2(
@@ -299,10 +301,11 @@ def load_lanelet2(
     pga_after_exit: float = 10.0, infra_fov_length: float | None = None,
     target_upstream: float = 200.0, coordinates: str = "auto",
     default_speed_kmh: float = DEFAULT_SPEED_KMH, approach: float | None = BUILTIN_APPROACH,
+    turning_radius: float | None = None,
 ) -> Junction:  # fmt: skip
     """The junction of the route ``route_from`` → ``route_to`` (lanelet ids) in the Lanelet2
     map at ``path`` (module docstring). Raises :class:`MapError` — also for geometry the
     junction cannot be built from (a lane boundary that crosses itself, say)."""
     return load_lanelet2_report(path, route_from, route_to, origin, pga_after_exit,
                                 infra_fov_length, target_upstream, coordinates,
-                                default_speed_kmh, approach)[0]  # fmt: skip
+                                default_speed_kmh, approach, turning_radius)[0]  # fmt: skip

@@ -57,16 +57,18 @@ def dynamic_speed_violation(
     v: np.ndarray,
     leaders: ObjectPredictions,
     ego_length: float,
-    gap: tuple[float, float, float],
+    gap: tuple[float, ...],
     tol: float,
 ) -> np.ndarray:
     """Eq. 4 for every lead vehicle: where s ≥ s_pred(t) − s⁺(t), with
-    s⁺ = Δ_safe(v(t), v_pred(t); δ, |a_ego|, |a_lead|) + half the lengths, v ≤ v_pred(t);
-    and the bumpers never touch."""
+    s⁺ = Δ_safe(v(t), v_pred(t); δ, |a_ego|, |a_lead|) + half the lengths + the standstill
+    gap d₀, v ≤ v_pred(t); and the bumpers never touch. ``gap``: (δ [s], |a_ego|, |a_lead|
+    [m/s²]) and optionally d₀ [m] (default 0)."""
     out = np.zeros(s.shape[0], dtype=bool)
+    d0 = float(gap[3]) if len(gap) > 3 else 0.0
     for i in range(leaders.count):  # few leaders; vectorised over candidates
         half = 0.5 * (leaders.length[i] + ego_length)
-        s_plus = safe_distance(v, leaders.v[i][None, :], *gap) + half
+        s_plus = safe_distance(v, leaders.v[i][None, :], *gap[:3]) + half + d0
         zone = s >= leaders.mu[i][None, :] - s_plus
         out |= np.any(zone & (v > leaders.v[i][None, :] + tol), axis=1)
         out |= np.any(s > (leaders.mu[i] - half)[None, :], axis=1)

@@ -362,10 +362,11 @@ class Planner:
             bad &= only
         reason[bad] = "jerk"
 
-    def _lead_gap(self) -> tuple[float, float, float]:
-        """(δ, |a_ego|, |a_lead|) of s⁺ behind a lead vehicle."""
+    def _lead_gap(self) -> tuple[float, float, float, float]:
+        """(δ, |a_ego|, |a_lead|, standstill gap [m]) of s⁺ behind a lead vehicle."""
         c = self.config
-        return (c.safety.ego_reaction_time, -c.limits.a_min, c.safety.other_brake_lead)
+        return (c.safety.ego_reaction_time, -c.limits.a_min, c.safety.other_brake_lead,
+                c.safety.standstill_gap)  # fmt: skip
 
     def _v0_excess(self, x0: np.ndarray, ctx: SituationContext) -> float:
         """Initial excess over v_max beyond the tolerance (so the tolerance cannot ratchet the

@@ -98,18 +98,25 @@ class SmoothedCentreline:
 
 @dataclass(frozen=True)
 class RadiusViolation:
-    """Where a centre line bends tighter than half its lane width (offset(±w/2) would fail)."""
+    """Where a centre line bends tighter than half its lane width (offset(±w/2) would fail) or
+    than the vehicle's minimum turning radius (no speed lets it follow the line there)."""
 
-    s: float  # [m] arc length of the tightest bend (largest |κ|·half_width)
+    s: float  # [m] arc length of the tightest bend (largest |κ|·max(half_width, turning_radius))
     radius: float  # [m] radius of curvature |1/κ| there
     half_width: float  # [m] half the lane width there
     lanelet_id: Hashable | None  # the lanelet whose span holds s, if spans were given
+    turning_radius: float = 0.0  # [m] the vehicle's minimum turning radius checked (0: none)
 
     def __str__(self) -> str:
         where = "" if self.lanelet_id is None else f"lanelet {self.lanelet_id} "
+        limit = (
+            f"half the lane width {self.half_width:.2f} m"
+            if self.radius <= self.half_width
+            else f"the vehicle's minimum turning radius {self.turning_radius:.2f} m"
+        )
         return (
             f"{where}at s = {self.s:.1f} m: the centre line bends with radius {self.radius:.2f} m,"
-            f" tighter than half the lane width {self.half_width:.2f} m"
+            f" tighter than {limit}"
         )
 
 
@@ -163,10 +170,13 @@ def min_radius_violation(
     path: ReferencePath | SmoothedCentreline,
     half_width: ArrayLike,
     lanelet_spans: Sequence[tuple[Hashable, float, float]] | None = None,
+    turning_radius: float = 0.0,
 ) -> RadiusViolation | None:
-    """The tightest bend with radius |1/κ| ≤ ``half_width`` [m] (scalar or one per sample), or None.
+    """The tightest bend with radius |1/κ| ≤ ``half_width`` [m] (scalar or one per sample) or
+    ≤ ``turning_radius`` [m] (a vehicle's minimum turning radius; 0: not checked), or None.
 
-    That is where ``ReferencePath.offset(±half_width)`` fails (1 − κd ≤ 0). ``lanelet_spans``
+    The first is where ``ReferencePath.offset(±half_width)`` fails (1 − κd ≤ 0), the second
+    where a vehicle cannot follow the line at any speed. ``lanelet_spans``
     = [(lanelet_id, s_start [m], s_end [m]), ...] names the lanelet holding the bend (the first
     span with s_start ≤ s ≤ s_end; None if no span holds it).
     """
@@ -175,7 +185,9 @@ def min_radius_violation(
     hw = np.broadcast_to(np.asarray(half_width, dtype=float), s.shape)
     if not np.all(np.isfinite(hw) & (hw > 0.0)):
         raise ValueError("half_width must be positive and finite")
-    ratio = np.abs(kappa) * hw  # = half_width / radius
+    if not (np.isfinite(turning_radius) and turning_radius >= 0.0):
+        raise ValueError(f"turning_radius must be finite and >= 0, got {turning_radius}")
+    ratio = np.abs(kappa) * np.maximum(hw, turning_radius)  # = the limiting radius / radius
     i = int(np.argmax(ratio))
     if ratio[i] < 1.0:
         return None
@@ -187,7 +199,8 @@ def min_radius_violation(
         if s0 <= s[i] <= s1:
             lanelet_id = lid
             break
-    return RadiusViolation(float(s[i]), float(1.0 / abs(kappa[i])), float(hw[i]), lanelet_id)
+    return RadiusViolation(float(s[i]), float(1.0 / abs(kappa[i])), float(hw[i]), lanelet_id,
+                           float(turning_radius))  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- geometry helpers

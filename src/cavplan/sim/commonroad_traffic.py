@@ -9,9 +9,9 @@ Library entry point for commonroad-io objects, as CommonRoad's own planners take
 
 Who drives the main-road vehicles (``traffic``, :func:`default_traffic`):
 
-* ``"replay"`` (the default when a main-road obstacle has a recorded trajectory, CommonRoad's
-  benchmark convention): every main-road obstacle's recorded states
-  (:class:`~cavplan.maps.commonroad.RecordedObstacle`) become a
+* ``"replay"`` (the default when an obstacle has a recorded trajectory, CommonRoad's
+  benchmark convention): the recorded states of every obstacle on the main road or on the
+  CAV's approach (:class:`~cavplan.maps.commonroad.RecordedObstacle`) become a
   :class:`~cavplan.sim.scenario.RecordedVehicle`, replayed as recorded, non-reactive
   (:mod:`cavplan.sim.replay`; a collision is attributed by :mod:`cavplan.sim.attribution`);
 * ``"idm"`` (the default with initial states only): the case's
@@ -22,7 +22,8 @@ Who drives the main-road vehicles (``traffic``, :func:`default_traffic`):
   where the file's vehicles change speed;
 * ``"sumo"``: those records driven by SUMO.
 
-Obstacles off the main road are left out either way (the case's notes). The CAV's start
+Obstacles off the main road and the CAV's approach are left out either way, those on the
+approach by all but ``"replay"`` (the case's notes). The CAV's start
 (``ego_s0`` [m], ``ego_v0`` [m/s] of the case) is clamped into the Scenario's bounds
 (:func:`scenario_start`, which notes each clamp). Everything else (clock, sensors, jitter) is
 the built-in ``no_traffic`` scenario's.
@@ -62,13 +63,14 @@ def scenario_start(case: CommonRoadCase) -> tuple[float, float, tuple[str, ...]]
 
 
 def default_traffic(case: CommonRoadCase) -> str:
-    """The traffic of ``case`` by default: "replay" if a main-road obstacle has a recorded
+    """The traffic of ``case`` by default: "replay" if an obstacle it keeps has a recorded
     trajectory, else "idm"."""
     return "replay" if case.recorded_traffic else "idm"
 
 
 def recorded_vehicles(case: CommonRoadCase) -> tuple[RecordedVehicle, ...]:
-    """The case's recorded main-road obstacles as the Scenario's RecordedVehicle objects."""
+    """The case's recorded obstacles (main road, CAV's approach) as the Scenario's
+    RecordedVehicle objects."""
     return tuple(
         RecordedVehicle(id=r.obstacle_id, lane=r.lane, t0=r.time_step0 * case.dt, dt=case.dt,
                         x=r.xy[:, 0].tolist(), y=r.xy[:, 1].tolist(), yaw=r.yaw.tolist(),

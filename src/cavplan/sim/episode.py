@@ -9,14 +9,18 @@ exactly. The plan is tracked from the same physics step on by the lateral NMPC (
 the baseline follower, ``scn.controller`` (the computation time is measured, not simulated).
 
 Main-road vehicles follow the rules (IDM along their lane, priority over the CAV), but brake for
-the CAV once its box overlaps their lane. The CAV's own detection in L_ext (the infrastructure
+the CAV once its box overlaps their lane (on the target lane and the parallel ones, the other
+lanes of its direction); one on a parallel lane may change into the target lane
+(:mod:`cavplan.sim.changing_vehicles`). The CAV's own detection in L_ext (the infrastructure
 sees it too) is removed on the vehicle side: external objects within ``SELF_GATE`` [m] of the
 ego's position are its own echo.
 With ``scn.traffic == "sumo"`` SUMO drives the main road instead (:mod:`cavplan.sim.sumo_traffic`:
 its vehicles follow the CAV once it is in the merge zone or on their lane); with
 ``scn.traffic == "replay"`` nobody does: the recorded vehicles ``scn.recorded`` go where they
 were recorded, non-reactive (:mod:`cavplan.sim.replay`), and the collision check runs every
-step (a recording can bring a vehicle anywhere).
+step (a recording can bring a vehicle anywhere); those recorded on the CAV's approach (lane
+"minor") are its vehicles ahead and behind on the minor road (no vehicle ahead ``scn.lead``
+then: the replay's "minor" lane is never stepped by the IDM).
 
 Outcome: "collision" (boxes overlap; the episode stops; :attr:`Episode.collision_fault` says
 whose, :mod:`cavplan.sim.attribution`), "merged" (centre past s_PGA +
@@ -43,6 +47,7 @@ from cavplan.metrics.lane_keeping import box_corners
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import Junction, Lane, load_builtin
 from cavplan.road.path import wrap_angle
+from cavplan.sim import changing_vehicles as cv
 from cavplan.sim import replay as rp
 from cavplan.sim import traffic as tr
 from cavplan.sim.attribution import collision_party
@@ -51,7 +56,7 @@ from cavplan.sim.faults import LinkFaultSpec
 from cavplan.sim.mec import MecServer, SimulatedLink
 from cavplan.sim.minor_road import LeadVehicle, desired_speed, gap_acceptable, with_desired_speed
 from cavplan.sim.perception import SensorParams, vehicle_boxes
-from cavplan.sim.scenario import Scenario
+from cavplan.sim.scenario import Scenario, check_lanes
 from cavplan.sim.sensing import (
     EgoPerception,
     EgoPerceptionParams,
@@ -121,7 +126,9 @@ class Episode:
 
 
 def _lanes(j: Junction) -> dict[str, Lane]:
-    return {"target": j.target_lane, "opposite": j.opposite_lane}
+    """The main road's lanes by name: target, opposite and the parallel ones (parallel1, …)."""
+    return {"target": j.target_lane, "opposite": j.opposite_lane,
+            **{ln.name: ln for ln in j.parallel_lanes}}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -134,20 +141,29 @@ class _Entry:
     vid: int
     v: float
     exit_s: float
+    change_s: float = np.nan  # [m] where it starts changing into the target lane (NaN: never)
+    change_time: float = 0.0  # [s] the change's duration
+
+
+def _s_merges(j: Junction) -> dict[str, float]:
+    """The merge point's arc length [m] on each main-road lane (the projection of the ego
+    route's merge point; on the target lane s_exit + target_offset)."""
+    merge_xy = j.ego_route.point_at(np.array([j.s_exit]))
+    out = {name: float(ln.centre.to_frenet(merge_xy)[0][0]) for name, ln in _lanes(j).items()}
+    out["target"] = float(j.s_exit + j.target_offset)
+    return out
 
 
 def _entries(scn: Scenario, j: Junction, rng: np.random.Generator) -> list[_Entry]:
-    """Where and when every main-road vehicle of the scenario appears (jittered per seed)."""
+    """Where and when every main-road vehicle of the scenario appears (jittered per seed);
+    ValueError if one is on a lane the junction does not have."""
     params = tr.IDMParams()
     out = []
     lanes = _lanes(j)
-    merge_xy = j.ego_route.point_at(np.array([j.s_exit]))
-    # the merge point on each lane; x along the main road (east on the built-in junction)
-    # runs with the target lane and against the opposite one
-    s_merges = {
-        "target": float(j.s_exit + j.target_offset),
-        "opposite": float(j.opposite_lane.centre.to_frenet(merge_xy)[0][0]),
-    }
+    check_lanes(scn, lanes)
+    # x along the main road (east on the built-in junction) runs with the target and parallel
+    # lanes and against the opposite one
+    s_merges = _s_merges(j)
     for i, spec in enumerate(scn.vehicles):
         lane = lanes[spec.lane]
         s_merge = s_merges[spec.lane]
@@ -156,10 +172,11 @@ def _entries(scn: Scenario, j: Junction, rng: np.random.Generator) -> list[_Entr
         t_m = spec.t_merge + scn.jitter_t * float(rng.standard_normal())
         ex = np.nan
         if spec.turn_off_x is not None:
-            ex = s_merge + (spec.turn_off_x if spec.lane == "target" else -spec.turn_off_x)
+            ex = s_merge + (-spec.turn_off_x if spec.lane == "opposite" else spec.turn_off_x)
+        change_s = np.nan if spec.change_x is None else s_merge + spec.change_x
         t_enter = t_m - s_merge / speed
         if speed * -t_enter < lane.centre.length:  # still on the simulated road at t = 0
-            out.append(_Entry(t_enter, spec.lane, i, speed, ex))
+            out.append(_Entry(t_enter, spec.lane, i, speed, ex, change_s, spec.change_time))
     return sorted(out, key=lambda e: e.t_enter)
 
 
@@ -179,15 +196,19 @@ def _admit(
 
 
 def _truth(
-    traffic: dict[str, tr.LaneTraffic], j: Junction, replayed: rp.ReplayFrame | None = None
-) -> tuple[np.ndarray, list[str]]:
+    traffic: dict[str, tr.LaneTraffic], j: Junction, replayed: rp.ReplayFrame | None = None,
+    changers: tuple[cv.Changer, ...] = (), t_now: float = 0.0,
+) -> tuple[np.ndarray, list[str]]:  # fmt: skip
     """Ground truth (N, 6: x, y, yaw, v, length, width) and ids of all other vehicles; the
-    ``"minor"`` entry of ``traffic`` drives along the ego route (the ego lane). With
-    ``replayed`` the main road's vehicles are its recorded poses (not their lane's s)."""
+    ``"minor"`` entry of ``traffic`` drives along the ego route (the ego lane), ``changers``
+    between a parallel lane and the target lane at time ``t_now`` [s]
+    (:mod:`cavplan.sim.changing_vehicles`). With
+    ``replayed`` the vehicles of its lanes (rp.LANES) are its recorded poses (not their lane's
+    s)."""
     rows, ids = [], []
     if replayed is not None:
         traffic = {k: t for k, t in traffic.items() if k not in rp.LANES}
-    if all(t.n == 0 for t in traffic.values()):
+    if all(t.n == 0 for t in traffic.values()) and not changers:
         return rp.truth(replayed) if replayed is not None else (np.zeros((0, 6)), ids)
     lanes = {**_lanes(j), "minor": j.ego_lane}
     for name, t in traffic.items():
@@ -197,6 +218,10 @@ def _truth(
             rows.append((x[k], y[k], yaw[k], v[k], t.length[k], OTHER_WIDTH))
             ids.append(f"{name}{int(t.ids[k])}")
     out = np.array(rows, dtype=float).reshape(-1, 6)
+    if changers:
+        between, between_ids = cv.truth(changers, _lanes(j), t_now)
+        between = np.column_stack([between, np.full(len(between_ids), OTHER_WIDTH)])
+        out, ids = np.vstack([out, between]), ids + between_ids
     if replayed is not None:
         more, more_ids = rp.truth(replayed)
         out, ids = np.vstack([out, more]), ids + more_ids
@@ -205,7 +230,7 @@ def _truth(
 
 def _ego_obstacle(
     x: np.ndarray, lane: Lane, length: float, width: float, traffic: tr.LaneTraffic,
-    s_guess: float,
+    s_guess: float, anyone: bool = False,
 ) -> tuple[float, float] | None:  # fmt: skip
     """(centre s [m], v [m/s]) of the CAV as an obstacle for the vehicles on ``lane``, or None.
 
@@ -213,14 +238,15 @@ def _ego_obstacle(
     ``PASS_INTRUSION`` on the lane (|d| < width/2 − PASS_INTRUSION; a corner at the edge is
     passed) while the CAV does not drive against the lane: the obstacle's rear is the most
     upstream corner on the lane, its speed the CAV's speed along the lane (≥ 0). Nobody needs
-    to brake (None) if no vehicle on the lane is behind the CAV. ``s_guess`` [m]: the CAV's
-    approximate arc length on the lane (the projection searches ±30 m around it).
+    to brake (None) if no vehicle on the lane is behind the CAV (``anyone``: wherever they are,
+    e.g. for a lane change into the lane). ``s_guess`` [m]: the CAV's approximate arc length on
+    the lane (the projection searches ±30 m around it).
     """
-    if traffic.n == 0:
+    if traffic.n == 0 and not anyone:
         return None
     reach = 0.5 * np.hypot(length, width)
     s_c, d_c = lane.centre.to_frenet_near(x[:2], s_guess, window=30.0)
-    if abs(d_c) > 0.5 * lane.width + reach or not np.any(traffic.s < s_c + reach):
+    if abs(d_c) > 0.5 * lane.width + reach or not (anyone or np.any(traffic.s < s_c + reach)):
         return None
     along = float(np.cos(x[2] - np.interp(s_c, lane.centre.s, lane.centre.heading)))
     if along < 0.0:
@@ -389,7 +415,18 @@ def run_episode(
     traffic = {name: tr.spawn(lane, [], [], j.v_sl) for name, lane in _lanes(j).items()}
     entries = _entries(scn, j, r_traffic)
     pending = _admit(traffic, entries, 0.0, j) if scn.traffic == "idm" else []
-    lanes, idm = _lanes(j), tr.IDMParams()
+    main = _lanes(j)  # the lanes the IDM steps; the CAV is an obstacle on those of its direction
+    # lane changes into the target lane (sim.changing_vehicles): to come (from where the lanes
+    # are beside each other; never if nowhere), under way
+    starts = {e.vid: cv.beside_from(main[e.lane], j.target_lane, e.change_s)
+              for e in entries if np.isfinite(e.change_s)}  # fmt: skip
+    changes_due = tuple(cv.ChangeDue(e.vid, e.lane, starts[e.vid], e.change_time)
+                        for e in entries if np.isfinite(starts.get(e.vid, np.nan)))  # fmt: skip
+    changers: tuple[cv.Changer, ...] = ()
+    with_ego = ("target", *(ln.name for ln in j.parallel_lanes))
+    s_merges = _s_merges(j)  # (the CAV's s on a parallel lane: its target-lane s + the shift)
+    s_shift = {name: s_m - s_merges["target"] for name, s_m in s_merges.items()}
+    lanes, idm = {**_lanes(j), "minor": j.ego_lane}, tr.IDMParams()  # (the replay's, rp.LANES)
     replay = rp.replay_table(scn.recorded, lanes) if scn.traffic == "replay" else None
     replayed = None
     lead = scn.lead
@@ -412,6 +449,10 @@ def run_episode(
     sumo = None
     if scn.traffic == "sumo":  # lazy import: the 'sumo' extra
         from cavplan.sim.sumo_traffic import SumoTraffic
+
+        if any(e.lane not in ("target", "opposite") for e in entries):
+            raise ValueError("traffic 'sumo' drives the target and opposite lanes only, not "
+                             "the parallel lanes")  # fmt: skip
 
         sumo = SumoTraffic(j, entries, scn.physics_dt, seed, ego_len, ego_w, x, scn.ego_s0,
                            OTHER_WIDTH)  # fmt: skip
@@ -454,7 +495,7 @@ def run_episode(
     abort_reason: str | None = None
     vp = param_vector(model)
     # farther than _NEAR from the main road (both lanes) the CAV cannot meet its traffic
-    main_road = shapely.union(j.target_lane.polygon, j.opposite_lane.polygon)
+    main_road = shapely.union_all([ln.polygon for ln in _lanes(j).values()])
     shapely.prepare(main_road)
     s_e = scn.ego_s0
     for k in range(n_steps + 1):
@@ -465,7 +506,7 @@ def run_episode(
         if replay is not None:  # the recorded vehicles at t; per lane (the TTC's) at a tick
             replayed = rp.replay_frame(replay, lanes, t)
             if plan_tick:
-                traffic.update(rp.lane_traffic(replayed, lanes, idm))
+                traffic.update(rp.lane_traffic(replayed, lanes, idm, (j.s_exit, j.target_offset)))
         s_e, d_e = route.to_frenet_near(x[:2], s_e)
         dpsi_e = float(wrap_angle(x[2] - np.interp(s_e, route.s, route.heading)))
         ts[k], states[k], s_log[k], d_log[k] = t, x, s_e, d_e
@@ -473,7 +514,7 @@ def run_episode(
         minor_present = lead is not None and traffic["minor"].n > 0
         check = near_road or minor_present or replay is not None
         if plan_tick or check or (scn.external and k % infra_every == infra_offset):
-            others, other_ids = _truth(traffic, j, replayed)
+            others, other_ids = _truth(traffic, j, replayed, changers, t)
 
         # collision check (boxes overlap): main-road vehicles cannot be near before the CAV is
         # near the main road (replayed ones can: checked always); the minor-road vehicle ahead
@@ -489,9 +530,8 @@ def run_episode(
                 if hit.any():
                     first = np.flatnonzero(near)[np.flatnonzero(hit)[0]]
                     collision_with = other_ids[first]
-                    on_main = collision_with.startswith(rp.LANES)
-                    collision_fault = collision_party(x[:4], others[first, :4],
-                                                      replay is not None and on_main)  # fmt: skip
+                    recorded = replayed is not None and collision_with in replayed.names
+                    collision_fault = collision_party(x[:4], others[first, :4], recorded)
                     outcome, last = "collision", k
                     break
         if s_e >= j.s_pga + scn.past_pga:
@@ -503,8 +543,9 @@ def run_episode(
             truth_all = np.vstack([others, [[x[0], x[1], x[2], x[3], ego_len, ego_w]]])
             parts = [
                 (i, *sense(r_infra, np.array([sn.x, sn.y]), sn.yaw, truth_all[:, :4],
-                           truth_all[:, 4], truth_all[:, 5], j, (j.target_lane, j.opposite_lane),
-                           sn.sensor, j.infra_fov), sigma)
+                           truth_all[:, 4], truth_all[:, 5], j,
+                           (j.target_lane, j.opposite_lane, *j.parallel_lanes), sn.sensor,
+                           j.infra_fov), sigma)
                 for i, (sn, sigma) in enumerate(infra)
             ]  # fmt: skip
             sensor = np.concatenate([np.full(p[1].size, p[0]) for p in parts])
@@ -572,18 +613,35 @@ def run_episode(
         if sumo is not None:  # SUMO moves the main road, with the CAV at x
             traffic = sumo.step(traffic, x, t + dt)
             continue
-        obstacle = None
-        if near_road:
-            obstacle = _ego_obstacle(
-                x, j.target_lane, ego_len, ego_w, traffic["target"], s_e + j.target_offset
-            )
-        for name in ("target", "opposite"):
-            if name == "target" and obstacle is not None:
-                traffic[name] = tr.step_fast(
-                    traffic[name], dt, [obstacle[0]], [obstacle[1]], ego_len
-                )
-            else:
-                traffic[name] = tr.step_fast(traffic[name], dt)
+        ego_on: dict[str, tuple[float, float]] = {}  # the CAV on the lanes of its direction
+        for name in with_ego if near_road else ():
+            seen = cv.on_target(changers, traffic[name]) if name == "target" else traffic[name]
+            ob = _ego_obstacle(x, main[name], ego_len, ego_w, seen,
+                               s_e + j.target_offset + s_shift[name])  # fmt: skip
+            if ob is not None:
+                ego_on[name] = ob
+        at_t = dict(traffic)  # the leaders of the changers
+        for name in main:
+            o_s, o_v, o_l = cv.obstacles(changers, name)
+            if name in ego_on:
+                o_s, o_v = np.append(o_s, ego_on[name][0]), np.append(o_v, ego_on[name][1])
+                o_l = np.append(o_l, ego_len)
+            traffic[name] = (tr.step_fast(traffic[name], dt, o_s, o_v, o_l) if o_s.size
+                             else tr.step_fast(traffic[name], dt))  # fmt: skip
+        if changers:
+            ob = ego_on.get("target")
+            changers, arrived = cv.step(changers, at_t, main, t, dt, j.v_sl,
+                                        None if ob is None else (*ob, ego_len))  # fmt: skip
+            traffic["target"] = tr.join(traffic["target"], arrived)
+        if changes_due:  # (the CAV on the target lane takes room there, whoever is behind)
+            ob = ego_on.get("target")
+            if ob is None and near_road:
+                ob = _ego_obstacle(x, j.target_lane, ego_len, ego_w, traffic["target"],
+                                   s_e + j.target_offset, anyone=True)  # fmt: skip
+            cav_on = None if ob is None else (*ob, ego_len)
+            traffic, new, changes_due = cv.start(traffic, changes_due, main, t + dt, changers,
+                                                 cav_on)  # fmt: skip
+            changers += new
 
     n = last + 1
     traffic_stats = sumo.close() if sumo is not None else {}

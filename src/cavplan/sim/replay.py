@@ -1,6 +1,9 @@
-"""Recorded main-road traffic replayed, non-reactive (CommonRoad's benchmark convention): each
+"""Recorded traffic replayed, non-reactive (CommonRoad's benchmark convention): each
 :class:`~cavplan.sim.scenario.RecordedVehicle` goes where it was recorded, whatever the CAV
-does (it does not brake for it).
+does (it does not brake for it). Its lane (one of :data:`LANES`) is the one its first state
+lies on: the main road's "target" or "opposite" lane, or "minor", the CAV's own approach (the
+ego lane, along the ego route: a vehicle there ahead of the CAV is a lead vehicle to it, one
+behind it follows it blindly).
 
 A vehicle recorded at times t0 + k dt, k = 0 … n − 1, at the simulation's time t [s] (its
 clock may differ from the recording's):
@@ -19,7 +22,10 @@ clock may differ from the recording's):
 (:meth:`~cavplan.road.path.ReferencePath.to_frenet` of the recorded positions, linear in time
 likewise). While |d| ≤ w/2 (its centre on the lane) the vehicle is in that lane's
 :class:`~cavplan.sim.traffic.LaneTraffic` (what the TTC sees); its box is in the ground truth
-(sensors, MEC, collision check) whenever it exists.
+(sensors, MEC, collision check) whenever it exists. A "minor" vehicle past the merge point
+(s ≥ s_exit on the ego lane, where the route runs on the target lane) counts in the target
+lane's LaneTraffic at s + target_offset (:func:`lane_traffic` ``merge``), as the simulator's
+own minor-road vehicle moves over.
 
 Vectorised: the tracks are stacked into (N, K) arrays (each padded with its last state); a
 time is one gather, no loop over vehicles.
@@ -41,7 +47,8 @@ from cavplan.sim.traffic import IDMParams, LaneTraffic
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-LANES = ("target", "opposite")  # the lane index of a replayed vehicle
+LANES = ("target", "opposite", "minor")  # the lane index of a replayed vehicle
+_TARGET, _MINOR = LANES.index("target"), LANES.index("minor")
 _EPS = 1e-9  # [-] of a state index: t within this of a recorded time counts as at it
 _V0_MIN = 0.1  # [m/s] desired speed put into a LaneTraffic (which needs v0 > 0; unused)
 
@@ -95,11 +102,15 @@ def _padded(rows: list[np.ndarray], k: int) -> FloatArray:
 
 
 def replay_table(recorded: Sequence[RecordedVehicle], lanes: dict[str, Lane]) -> ReplayTable:
-    """Stack ``recorded`` and project their positions onto their ``lanes`` (name → Lane)."""
+    """Stack ``recorded`` and project their positions onto their ``lanes`` (name → Lane, for
+    every lane of LANES a vehicle is on; ValueError naming a lane that is missing)."""
     k = max([2, *(len(r.x) for r in recorded)])
     cols: dict[str, list] = {c: [] for c in ("x", "y", "yaw", "v", "s", "d")}
     continues, dyaw = [], []
     for r in recorded:
+        if r.lane not in lanes:
+            raise ValueError(f"recorded vehicle {r.id} is on lane {r.lane!r}, which the replay "
+                             f"was not given (lanes: {', '.join(lanes)})")  # fmt: skip
         lane = lanes[r.lane]
         xy = np.column_stack([r.x, r.y])
         s, d = lane.centre.to_frenet(xy)
@@ -135,7 +146,7 @@ def replay_frame(table: ReplayTable, lanes: dict[str, Lane], t: float) -> Replay
     x, y, yaw, v, s, d = tb.states[:, rows, i0] * (1.0 - w) + tb.states[:, rows, i0 + 1] * w
     after = u > last + _EPS
     exists = (u >= -_EPS) & (~after | tb.continues)
-    width = np.array([lanes[name].width for name in LANES])[tb.lane]
+    width = np.array([lanes[name].width if name in lanes else np.inf for name in LANES])[tb.lane]
     go_on = after & exists
     for k, name in enumerate(LANES):  # past the last state: along the lane at the last speed
         go = go_on & (tb.lane == k)
@@ -160,16 +171,28 @@ def replay_frame(table: ReplayTable, lanes: dict[str, Lane], t: float) -> Replay
 
 
 def lane_traffic(
-    frame: ReplayFrame, lanes: dict[str, Lane], params: IDMParams
+    frame: ReplayFrame,
+    lanes: dict[str, Lane],
+    params: IDMParams,
+    merge: tuple[float, float] | None = None,
 ) -> dict[str, LaneTraffic]:
-    """The vehicles of ``frame`` on their lanes (``on_lane``) as one LaneTraffic per lane,
-    sorted by s (their desired speed is their speed, at least 0.1 m/s; nothing integrates it)."""
+    """The vehicles of ``frame`` on their lanes (``on_lane``) as one LaneTraffic per lane of
+    ``lanes``, sorted by s (their desired speed is their speed, at least 0.1 m/s; nothing
+    integrates it). ``merge`` = (s_exit, target_offset) [m]: a "minor" vehicle at s ≥ s_exit
+    is in the target lane's at s + target_offset instead (module docstring); None: it stays
+    in the "minor" one along the whole ego lane."""
+    lane, s = frame.lane.copy(), frame.s.copy()
+    if merge is not None:
+        moved = (lane == _MINOR) & (s >= merge[0])
+        lane[moved], s[moved] = _TARGET, s[moved] + merge[1]
     out = {}
     for k, name in enumerate(LANES):
-        idx = np.flatnonzero((frame.lane == k) & frame.on_lane)
-        idx = idx[np.argsort(frame.s[idx], kind="stable")]
+        if name not in lanes:  # (a table made without it has no vehicle on it)
+            continue
+        idx = np.flatnonzero((lane == k) & frame.on_lane)
+        idx = idx[np.argsort(s[idx], kind="stable")]
         v = frame.v[idx]
-        out[name] = LaneTraffic(frame.ids[idx], frame.s[idx], v, np.maximum(v, _V0_MIN),
+        out[name] = LaneTraffic(frame.ids[idx], s[idx], v, np.maximum(v, _V0_MIN),
                                 frame.length[idx], np.full(idx.size, np.nan),
                                 lanes[name].centre.length, params)  # fmt: skip
     return out

@@ -8,6 +8,10 @@ by N(0, ``jitter_ego_v``²) [m/s], and each driver's desired speed by the IDM fa
 sensor noise, detection draws and link latencies come from the same seed. Everything is
 validated by pydantic, so a bad parameter is a one-line error.
 
+On a junction whose priority road has more lanes in the target lane's direction, ``PARALLEL``
+adds "beside" and "cut_in" (a vehicle on the lane next to the target lane, keeping its lane or
+changing into the target lane; :func:`suite`).
+
 Timing reference: on the empty main road the CAV, starting at s = 60 m with 8.33 m/s, passes the
 merge point at about ``EGO_FREE_MERGE_TIME`` [s] (17.7 s) (measured with the default planner; the
 categories are placed relative to it).
@@ -15,6 +19,7 @@ categories are placed relative to it).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -26,15 +31,31 @@ from cavplan.sim.minor_road import LeadVehicle
 
 EGO_FREE_MERGE_TIME = 17.7  # [s], see the module docstring
 
-Category = Literal["no_traffic", "before", "gap", "behind", "stop", "turn_off", "follow", "custom"]
+Category = Literal[
+    "no_traffic", "before", "gap", "behind", "stop", "turn_off", "follow", "beside", "cut_in",
+    "custom",
+]  # fmt: skip
+# a main-road lane: the target lane, the opposite one, or the k-th other lane of the target
+# lane's direction (Junction.parallel_lanes, "parallel1" nearest the target lane)
+MAIN_ROAD_LANE = r"^(target|opposite|parallel[1-9][0-9]*)$"
+DEFAULT_CHANGE_TIME = 4.0  # [s] duration of a lane change into the target lane (sim.lane_change)
 
 
 class MainRoadVehicle(BaseModel):
-    """One main-road vehicle (SI units)."""
+    """One main-road vehicle (SI units).
+
+    On a parallel lane ("parallel1", …) it drives along that lane, timed by the time it would
+    pass the merge point there (the ego route's merge point projected onto the lane); with
+    ``change_x`` it changes into the target lane from that point on, over ``change_time``
+    (:mod:`cavplan.sim.changing_vehicles`). ``turn_off_x`` and ``change_x`` exclude each other.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    lane: Literal["target", "opposite"] = "target"
+    lane: str = Field(
+        "target", pattern=MAIN_ROAD_LANE,
+        description="'target', 'opposite' or a parallel lane 'parallel1', 'parallel2', …",
+    )  # fmt: skip
     t_merge: float = Field(description="time it would pass the merge point x = 0 [s]")
     v: float | None = Field(
         None, ge=0, description="initial and desired speed [m/s] (default v_sl · f)"
@@ -45,19 +66,48 @@ class MainRoadVehicle(BaseModel):
         description="where it turns right off the main road (target lane): distance [m] from "
         "the merge point along the road, negative upstream (x on the built-in junction)",
     )
+    change_x: float | None = Field(
+        None,
+        description="a vehicle on a parallel lane: where it starts changing into the target "
+        "lane, distance [m] from the merge point along the road, negative upstream",
+    )
+    change_time: float = Field(
+        DEFAULT_CHANGE_TIME, gt=0, le=20, description="duration of the lane change [s]"
+    )
+
+    @model_validator(mode="after")
+    def _check_change(self) -> MainRoadVehicle:
+        if self.change_x is not None and not self.lane.startswith("parallel"):
+            raise ValueError(f"change_x needs a vehicle on a parallel lane, not on '{self.lane}' "
+                             "(it changes into the target lane)")  # fmt: skip
+        if self.change_x is not None and self.turn_off_x is not None:
+            raise ValueError("a vehicle either turns off (turn_off_x) or changes lanes (change_x)")
+        return self
+
+
+def check_lanes(scn: Scenario, lanes: Iterable[str]) -> None:
+    """Raises ValueError (one line) if a main-road vehicle of ``scn`` is on a lane that is not
+    among ``lanes`` (the junction's lane names, e.g. "target", "opposite", "parallel1")."""
+    have = tuple(lanes)
+    for i, v in enumerate(scn.vehicles):
+        if v.lane not in have:
+            raise ValueError(f"scenario '{scn.name}': vehicle {i} is on lane '{v.lane}', "
+                             "which this junction does not have (its lanes: "
+                             f"{', '.join(have)})")  # fmt: skip
 
 
 class RecordedVehicle(BaseModel):
-    """A main-road vehicle's recorded states (SI units), replayed as they are with
+    """A recorded vehicle's states (SI units), replayed as they are with
     ``traffic="replay"`` (:mod:`cavplan.sim.replay`): state k at time ``t0 + k dt`` [s], its
     centre at (``x[k]``, ``y[k]``) [m] in the junction's frame, heading ``yaw[k]`` [rad], speed
     ``v[k]`` [m/s]; its box ``length`` × ``width`` [m]; ``lane`` the lane its first state lies
-    on; ``id`` its name in the episode (e.g. the CommonRoad obstacle id)."""
+    on (the main road's "target" or "opposite", or "minor": the CAV's approach, the ego lane);
+    ``id`` its name in the episode (e.g. the CommonRoad obstacle id)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     id: int
-    lane: Literal["target", "opposite"] = "target"
+    lane: Literal["target", "opposite", "minor"] = "target"
     t0: float = Field(description="time of the first state [s]")
     dt: float = Field(gt=0, description="time between the states [s]")
     x: tuple[float, ...]
@@ -146,7 +196,9 @@ class Scenario(BaseModel):
         "the recorded vehicles replayed, non-reactive (sim.replay)",
     )
     recorded: tuple[RecordedVehicle, ...] = Field(
-        (), description="the recorded main-road vehicles that traffic 'replay' replays"
+        (),
+        description="the recorded vehicles (main road, CAV's approach) that traffic "
+        "'replay' replays",
     )
 
     @model_validator(mode="after")
@@ -221,16 +273,49 @@ BUILTIN: dict[str, Scenario] = {
     )
 }
 
+# the scenarios of a junction with a multi-lane priority road (Junction.parallel_lanes), run
+# besides BUILTIN there: a vehicle on the lane next to the target lane ("parallel1") timed like
+# "behind"'s, which stays in its lane (the CAV merges as on an empty road) or changes into the
+# target lane CUT_IN_X upstream of the merge point (the CAV merges behind it)
+CUT_IN_X = -60.0  # [m] start of the cut-in: it ends 4 s (33–56 m at 30–50 km/h) later
+PARALLEL: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario(
+            name="beside",
+            category="beside",
+            description="a vehicle on the lane next to the target lane passes the merge point "
+            "as the CAV merges, staying in its lane: merge as on an empty road",
+            vehicles=(_v(T0 + 0.5, lane="parallel1"),),
+        ),
+        Scenario(
+            name="cut_in",
+            category="cut_in",
+            description="a vehicle on the lane next to the target lane changes into it 60 m "
+            "before the merge point and arrives just before the CAV: merge behind it",
+            vehicles=(_v(T0 + 0.5, lane="parallel1", change_x=CUT_IN_X),),
+        ),
+    )
+}
+
+
+def suite(parallel_lanes: int = 0) -> dict[str, Scenario]:
+    """The scenarios run on a junction with ``parallel_lanes`` other lanes of the target lane's
+    direction: BUILTIN, and PARALLEL as well if there is one."""
+    return {**BUILTIN, **PARALLEL} if parallel_lanes > 0 else dict(BUILTIN)
+
 
 def parse_scenario(text: str) -> Scenario:
-    """``NAME`` or ``NAME:key=value,key=value`` (top-level scalar fields) → Scenario.
+    """``NAME`` or ``NAME:key=value,key=value`` (top-level scalar fields) → Scenario; NAME one
+    of BUILTIN or PARALLEL (those need a junction with a parallel lane, :func:`check_lanes`).
 
     Raises ValueError with a one-line message for an unknown name or a bad parameter.
     """
     name, colon, rest = text.partition(":")
-    if name not in BUILTIN:
-        raise ValueError(f"unknown scenario '{name}'; known: {', '.join(BUILTIN)}")
-    base = BUILTIN[name]
+    known = suite(1)
+    if name not in known:
+        raise ValueError(f"unknown scenario '{name}'; known: {', '.join(known)}")
+    base = known[name]
     if not rest:
         if colon:
             raise ValueError(f"scenario '{text}': no parameters after ':' (NAME or "

@@ -45,6 +45,13 @@ class VehicleState:
         return self.x[..., 3]
 
 
+def min_turning_radius(p: VehicleModel) -> float:
+    """The smallest radius [m] of a path the model can drive: its curvature ψ̇/v =
+    δ / (l (1 + (v/v_char)²)) is largest at δ = δ_max as v → 0, so R_min = l / δ_max (of the
+    reference point; 5.09 m with the defaults). No speed follows a tighter bend."""
+    return p.wheelbase / p.delta_max
+
+
 def yaw_rate(v: np.ndarray, delta: np.ndarray, p: VehicleModel) -> np.ndarray:
     """ψ̇ = v δ / (l (1 + (v/v_char)²)) [rad/s]."""
     return v * delta / (p.wheelbase * (1.0 + (v / p.v_char) ** 2))

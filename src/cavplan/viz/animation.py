@@ -49,7 +49,7 @@ def animate_episode(
     ax.set_ylim(EXTENT[2], EXTENT[3])
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    for lane in (j.target_lane, j.opposite_lane, j.ego_lane):
+    for lane in (j.target_lane, j.opposite_lane, *j.parallel_lanes, j.ego_lane):
         outline = lane.polygon.simplify(0.05)
         for p in _poly_patches(outline, facecolor="#eeeeee", edgecolor="#bbbbbb", lw=0.5):
             ax.add_patch(p)

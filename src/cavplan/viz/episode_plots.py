@@ -26,6 +26,8 @@ CATEGORY_COLOURS = {
     "behind": "#2ca02c",
     "stop": "#9467bd",
     "turn_off": "#ff7f0e",
+    "beside": "#bcbd22",
+    "cut_in": "#e377c2",
     "custom": "#7f7f7f",
 }
 
