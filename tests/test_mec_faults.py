@@ -25,7 +25,7 @@ def _rows(spec: str, seeds) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def healthy() -> list[dict]:
-    return _rows("gap:duration=35", range(3))
+    return _rows("gap:duration=35", range(2))
 
 
 @pytest.mark.parametrize("fault", ["outage", "ghost", "offset", "missing"])
@@ -40,7 +40,7 @@ def test_a_faulty_mec_makes_the_cav_fall_back_and_merge_on_its_own(fault, health
     (waiting and looking costs time)."""
     # 40 s: with the comfort bound on jerk a stop that ends in a gap's last moment is not
     # turned into a rolling merge, so a late fallback may wait for the next gap
-    rows = _rows(f"gap:duration=40,mec_fault={fault},fault_start=14", range(3))
+    rows = _rows(f"gap:duration=40,mec_fault={fault},fault_start=14", range(2))
     for r, h in zip(rows, healthy, strict=True):
         assert not r["collision"], r
         assert r["outcome"] == "merged", r

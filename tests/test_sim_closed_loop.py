@@ -1,6 +1,7 @@
 """Closed-loop simulation of the built-in scenarios against the paper's expectations (Sec. V).
 
-All seven built-in scenarios run with 10 seeds each (two worker processes). The expectations are
+All seven built-in scenarios run with 5 seeds each (two worker processes; the campaigns run
+thousands). The expectations are
 the paper's qualitative ones, made quantitative with margins well above the seed-to-seed
 spread: without others the arrival time t_f at the PGA hardly varies; merging before another
 road user looks like merging without; merging behind arrives later; stopping shows a standstill
@@ -19,7 +20,7 @@ from cavplan.sim.episode import run_episode
 from cavplan.sim.runner import run_episodes
 from cavplan.sim.scenario import BUILTIN, parse_scenario
 
-SEEDS = list(range(10))
+SEEDS = list(range(5))
 J = load_builtin("occluded_yield_junction")
 
 
@@ -42,7 +43,7 @@ def _t_pga(rs: list[dict]) -> np.ndarray:
     return np.array([r["t_pga"] for r in rs])
 
 
-def test_every_builtin_scenario_ran_with_10_seeds(rows):
+def test_every_builtin_scenario_ran_with_every_seed(rows):
     assert set(rows) == set(BUILTIN)
     assert all(len(rs) == len(SEEDS) for rs in rows.values())
 

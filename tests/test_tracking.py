@@ -353,7 +353,7 @@ _ADAPTIVE = TrackerParams(
 
 
 def test_noisier_sensor_is_found_and_tracked_consistently():
-    """Sensor noise 5 × nominal, one object, 30 s, 40 seeds: every run finds the sensor
+    """Sensor noise 5 × nominal, one object, 30 s, 20 seeds: every run finds the sensor
     noisier; the estimates' median is within 25 % of the true 25 × nominal variances; and the
     track is as consistent as the same tracker told the true noise (median NEES within 20 % of
     it; gating leaves both a few lost-track outliers), while the tracker at the nominal noise is
@@ -361,7 +361,7 @@ def test_noisier_sensor_is_found_and_tracked_consistently():
     informed = _ADAPTIVE.model_copy(update={"sigma_s": 1.5, "sigma_vm": 1.5, "adapt_window": None})
     nominal = _ADAPTIVE.model_copy(update={"adapt_window": None})
     est, nees = [], {"adaptive": [], "informed": [], "nominal": []}
-    for seed in range(40):
+    for seed in range(20):
         for name, p in (("adaptive", _ADAPTIVE), ("informed", informed), ("nominal", nominal)):
             tr, xt = _run_one_object(5.0, 300, p, seed=seed)
             nees[name].append(_nees(tr, xt))

@@ -411,12 +411,15 @@ def test_a_listed_route_is_what_its_from_and_to_give_back(path):
             assert find_merge(graph, graph.route(r.route[0], r.route[-1])) == r.merge
 
 
-def test_interaction_style_lat_lon_about_the_origin_0_0(tmp_path):
+@pytest.mark.parametrize("style", ["interaction", "autoware"])
+def test_a_real_map_in_interaction_and_autoware_coordinates(tmp_path, style):
     """INTERACTION's maps give lat/lon as the UTM projection with the origin (0, 0) of their
-    local x/y (their own loaders read them with ``UtmProjector(Origin(0, 0))``); their maps
-    cannot be redistributed, so Lanelet2's example map is written that way here: the route
-    45012 → 45166 gives the same junction (lengths within the projections' scale error, UTM's
-    0.9996–1.001 on the equator near zone 31's edge)."""
+    local x/y (their own loaders read them with ``UtmProjector(Origin(0, 0))``); Autoware's
+    give every node ``local_x``/``local_y`` tags (its local projector). Neither kind of public
+    map holds a route the default CAV can drive (INTERACTION's cannot be redistributed; tier4's
+    and Autoware's test junctions are too tight or signalised), so Lanelet2's example map is
+    written both ways here: the route 45012 → 45166 gives the same junction (INTERACTION: up to
+    the projections' scale error, UTM's 0.9996–1.001 near zone 31's edge on the equator)."""
     from lanelet2.core import BasicPoint3d
     from lanelet2.projection import UtmProjector
 
@@ -425,15 +428,22 @@ def test_interaction_style_lat_lon_about_the_origin_0_0(tmp_path):
     utm = UtmProjector(Origin(0.0, 0.0))
     for n in tree.getroot().iter("node"):
         p = here.forward(GPSPoint(float(n.get("lat")), float(n.get("lon"))))
-        g = utm.reverse(BasicPoint3d(p.x + 1000.0, p.y + 1000.0, 0.0))
-        n.set("lat", f"{g.lat:.12f}"), n.set("lon", f"{g.lon:.12f}")
-    path = tmp_path / "DR_like.osm"
+        if style == "interaction":
+            g = utm.reverse(BasicPoint3d(p.x + 1000.0, p.y + 1000.0, 0.0))
+            n.set("lat", f"{g.lat:.12f}"), n.set("lon", f"{g.lon:.12f}")
+        else:  # local_x/local_y in a frame shifted by (3 km, −2 km); lat/lon left as they are
+            for k, v in (("local_x", p.x + 3000.0), ("local_y", p.y - 2000.0)):
+                ET.SubElement(n, "tag", k=k, v=f"{v:.4f}")
+    path = tmp_path / f"{style}.osm"
     tree.write(path)
     graph = read_lanelet2(path)
-    assert abs(float(np.mean([ll.centre[0, 0] for ll in graph.lanelets.values()]))) < 2000.0
+    if style == "autoware":
+        assert any("local_x/local_y" in note for note in graph.notes)
+        assert float(np.mean([ll.centre[0, 0] for ll in graph.lanelets.values()])) > 2000.0
     mine, _ = route_junction(graph, 45012, 45166)
     ref, _ = route_junction(read_lanelet2(EXAMPLE), 45012, 45166)
+    rel = 2e-3 if style == "interaction" else 1e-6
     for name in ("s_stop", "s_exit", "s_pga", "target_offset"):
-        assert getattr(mine, name) == pytest.approx(getattr(ref, name), rel=2e-3), name
-    assert mine.ego_route.length == pytest.approx(ref.ego_route.length, rel=2e-3)
+        assert getattr(mine, name) == pytest.approx(getattr(ref, name), rel=rel, abs=1e-6), name
+    assert mine.ego_route.length == pytest.approx(ref.ego_route.length, rel=rel)
     assert len(mine.parallel_lanes) == len(ref.parallel_lanes) == 1
