@@ -37,9 +37,10 @@ def straight_path(y: float, x0: float = -250.0, x1: float = 150.0) -> ReferenceP
     return ReferencePath.from_polyline(np.column_stack([x, np.full_like(x, y)]), spacing=0.25)
 
 
-def two_lane_junction(parallel_y: float = W):
+def two_lane_junction(parallel_y: float = W, parallel_xy=None):
     """A right turn from the south into an eastbound lane (y = 0) of a two-lane road whose
-    other eastbound lane is at y = ``parallel_y``; the route joins at (20, 0)."""
+    other eastbound lane is at y = ``parallel_y`` (or has the centre ``parallel_xy``); the
+    route joins at (20, 0)."""
     up = np.column_stack([np.full(141, 10.0), np.linspace(-150.0, -10.0, 141)])
     a = np.linspace(np.pi, np.pi / 2, 40)[1:]  # quarter circle, radius 10, centre (20, -10)
     arc = np.column_stack([20.0 + 10.0 * np.cos(a), -10.0 + 10.0 * np.sin(a)])
@@ -48,6 +49,32 @@ def two_lane_junction(parallel_y: float = W):
     s_exit = float(route.to_frenet(np.array([[20.0, 0.0]]))[0][0])
     s_stop = float(route.to_frenet(np.array([[10.0, -12.0]]))[0][0])
     upstream = np.column_stack([np.linspace(-250.0, 20.0, 541), np.zeros(541)])
-    par = straight_path(parallel_y).xy
+    par = straight_path(parallel_y).xy if parallel_xy is None else parallel_xy
     return junction_from_geometry(route, s_exit, s_stop, upstream, None, W, W, Polygon(), 30.0,
                                   10.0, 120.0, "test", 1, (par,))  # fmt: skip
+
+
+# The CAV's starts that derive_yield.py gave the derived Moelln file's planning problems 1 and 3
+# before its start rule took the route's bends into account: (x, y [m], heading [rad]) at 8 m/s,
+# wheels straight, in a bend of radius ≈ 17 m (lanelet 55141) and 0.5 m into one of ≈ 7 m
+# (lanelet 54739). The shipped file no longer starts there; the closed-loop and curve-speed
+# tests keep them as the hard starts they are.
+MOELLN_BEND_STARTS = {1: (843.9592, -839.8662, -1.7192), 3: (985.6869, -884.7522, -1.0912)}
+
+
+def moelln_bend_start(problem: int):
+    """The CommonRoadCase of the shipped derived Moelln scenario with planning problem
+    ``problem`` (1 or 3) started as MOELLN_BEND_STARTS has it (its goal as shipped)."""
+    from commonroad.planning.planning_problem import PlanningProblem
+    from commonroad.scenario.state import InitialState
+
+    from cavplan.bench_real import PACKAGE_MAPS
+    from cavplan.maps.commonroad import case_from_scenario, read_scenario
+
+    path = PACKAGE_MAPS / "commonroad" / "DEU_Moelln-4_4_T-1.xml"
+    scenario, pps = read_scenario(path)
+    x, y, yaw = MOELLN_BEND_STARTS[problem]
+    init = InitialState(time_step=0, position=np.array([x, y]), orientation=yaw, velocity=8.0,
+                        acceleration=0.0, yaw_rate=0.0, slip_angle=0.0)  # fmt: skip
+    goal = pps.find_planning_problem_by_id(problem).goal
+    return case_from_scenario(scenario, PlanningProblem(problem, init, goal), source=path)

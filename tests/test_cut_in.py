@@ -22,6 +22,7 @@ from cavplan.environment.cut_in import (
     cut_in_detections,
     cut_in_geometry,
     entering,
+    join_s,
 )
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.environment.relevance import extract_relevant_objects
@@ -162,3 +163,34 @@ def test_a_car_keeping_the_other_lane_does_not_stop_the_cav_one_cutting_in_does(
 
 def test_a_car_on_the_other_lane_heading_the_wrong_way_is_dropped_as_such():
     assert _reasons([_car(PL, S_PAR, dyaw=np.pi)]) == {"wrong_direction": ["car"]}
+
+
+def test_a_car_on_a_lane_that_joins_the_target_lane_ahead_is_predicted_to_enter():
+    """The other lane ends in the target lane 30–80 m past the merge point (a lane drop: its
+    centre moves from y = 3.5 m to 0): a car centred on it 25 m before the merge point, not
+    drifting, must still change — it stops the CAV like a car on the target lane; on the
+    straight two-lane road the same car does not (the first test above)."""
+    x = np.linspace(-250.0, 150.0, 801)
+    y = np.interp(x, [-250.0, 50.0, 100.0, 150.0], [W, W, 0.0, 0.0])
+    jd = two_lane_junction(parallel_xy=np.column_stack([x, y]))
+    lane = jd.parallel_lanes[0]
+    assert np.isfinite(join_s(jd.target_lane, lane))
+    planner = Planner(jd, PlannerConfig())
+    s_merge = jd.s_exit + jd.target_offset
+    s_par = float(lane.centre.to_frenet(jd.target_lane.centre.point_at([s_merge - 25.0]))[0][0])
+    car = _car(lane, s_par)
+    ego = EgoState(*_ego_pose(jd), 5.0, 0.0, 0.0)
+    t = np.arange(0.0, 10.01, 0.1)
+    rel = extract_relevant_objects(jd, jd.s_stop - 10.0, PlanningInput(ego, (car,), 1.0, 0.0,
+                                   0.0), t, PlannerConfig())  # fmt: skip
+    assert "other_lane" not in rel.dropped
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = planner.plan(PlanningInput(ego, (car,), 1.0, 0.0, 0.0))
+    assert res.t_pga is None and float(np.max(res.s)) <= planner.s_hold_ref
+
+
+def _ego_pose(j, s0=None):
+    s0 = j.s_stop - 10.0 if s0 is None else s0
+    x, y = j.ego_route.point_at(np.array([s0]))[0]
+    return float(x), float(y), float(j.ego_route.heading_at(np.array([s0]))[0])

@@ -208,8 +208,9 @@ def test_fault_free_campaign_episodes_keep_trust_in_the_mec(index, cause):
 def test_on_a_two_lane_road_a_car_on_the_other_lane_is_compared_along_the_road():
     """A two-lane road (junction_checks.two_lane_junction): an L_ext car on the other lane of
     the target lane's direction is plausible (the MEC tracks that lane), and the same car put
-    on the target lane by the ego (its detection mid lane change, 3.5 m to the side) is one
-    match, no offset — positions there are compared along the road."""
+    on the target lane by the ego (its detection mid lane change, 3.5 m to the side) is no
+    offset — positions there are compared along the road — but no match either (it earns no
+    trust: a lasting one is an offset, see the next test)."""
     from junction_checks import two_lane_junction
 
     jm = two_lane_junction()
@@ -226,4 +227,36 @@ def test_on_a_two_lane_road_a_car_on_the_other_lane_is_compared_along_the_road()
     est.update(0.0, ego_xy, (at(tl, s_t, "ego1", "ego"),), (at(par, s_p, "mec1", "external"),),
                0.0)  # fmt: skip
     assert est.last.implausible == 0 and est.last.offset == 0
-    assert est.last.matched == 1
+    assert est.last.negative == 0.0 and est.last.matched == 0
+
+
+def test_on_a_two_lane_road_a_lasting_lane_offset_is_a_discrepancy():
+    """A MEC that puts the target lane's car on the other lane of its direction (an offset
+    fault of one lane width) is no match: compared along the road the two agree, but a lane
+    change puts a vehicle on either lane only for a moment (``lane_change_time``), so the
+    pair earns no trust meanwhile and counts as an offset once it lasts longer."""
+    from junction_checks import two_lane_junction
+
+    jm = two_lane_junction()
+    par, tl = jm.parallel_lanes[0].centre, jm.target_lane.centre
+    ego_xy = jm.ego_route.point_at(np.array([jm.s_stop]))[0]
+
+    def at(centre, s, oid, source, t):
+        x, y = centre.point_at(np.array([s]))[0]
+        return ObjectState(oid, float(x), float(y), 0.0, 0.0, source, t, sigma_pos=0.4)
+
+    s_t = jm.s_exit + jm.target_offset - 40.0
+    s_p = float(par.to_frenet(tl.point_at(np.array([s_t])))[0][0])
+    est = ReliabilityEstimator(jm)
+    p0 = est.p_rel
+    first = None
+    for k in range(60):  # 6 s at 10 Hz
+        t = 0.1 * k
+        est.update(t, ego_xy, (at(tl, s_t, "ego1", "ego", t),),
+                   (at(par, s_p, "mec1", "external", t),), t)  # fmt: skip
+        assert est.last.matched == 0 and est.last.positive == 0.0
+        if first is None:
+            first = est.last
+    assert first.offset == 0 and first.negative == 0.0  # a lane change's moment: tolerated
+    assert est.last.offset == 1  # lasting: an offset
+    assert est.p_rel < p0 and est.p_rel < 0.5

@@ -12,6 +12,9 @@ and width w [m] beside the target lane (offset d_T from its centre, lane width W
   [m] (d_own, the offset from its own lane's centre, counted positive toward the target lane;
   the default 0.6 m is twice the simulated sensors' position noise), or
 * its box reaches into the target lane: gap = |d_T| − W_T/2 − w/2 ≤ 0, or
+* its lane joins the target lane ahead of it (a lane drop, lanes that converge): its lane's
+  centre comes inside the target lane (|d_T| < W_T/2) at an arc length ``join_s`` beyond its
+  own — it will have to change, wherever it is now, or
 * (where its heading is reported, not only its lane's) its speed off its own lane toward the
   target lane, v_lat = v sin(ψ − ψ_own) toward it, closes the gap within ``cut_in_time``
   [s]: v_lat > 0 and gap ≤ v_lat · cut_in_time. (Relative to its own lane, not to the
@@ -30,6 +33,7 @@ Pure and vectorised: (M,) arrays in, (M,) arrays out.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +52,7 @@ class CutInGeometry:
     their offset from their own lane's centre toward the target lane, ``gap`` [m] from their
     box's near side to the target lane's edge (≤ 0: it reaches in), ``v_lat`` [m/s] their
     speed toward the target lane and ``dpsi_own`` [rad] their heading relative to their own
-    lane."""
+    lane, ``joins``: its lane joins the target lane ahead of it."""
 
     s_target: FloatArray
     dpsi_target: FloatArray
@@ -56,6 +60,7 @@ class CutInGeometry:
     gap: FloatArray
     v_lat: FloatArray
     dpsi_own: FloatArray
+    joins: BoolArray | None = None
 
 
 def cut_in_geometry(
@@ -66,19 +71,33 @@ def cut_in_geometry(
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
     yaw = np.asarray(yaw, dtype=float).reshape(-1)
     s_t, d_t, dpsi_t = target.centre.pose_to_frenet(xy, yaw)
-    _, d_own, dpsi_own = own.centre.pose_to_frenet(xy, yaw)
+    s_own, d_own, dpsi_own = own.centre.pose_to_frenet(xy, yaw)
     side = np.where(d_t >= 0.0, 1.0, -1.0)  # the object is left (+1) or right of the target
     gap = np.abs(d_t) - 0.5 * target.width - 0.5 * np.asarray(width, dtype=float)
     return CutInGeometry(
         s_target=s_t, dpsi_target=dpsi_t, toward=-side * d_own, gap=gap,
         v_lat=-side * np.asarray(v, dtype=float) * np.sin(dpsi_own), dpsi_own=dpsi_own,
+        joins=s_own < join_s(target, own),
     )  # fmt: skip
+
+
+@functools.lru_cache(maxsize=64)
+def join_s(target: Lane, own: Lane) -> float:
+    """The first arc length [m] on ``own`` where its centre lies inside the target lane
+    (|d_T| < W_T/2, beside the target lane's centre line, not beyond its ends); −∞ if it never
+    does (cached per pair of lanes)."""
+    s_t, d_t = target.centre.to_frenet(own.centre.xy)
+    inside = (np.abs(d_t) < 0.5 * target.width) & (s_t > 0.0) & (s_t < target.centre.length)
+    k = np.flatnonzero(inside)
+    return float(own.centre.s[k[0]]) if k.size else -np.inf
 
 
 def entering(g: CutInGeometry, cut_in_offset: float, cut_in_time: float | None = None) -> BoolArray:
     """Which objects are predicted to enter the target lane (module docstring); without
     ``cut_in_time`` [s] (headings that are only their lane's) by their position alone."""
     out = (g.toward > cut_in_offset) | (g.gap <= 0.0)
+    if g.joins is not None:
+        out |= g.joins
     if cut_in_time is not None:
         out |= (g.v_lat > 0.0) & (g.gap <= g.v_lat * cut_in_time)
     return out

@@ -11,7 +11,10 @@ where both sources should see a road user: inside the infrastructure FOV, on a l
 tracks, and in the ego's line of sight (range and static occluders); an L_ext object behind
 a vehicle the ego itself sees is not counted as one the ego should see. On a road with several
 lanes of the target lane's direction, positions on them are compared along the road (their arc
-length on the target lane): a lane change puts one vehicle on either lane for a moment.
+length on the target lane): a lane change puts one vehicle on either lane for a moment. Such a
+pair on two lanes (consistent only along the road) earns no trust, and once the same pair has
+lasted ``lane_change_time`` it counts as an offset: a lasting one is an offset of a lane width
+(a fault that moves the target lane's vehicles onto the lane beside it), not a lane change.
 
 Positive evidence (consistency):
 - ``w_match`` per pair of an L_ext and an L_ego object in the mutual FOV whose positions agree
@@ -86,6 +89,10 @@ class ReliabilityParams(BaseModel):
     gate_sigmas: float = Field(3.0, gt=0, description="consistency gate in σ")
     gate_margin: float = Field(1.5, ge=0, description="consistency gate margin [m]")
     confirm_cycles: int = Field(3, ge=1, description="cycles unmatched before a miss counts")
+    lane_change_time: float = Field(
+        3.0, ge=0, description="how long a pair may be on two lanes of the target lane's "
+        "direction (a lane change) before it counts as an offset [s]",
+    )  # fmt: skip
     min_free_length: float = Field(10.0, ge=0, description="lane for free-space evidence [m]")
     v_plausible: float = Field(25.0, gt=0, description="highest plausible speed [m/s]")
     max_age: float = Field(2.0, gt=0, description="older L_ext messages are stale [s]")
@@ -133,6 +140,7 @@ class ReliabilityEstimator:
     s: float = 0.0
     last: Evidence = field(default_factory=Evidence)
     _unmatched: dict[str, int] = field(default_factory=dict)
+    _cross_lane: dict[str, float] = field(default_factory=dict)  # pair → since when [s]
     _t_first: float | None = None
 
     def __post_init__(self) -> None:
@@ -251,6 +259,7 @@ class ReliabilityEstimator:
         )
         # greedy nearest-neighbour association of L_ext with the L_ego objects in the region
         pairs = []
+        cross_now: dict[str, float] = {}
         axy, bxy = self._along_road(exy), self._along_road(gxy)  # compared along the road
         if len(ext_ok) and g_in.any():
             d = np.hypot(axy[:, None, 0] - bxy[None, :, 0], axy[:, None, 1] - bxy[None, :, 1])
@@ -266,9 +275,17 @@ class ReliabilityEstimator:
                     continue
                 pairs.append((i, jj))
                 gate = p.gate_sigmas * float(np.hypot(ext_ok[i].sigma_pos, ego_ok[jj].sigma_pos))
-                if d[i, jj] <= gate + p.gate_margin:
+                in_plane = float(np.hypot(*(exy[i] - gxy[jj])))
+                if in_plane <= gate + p.gate_margin:
                     counts["matched"] += 1
                     ev["positive"] += p.w_match
+                elif d[i, jj] <= gate + p.gate_margin:  # on two lanes: a lane change?
+                    key = ext_ok[i].id + "|" + ego_ok[jj].id
+                    since = self._cross_lane.get(key, float(t_now))
+                    cross_now[key] = since
+                    if t_now - since >= p.lane_change_time:  # lasting: an offset
+                        counts["offset"] += 1
+                        ev["negative"] += p.w_miss
                 else:
                     counts["offset"] += 1
                     ev["negative"] += p.w_miss
@@ -309,8 +326,9 @@ class ReliabilityEstimator:
                 counts["ghosts" if key.startswith("ext:") else "missed"] += 1
                 ev["negative"] += p.w_miss
         self._unmatched = {k: v for k, v in self._unmatched.items() if k in unmatched_now}
+        self._cross_lane = cross_now
         free = False
-        if not stale and ev["negative"] == 0.0 and not unmatched_now:
+        if not stale and ev["negative"] == 0.0 and not unmatched_now and not cross_now:
             seen = self._mutual(ego_xy, self._samples)
             free = float(np.count_nonzero(seen)) * p.sample_step >= p.min_free_length
             if free:
