@@ -17,14 +17,24 @@ DATA = Path(__file__).parent / "data" / "maps"
 
 
 def test_the_tasks_are_every_qualifying_route_and_every_planning_problem():
+    """Every qualifying route of a Lanelet2 map; every planning problem of a CommonRoad file,
+    and each qualifying route of its road network that no problem covers."""
     files = map_files(DATA)
     tasks, failed = route_tasks(files)
     lanelet2 = {(Path(t.path).name, t.route) for t in tasks if t.kind == "lanelet2"}
     assert ("mapping_example.osm", (45012, 45166)) in lanelet2
     assert ("mapping_example.osm", (45098, 45156)) in lanelet2
     assert ("mapping_example.osm", (45012, 45150)) not in lanelet2  # a crossing
-    moelln = {t.problem for t in tasks if t.path.endswith("derived/DEU_Moelln-4_4_T-1.xml")}
-    assert moelln == {1, 3, 4, 5}
+    moelln = {
+        t.problem
+        for t in tasks
+        if t.path.endswith("derived/DEU_Moelln-4_4_T-1.xml") and t.problem is not None
+    }
+    assert moelln == {1, 3, 5, 6}
+    # and the qualifying routes of its road network whose merge lanelet is no problem's goal
+    # (51944 and 52801; the problems' goals are 51937, 51902, 52800, 52234)
+    routes = {t.route for t in tasks if t.path.endswith("derived/DEU_Moelln-4_4_T-1.xml")}
+    assert routes == {None, (51899, 55211), (55210, 52804)}
     assert not failed
 
 

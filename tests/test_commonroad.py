@@ -560,6 +560,49 @@ def test_the_derived_salzwedel_problem_starts_behind_its_side_road_s_traffic():
     assert scenario_start(case)[2] == ()
 
 
+def _circle_radius(route, lo: float, hi: float) -> float:
+    """The smallest radius [m] of the circles through route points 1 m apart (s − 1, s, s + 1
+    for s on a 0.25 m grid in [lo, hi]): the route's geometry, not its stored κ."""
+    s = np.arange(max(lo, 1.0), min(hi, route.length - 1.0), 0.25)
+    a, b, c = (route.point_at(s + k) for k in (-1.0, 0.0, 1.0))
+    u, w = b - a, c - a
+    cross = np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])  # twice the triangle's area
+    sides = np.prod([np.hypot(*(q - p).T) for p, q in ((a, b), (b, c), (c, a))], axis=0)
+    return float(np.min(sides / np.maximum(2.0 * cross, 1e-12)))
+
+
+def test_every_shipped_derived_problem_starts_no_faster_than_its_curve_speed():
+    """derive_yield.py's start rule on every planning problem of the shipped derived files, on
+    cavplan's reading of each: the CAV starts with its wheels straight at ≤ 8 m/s and no faster
+    than √(a⊥,max R) (eq. 2, a⊥,max = 1.45 m/s²), R the smallest radius of its route over the
+    first 30 m from its reference point (circles through route points, 2 % for the 1 m
+    chords); on a lanelet of its side road, not one its scenario's intersections list as a
+    junction's interior; and where the episode starts too (the Scenario does not clamp it)."""
+    from cavplan.bench_real import PACKAGE_MAPS
+
+    derived = [p for p in sorted((PACKAGE_MAPS / "commonroad").glob("*.xml"))
+               if b"derive_yield.py" in p.read_bytes()[:2000]]  # fmt: skip
+    assert len(derived) >= 2
+    checked = 0
+    for path in derived:
+        scenario, pps = CommonRoadFileReader(str(path)).open()
+        interior = {i for inter in scenario.lanelet_network.intersections
+                    for inc in inter.incomings
+                    for i in (*inc.successors_right, *inc.successors_left,
+                              *inc.successors_straight)}  # fmt: skip
+        for pid in sorted(pps.planning_problem_dict):
+            case = load_commonroad(path, pid)
+            route = case.junction.ego_route
+            r_min = _circle_radius(route, case.ego_s0, case.ego_s0 + 30.0)
+            where = f"{path.name} problem {pid}: v0 {case.ego_v0} m/s, R {r_min:.1f} m"
+            assert case.ego_v0 <= 8.0 + 1e-9, where
+            assert case.ego_v0 <= 1.02 * np.sqrt(1.45 * r_min), where
+            assert case.route_ids[0] not in interior, where
+            assert scenario_start(case)[2] == (), where
+            checked += 1
+    assert checked >= 12
+
+
 @pytest.mark.parametrize(("argv", "needle"), [
     (["--commonroad", "{f}", "--problem", "8"], "no planning problem with id 8 (the ids: 7, 9)"),
     (["--problem", "7"], "--problem needs --commonroad"),

@@ -120,15 +120,15 @@ def test_shift_drops_passed_targets():
 
 
 def test_v_max_on_a_real_route_is_eq2_at_the_radius_of_its_own_geometry():
-    """Moelln problem 3 (the shipped derived scenario): over its start bend (s ≤ 15 m) and its
-    merge turn (50–75 m) S_C's v_max is √(a⊥,max · R_min), R_min the smallest radius of circles
-    through route points 1 m apart (the geometry, not the path's stored κ): ≈ 6.8 m → 3.1 m/s
-    and ≈ 6.3 m → 3.0 m/s. The planner's curve speed sees the map's bends."""
+    """Moelln problem 3 started in lanelet 54739 (junction_checks.moelln_bend_start, on the
+    shipped derived scenario): over its start bend (s ≤ 15 m) and its merge turn (50–75 m)
+    S_C's v_max is √(a⊥,max · R_min), R_min the smallest radius of circles through route
+    points 1 m apart (the geometry, not the path's stored κ): ≈ 6.8 m → 3.1 m/s and ≈ 6.3 m →
+    3.0 m/s. The planner's curve speed sees the map's bends."""
     pytest.importorskip("commonroad")
-    from cavplan.bench_real import PACKAGE_MAPS
-    from cavplan.maps.commonroad import load_commonroad
+    from junction_checks import moelln_bend_start
 
-    j = load_commonroad(PACKAGE_MAPS / "commonroad" / "DEU_Moelln-4_4_T-1.xml", 3).junction
+    j = moelln_bend_start(3).junction
     v_max = precompute_contexts(j, CFG)[0].constraints.v_max
     s = np.arange(0.0, j.ego_route.length, 0.25)
     a, b, c = (j.ego_route.point_at(s[k : s.size - 8 + k]) for k in (0, 4, 8))

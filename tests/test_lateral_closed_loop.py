@@ -63,15 +63,15 @@ def test_nmpc_tracks_the_plan_closer_than_the_baseline_in_the_s_curve(planner):
 
 
 def _moelln_start(problem: int):
-    """The shipped derived Moelln scenario's planning problem ``problem`` (the CAV at 8 m/s,
-    wheels straight, where its route already bends), its Scenario cut to the first 6 s (the
-    start's transient), and a planner on its junction."""
+    """The shipped derived Moelln scenario's planning problem ``problem`` with its old start
+    (junction_checks.moelln_bend_start: the CAV at 8 m/s, wheels straight, where its route
+    already bends), its Scenario cut to the first 6 s (the start's transient), and a planner
+    on its junction."""
     pytest.importorskip("commonroad")
-    from cavplan.bench_real import PACKAGE_MAPS
-    from cavplan.maps.commonroad import load_commonroad
     from cavplan.sim.commonroad_traffic import case_scenario
+    from junction_checks import moelln_bend_start
 
-    case = load_commonroad(PACKAGE_MAPS / "commonroad" / "DEU_Moelln-4_4_T-1.xml", problem)
+    case = moelln_bend_start(problem)
     return case, case_scenario(case).model_copy(update={"duration": 6.0}), Planner(case.junction)
 
 

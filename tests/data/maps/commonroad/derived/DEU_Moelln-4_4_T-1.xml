@@ -12079,12 +12079,12 @@
       </time>
       <position>
         <point>
-          <x>843.9592</x>
-          <y>-839.8662</y>
+          <x>847.8952</x>
+          <y>-855.9433</y>
         </point>
       </position>
       <orientation>
-        <exact>-1.7192</exact>
+        <exact>-1.1101</exact>
       </orientation>
       <velocity>
         <exact>8.0</exact>
@@ -12116,12 +12116,12 @@
       </time>
       <position>
         <point>
-          <x>985.6869</x>
-          <y>-884.7522</y>
+          <x>972.3897</x>
+          <y>-901.9693</y>
         </point>
       </position>
       <orientation>
-        <exact>-1.0912</exact>
+        <exact>-2.6188</exact>
       </orientation>
       <velocity>
         <exact>8.0</exact>
@@ -12146,15 +12146,15 @@
       </position>
     </goalState>
   </planningProblem>
-  <planningProblem id="4">
+  <planningProblem id="5">
     <initialState>
       <time>
         <exact>0</exact>
       </time>
       <position>
         <point>
-          <x>742.3120</x>
-          <y>-971.8584</y>
+          <x>744.0581</x>
+          <y>-971.1092</y>
         </point>
       </position>
       <orientation>
@@ -12183,15 +12183,15 @@
       </position>
     </goalState>
   </planningProblem>
-  <planningProblem id="5">
+  <planningProblem id="6">
     <initialState>
       <time>
         <exact>0</exact>
       </time>
       <position>
         <point>
-          <x>978.2235</x>
-          <y>-855.7519</y>
+          <x>977.2205</x>
+          <y>-854.1382</y>
         </point>
       </position>
       <orientation>
