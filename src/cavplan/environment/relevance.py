@@ -47,9 +47,9 @@ Rules, in order (each dropped object is reported with its reason):
    rational driver who keeps its lane ("other_lane") — unless it is predicted to enter the
    target lane (:mod:`cavplan.environment.cut_in`: off its lane's centre toward the target
    lane by more than ``cut_in_offset``, its box reaching in, its lane joining the target lane
-   ahead of it, or its speed toward it closing the gap within ``cut_in_time``) or any of its fields is corrupt: then it enters the risk model
-   as a target-lane vehicle where it is (also as a lead vehicle once ahead of the CAV on the
-   target lane); elsewhere it is off the route.
+   ahead of it, or its speed toward it closing the gap within ``cut_in_time``) or any of its
+   fields is corrupt: then it enters the risk model as a target-lane vehicle where it is (also
+   as a lead vehicle once ahead of the CAV on the target lane); elsewhere it is off the route.
 Predictions are compensated for the object's age, and bounded by the reachable interval of a
 rational driver. A virtual vehicle at the end of sight of the source in use is always added
 (unless ``RiskParams.virtual_vehicle`` is off: the oracle baseline).

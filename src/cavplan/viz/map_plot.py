@@ -52,8 +52,9 @@ def plot_junction(graph: LaneGraph, junction: Junction, report: JunctionReport, 
                     label="infrastructure FOV" if part is not None else None)  # fmt: skip
     beside = [(ln, "tab:orange", "other lane, same direction" if k == 0 else None)
               for k, ln in enumerate(j.parallel_lanes)]  # fmt: skip
-    for lane, color, name in ((j.target_lane, "tab:red", "target lane"),
-                              (j.opposite_lane, "tab:green", "opposite lane"), *beside):  # fmt: skip
+    lanes = [(j.target_lane, "tab:red", "target lane"),
+             (j.opposite_lane, "tab:green", "opposite lane"), *beside]  # fmt: skip
+    for lane, color, name in lanes:
         ax.fill(*lane.polygon.exterior.xy, color=color, alpha=0.18, zorder=3)
         ax.plot(*lane.centre.xy.T, color=color, lw=1.2, zorder=4, label=name)
     ax.plot(*j.ego_route.xy.T, color="tab:blue", lw=2.0, zorder=5, label="CAV route")
