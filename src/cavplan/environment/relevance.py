@@ -413,6 +413,16 @@ def extract_relevant_objects(
         return _Row(r.id, r.mu - junction.target_offset, r.sigma, r.v, r.length,
                     extent=r.extent, v_slow=r.v_slow, worst=r.worst)  # fmt: skip
 
+    def target_vehicle(n: int, o: ObjectState, bad, partner, ages) -> None:
+        """Object ``n`` as a vehicle of the target lane: in the risk model, and a lead vehicle
+        once it is ahead of the CAV past the merge point."""
+        r = row(o, bad, float(s_t[n]), float(np.cos(dpsi_t[n])), tl.name, ages=ages)
+        r = on_target(with_partner(r, partner, s_t, dpsi_t, tl.name))
+        risk_rows.append(r)
+        if float(s_t[n]) - junction.target_offset > max(s_ego, junction.s_exit):
+            lead_rows.append(r.as_leader())
+            on_ego.append(False)
+
     # (index into the projections, object, invalid fields, its pair's partner, its age range);
     # the partner of an estimate dropped for its lane or heading goes on alone
     work = [(n, o, flags[n], pairs[n], age_range[n]) for n, o in enumerate(final)]
@@ -431,13 +441,7 @@ def extract_relevant_objects(
             if abs(dpsi_t[n]) > gate:
                 orphan("wrong_direction")
                 continue
-            cos = float(np.cos(dpsi_t[n]))
-            r = row(o, bad, float(s_t[n]), cos, tl.name, ages=ages)
-            r = on_target(with_partner(r, partner, s_t, dpsi_t, tl.name))
-            risk_rows.append(r)
-            if float(s_t[n]) - junction.target_offset > max(s_ego, junction.s_exit):
-                lead_rows.append(r.as_leader())
-                on_ego.append(False)
+            target_vehicle(n, o, bad, partner, ages)
         elif on_ego_lane[n]:
             if float(s_r[n]) <= s_ego or abs(dpsi_r[n]) > gate:
                 orphan("behind_or_oncoming")
@@ -452,13 +456,7 @@ def extract_relevant_objects(
             elif not cutting_in[n]:
                 orphan("other_lane")  # rational: it keeps its lane (cavplan.environment.cut_in)
             else:  # predicted to enter the target lane: one of its vehicles where it is
-                cos = float(np.cos(dpsi_t[n]))
-                r = row(o, bad, float(s_t[n]), cos, tl.name, ages=ages)
-                r = on_target(with_partner(r, partner, s_t, dpsi_t, tl.name))
-                risk_rows.append(r)
-                if float(s_t[n]) - junction.target_offset > max(s_ego, junction.s_exit):
-                    lead_rows.append(r.as_leader())
-                    on_ego.append(False)
+                target_vehicle(n, o, bad, partner, ages)
         elif on_opposite[n] and abs(dpsi_t[n]) <= gate:
             # clearly violating the rules (wrong way or overtaking on the opposite lane, in the
             # target lane's direction; or of unknown heading): no rational-driver assumption,
