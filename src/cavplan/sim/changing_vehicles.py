@@ -152,6 +152,37 @@ def start(
     return out, tuple(new), tuple(left)
 
 
+def due(entries, lanes: dict[str, Lane]) -> tuple[ChangeDue, ...]:
+    """The lane changes of a scenario's main-road vehicles (``entries``: ``vid``, ``lane``,
+    ``change_s`` [m] — NaN: none — and ``change_time`` [s] each), from where their lane runs
+    beside the target lane (:func:`beside_from`; none where it nowhere does)."""
+    out = []
+    for e in entries:
+        if np.isfinite(e.change_s):
+            s0 = beside_from(lanes[e.lane], lanes[TARGET], e.change_s)
+            if np.isfinite(s0):
+                out.append(ChangeDue(e.vid, e.lane, s0, e.change_time))
+    return tuple(out)
+
+
+def step_lanes(
+    traffic: dict[str, tr.LaneTraffic], changers: tuple[Changer, ...], lanes,
+    ego_on: dict[str, tuple[float, float]], ego_length: float, dt: float,
+) -> dict[str, tr.LaneTraffic]:  # fmt: skip
+    """``traffic`` of ``lanes`` (names) one IDM step of ``dt`` [s] on, each lane's drivers
+    behind the changers (:func:`obstacles`) and the CAV where it is on their lane (``ego_on``:
+    lane → (centre s [m], v [m/s]), the CAV ``ego_length`` [m] long)."""
+    out = dict(traffic)
+    for name in lanes:
+        o_s, o_v, o_l = obstacles(changers, name)
+        if name in ego_on:
+            o_s, o_v = np.append(o_s, ego_on[name][0]), np.append(o_v, ego_on[name][1])
+            o_l = np.append(o_l, ego_length)
+        out[name] = (tr.step_fast(traffic[name], dt, o_s, o_v, o_l) if o_s.size
+                     else tr.step_fast(traffic[name], dt))  # fmt: skip
+    return out
+
+
 def obstacles(changers: tuple[Changer, ...], lane: str) -> tuple[np.ndarray, ...]:
     """(s [m], v [m/s], length [m]) of the changers as obstacles for the drivers on ``lane``:
     on the lane they leave at their s, on the target lane at s + ds; each (M,)."""

@@ -418,10 +418,7 @@ def run_episode(
     main = _lanes(j)  # the lanes the IDM steps; the CAV is an obstacle on those of its direction
     # lane changes into the target lane (sim.changing_vehicles): to come (from where the lanes
     # are beside each other; never if nowhere), under way
-    starts = {e.vid: cv.beside_from(main[e.lane], j.target_lane, e.change_s)
-              for e in entries if np.isfinite(e.change_s)}  # fmt: skip
-    changes_due = tuple(cv.ChangeDue(e.vid, e.lane, starts[e.vid], e.change_time)
-                        for e in entries if np.isfinite(starts.get(e.vid, np.nan)))  # fmt: skip
+    changes_due = cv.due(entries, main)
     changers: tuple[cv.Changer, ...] = ()
     with_ego = ("target", *(ln.name for ln in j.parallel_lanes))
     s_merges = _s_merges(j)  # (the CAV's s on a parallel lane: its target-lane s + the shift)
@@ -620,14 +617,8 @@ def run_episode(
                                s_e + j.target_offset + s_shift[name])  # fmt: skip
             if ob is not None:
                 ego_on[name] = ob
-        at_t = dict(traffic)  # the leaders of the changers
-        for name in main:
-            o_s, o_v, o_l = cv.obstacles(changers, name)
-            if name in ego_on:
-                o_s, o_v = np.append(o_s, ego_on[name][0]), np.append(o_v, ego_on[name][1])
-                o_l = np.append(o_l, ego_len)
-            traffic[name] = (tr.step_fast(traffic[name], dt, o_s, o_v, o_l) if o_s.size
-                             else tr.step_fast(traffic[name], dt))  # fmt: skip
+        at_t = traffic  # the leaders of the changers
+        traffic = cv.step_lanes(traffic, changers, main, ego_on, ego_len, dt)
         if changers:
             ob = ego_on.get("target")
             changers, arrived = cv.step(changers, at_t, main, t, dt, j.v_sl,
