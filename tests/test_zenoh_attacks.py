@@ -652,7 +652,9 @@ def test_a_restarted_mec_is_accepted_and_replays_of_its_old_session_are_not(tmp_
     v = link.verifier.counts
     n_new = link.link.sent - 40
     assert not link.dead and link.timeouts == 1 and n_new >= 20  # in lock step again
-    assert v.accepted == link.link.sent - link.link.lost  # both sessions, every envelope
+    # both sessions, every envelope once (a copy on P/lext that came before its sync message
+    # went on as foreign: echo_first)
+    assert v.accepted == link.link.sent - link.link.lost + link.echo_first
     assert att.sent["lext", "replay_old_session"] == 1 and v.replayed == 1, v
     assert v.rejected == 1
     delay = events["first_new_accepted"] - events["first_new"]

@@ -341,3 +341,54 @@ def test_zenoh_params_refuse_what_zenoh_would_fail_on(fields, needle):
     with pytest.raises(ValidationError, match=needle):
         ZenohParams(**fields)
     assert ZenohParams(connect=(ENDPOINT,), prefix="cavplan/test").prefix == "cavplan/test"
+
+
+def test_a_mec_copy_on_lext_before_its_sync_message_goes_on_once(tmp_path):
+    """While the link is not waiting (the MEC given up, or a restarted MEC's first answers), the
+    MEC's copy on P/lext can come before its sync message: it goes on as foreign, and the sync
+    message's envelope is not sent again (a second copy would be refused as replayed). A copy
+    that comes after its sync message is dropped as the MEC's own; either way the vehicle's
+    verifier accepts each envelope once and refuses none."""
+    from types import SimpleNamespace
+
+    import msgspec
+
+    from cavplan.sim.mec import LinkParams, SimulatedLink
+    from cavplan.v2x.keys import load_trust_store
+    from cavplan.v2x.link import InfraDetections
+    from cavplan.v2x.security import Verifier
+    from cavplan.v2x.zenoh_link import BoundedQueue, SyncMessage, ZenohLink
+
+    generate_keys(tmp_path, "mec")
+    signer = Signer("mec", load_private_key(tmp_path / "mec.key.pem"))
+    world = SimpleNamespace(
+        params=ZenohParams(step_timeout=0.05), lext=BoundedQueue(), sync=BoundedQueue(),
+        pub_det=SimpleNamespace(put=lambda data: None), dropped=lambda: {},
+    )  # fmt: skip
+    radio = SimulatedLink(LinkParams(), np.random.default_rng(0))
+    verifier = Verifier(load_trust_store(tmp_path))
+    link = ZenohLink(world, radio, verifier, codec=None)
+    none = np.zeros(0)
+
+    def batch(t: float) -> None:
+        link.publish(InfraDetections(t, none.astype(int), none.astype(str), none, none, none))
+
+    def answer(t: float, env: bytes) -> None:
+        world.sync.put(msgspec.msgpack.encode(SyncMessage(t, True, 0, False, env)))
+
+    batch(0.0)  # no MEC answers: given up
+    assert link.dead and link.timeouts == 1
+    envs = [signer.sign(b"L_ext %d" % i, 0.1 * i) for i in range(1, 5)]
+    world.lext.put(envs[0])  # copy first, its sync message one batch later
+    batch(0.1)
+    answer(0.1, envs[0])
+    batch(0.2)
+    answer(0.2, envs[1])  # sync message first, its copy a batch later
+    batch(0.3)
+    world.lext.put(envs[1])
+    batch(0.4)
+    got = [verifier.check(raw.data, 0.45) for raw in radio.deliver(0.45)]
+    assert len(got) == 2 and all(not isinstance(g, str) for g in got), got
+    assert verifier.counts.accepted == 2 and verifier.counts.rejected == 0
+    assert link.echo_first == 1 and link.foreign == 1
+    assert link.stats()["echo_first"] == 1

@@ -477,7 +477,12 @@ class ZenohLink:
     A MEC that does not answer a batch within ``step_timeout`` is given up (``dead``): the
     link no longer waits, and passes on what still arrives. Once a MEC answers again (one
     restarted: a new session of its signer, see :mod:`cavplan.v2x.security`), the link waits
-    for its answers again: the lock step resumes."""
+    for its answers again: the lock step resumes.
+
+    A MEC's copy on ``P/lext`` can arrive before its sync message while the link is not waiting
+    (given up, or a restarted MEC's first answers): it goes on as foreign, and the sync
+    message's envelope is then not sent a second time (``echo_first``; a second copy would only
+    be refused as replayed)."""
 
     world: ZenohWorld
     link: SimulatedLink
@@ -489,8 +494,10 @@ class ZenohLink:
     foreign: int = 0
     flood_dropped: int = 0
     superseded: int = 0
+    echo_first: int = 0
     _heard: bool = False  # dead, but a MEC has answered since
     _echo: dict[bytes, None] = field(default_factory=dict)
+    _foreign: dict[bytes, None] = field(default_factory=dict)  # the last forwarded as foreign
     _dropped0: dict[str, int] = field(default_factory=dict)
     _mac0: dict[str, dict[str, int]] = field(default_factory=dict)
 
@@ -511,6 +518,10 @@ class ZenohLink:
     def _genuine(self, msg: SyncMessage, t: float) -> None:
         """The MEC's envelope of ``msg`` onto the radio link (sent at t [s])."""
         if msg.pong or not msg.published or not msg.env:
+            return
+        if msg.env in self._foreign:  # its copy on P/lext went on first (class docstring)
+            del self._foreign[msg.env]
+            self.echo_first += 1
             return
         self._own(msg)
         self.link.send(Sealed(msg.seq, msg.env), t)
@@ -536,6 +547,9 @@ class ZenohLink:
             per_signer[signer] = per_signer.get(signer, 0) + 1
             passed += 1
             self.foreign += 1
+            self._foreign[data] = None
+            while len(self._foreign) > ECHOES:
+                del self._foreign[next(iter(self._foreign))]
             self.link.inject(Sealed(FOREIGN_SEQ + self.foreign, data), arrival)
 
     def _send_newest(self, msgs: list[SyncMessage], t: float) -> None:
@@ -622,6 +636,7 @@ class ZenohLink:
             "foreign": self.foreign,
             "flood_dropped": self.flood_dropped,
             "superseded": self.superseded,
+            "echo_first": self.echo_first,
             "queue_dropped": {
                 k: v - self._dropped0.get(k, 0) for k, v in self.world.dropped().items()
             },
