@@ -68,7 +68,7 @@ def moelln_bend_start(problem: int):
     from commonroad.planning.planning_problem import PlanningProblem
     from commonroad.scenario.state import InitialState
 
-    from cavplan.bench_real import PACKAGE_MAPS
+    from cavplan.bench.real import PACKAGE_MAPS
     from cavplan.maps.commonroad import case_from_scenario, read_scenario
 
     path = PACKAGE_MAPS / "commonroad" / "DEU_Moelln-4_4_T-1.xml"

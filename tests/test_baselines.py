@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from cavplan import campaign as cm
 from cavplan.config import PlannerConfig, RiskParams
 from cavplan.environment.objects import EgoState, PlanningInput
 from cavplan.metrics.episode import episode_metrics
@@ -26,6 +25,7 @@ from cavplan.road.junction import load_builtin
 from cavplan.safety.iss import Passageway
 from cavplan.sim.episode import oracle_objects, run_episode
 from cavplan.sim.scenario import BUILTIN
+from cavplan.studies import campaign as cm
 
 GAPS = SafetyGaps(ego_reaction=0.3, ego_brake=4.0, other_reaction=1.0, other_brake_follow=4.0,
                   other_brake_lead=6.0, ego_length=4.8)  # fmt: skip
@@ -207,7 +207,7 @@ def test_t_pga_ratio_and_table_on_hand_rows(tmp_path):
     md = cm.table_markdown({"episodes": 3, "seed": 0, **agg})
     assert "| full | 3 | 2 | 0 |" in md and "| full/oracle | 2 | 1.100 | 1.100 |" in md
     assert "| full/creeper | 2 | 0.733 | 0.733 | 0.467 | 0.467 |" in md
-    from cavplan.viz.campaign_plots import faults_by_planner, t_pga_by_planner
+    from cavplan.studies.plots import faults_by_planner, t_pga_by_planner
 
     assert t_pga_by_planner(rows, tmp_path / "t.png").stat().st_size > 1000
     assert faults_by_planner(agg, tmp_path / "f.png").stat().st_size > 1000

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from cavplan import bench_peers as bp
+from cavplan.bench import peers as bp
 from cavplan.cli import main
 
 

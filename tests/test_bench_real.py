@@ -1,4 +1,4 @@
-"""The real-junction benchmark (cavplan.bench_real, ``cavplan benchmark real``): which routes it
+"""The real-junction benchmark (cavplan.bench.real, ``cavplan benchmark real``): which routes it
 drives, a route that cannot be built reported with its reason, and one-line CLI errors. (The
 closed-loop rows themselves are measured by the benchmark, not here.)"""
 
@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("lanelet2")
 
-from cavplan.bench_real import PACKAGE_MAPS, RouteTask, map_files, route_tasks, run_task  # noqa: E402
+from cavplan.bench.real import PACKAGE_MAPS, RouteTask, map_files, route_tasks, run_task  # noqa: E402
 from cavplan.cli import main  # noqa: E402
 
 DATA = Path(__file__).parent / "data" / "maps"

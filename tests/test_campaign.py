@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 from scipy.stats import binom
 
-from cavplan import campaign as cm
 from cavplan.cli import main
-from cavplan.io.results import locked
+from cavplan.studies import campaign as cm
+from cavplan.studies.results import locked
 
 
 def test_sampling_is_reproducible_and_varied():
@@ -100,11 +100,13 @@ def test_bad_campaign_arguments(argv, needle, capsys):
 def test_code_fingerprint_follows_the_sources_but_not_the_cli(tmp_path):
     import shutil
 
-    src = Path(cm.__file__).resolve().parent
+    src = Path(cm.__file__).resolve().parents[1]
+    assert all((src / part).exists() for part in cm.FINGERPRINTED)  # (a renamed part: named)
     copies = {}
-    for name, rel, text in (("same", None, None), ("cli", "cli_sim.py", "# another CLI\n"),
-                            ("results", "io/results.py", "# another reader\n"),
-                            ("planner", "planning/planner.py", "# another planner\n")):  # fmt: skip
+    for name, rel, text in (("same", None, None), ("cli", "cli/simulate.py", "# another CLI\n"),
+                            ("results", "studies/results.py", "# another reader\n"),
+                            ("planner", "planning/planner.py", "# another planner\n"),
+                            ("model", "vehicle/model.py", "# another vehicle\n")):  # fmt: skip
         root = tmp_path / name
         shutil.copytree(src, root, ignore=shutil.ignore_patterns("__pycache__"))
         if rel:
@@ -112,7 +114,7 @@ def test_code_fingerprint_follows_the_sources_but_not_the_cli(tmp_path):
         copies[name] = cm.code_fingerprint(root)
     assert copies["same"] == cm.code_fingerprint(src)
     assert copies["cli"] == copies["same"] == copies["results"]
-    assert copies["planner"] != copies["same"]
+    assert copies["planner"] != copies["same"] != copies["model"] != copies["planner"]
 
 
 def test_rows_of_other_code_are_neither_resumed_nor_aggregated(tmp_path):
@@ -138,7 +140,7 @@ def test_a_second_campaign_on_the_same_results_is_refused(tmp_path, capsys):
     first lets go, a run goes ahead."""
     import fcntl
 
-    import cavplan.cli_campaign as cc
+    import cavplan.cli.campaign as cc
 
     def no_cluster(workers):
         raise AssertionError("a cluster was started")
@@ -196,7 +198,7 @@ def _one_worker():
     """A client of the campaign's 1-worker LocalCluster on loopback (closed on exit)."""
     from distributed import Client
 
-    from cavplan.cli_campaign import local_cluster
+    from cavplan.studies.campaign import local_cluster
 
     with local_cluster(1) as cluster, Client(cluster) as client:
         yield client
@@ -213,7 +215,7 @@ def test_local_cluster_serves_only_health_on_a_free_loopback_port():
 
     from distributed import Client
 
-    from cavplan.cli_campaign import local_cluster
+    from cavplan.studies.campaign import local_cluster
 
     with contextlib.ExitStack() as stack:
         s = stack.enter_context(socket.socket())
@@ -326,3 +328,36 @@ def test_local_cluster_workers_run_without_the_profiler(tmp_path, monkeypatch, c
         main(argv)
     assert e.value.code == 0 and seen == [False]
     assert json.loads(capsys.readouterr().out)["ran_now"] == 1
+
+
+def test_same_as_compares_two_campaigns_job_by_job(tmp_path, capsys):
+    """--same-as: rows equal but for timing and code are identical (exit 0); a changed field,
+    a field one row lacks and a job only one side has are each found (exit 1)."""
+    row = {"index": 0, "seed": 0, "sampler": cm.SAMPLER, "planner": "full", "fault": "none",
+           "outcome": "merged", "t_pga": 21.5, "wall_s": 3.0, "code": "aaaaaaaaaaaa"}  # fmt: skip
+    base, new = tmp_path / "base", tmp_path / "new"
+
+    def write(d, rows):
+        d.mkdir(exist_ok=True)
+        (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+    def run() -> tuple[int, str]:
+        with pytest.raises(SystemExit) as e:
+            main(["campaign", "--out", str(new), "--same-as", str(base)])
+        return e.value.code, capsys.readouterr().out
+
+    other = {**row, "planner": "oracle", "t_pga": 20.0}
+    write(base, [row, other])
+    write(new, [{**row, "wall_s": 9.0, "code": "bbbbbbbbbbbb"}, other])
+    code, out = run()
+    assert code == 0 and "2 jobs in both, 2 identical" in out and "0 differ" in out
+    write(new, [{**row, "t_pga": 21.6}, {k: v for k, v in other.items() if k != "outcome"}])
+    code, out = run()
+    assert code == 1 and "2 differ" in out and "episode 0 full: t_pga" in out
+    assert "episode 0 oracle: outcome" in out
+    write(new, [row])
+    code, out = run()
+    assert code == 1 and "1 jobs in both, 1 identical" in out and f"1 only in {base}" in out
+    with pytest.raises(SystemExit) as e:
+        main(["campaign", "--out", str(new), "--same-as", str(base), "--workers", "2"])
+    assert e.value.code == 2 and "--same-as runs nothing" in capsys.readouterr().err

@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from cavplan import campaign as cm
 from cavplan.cli import main
+from cavplan.studies import campaign as cm
 from test_campaign_report import _row
 
 

@@ -1,4 +1,4 @@
-"""The paired comparison of a campaign (:mod:`cavplan.viz.campaign_report`) against
+"""The paired comparison of a campaign (:mod:`cavplan.studies.report`) against
 hand-computed rows and the delta method, and `cavplan campaign --report` on written rows."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from cavplan import campaign as cm
 from cavplan.cli import main
-from cavplan.viz import campaign_report as cr
+from cavplan.studies import campaign as cm
+from cavplan.studies import report as cr
 
 
 def _row(index, planner, t, fault="none", code=None, **kw):
@@ -170,7 +170,7 @@ def test_report_table_is_not_cut_in_a_pipe(tmp_path, capsys, monkeypatch):
 def test_progress_log_lines_and_time_to_go(capsys):
     """Plain progress lines for a log: at most one per interval and one after the last job;
     the time to go from this run's rate (7 jobs in 150 s → the 1 left takes 150/7 s more)."""
-    from cavplan.cli_campaign import ProgressLog
+    from cavplan.cli.campaign import ProgressLog
 
     now = [0.0]
     log = ProgressLog(total=10, done=2, every_s=60.0, clock=lambda: now[0])
@@ -249,7 +249,7 @@ def test_job_verdict_against_hand_made_cycles():
     """Committed after the fault only if every cycle above the bound is past the PNR and at or
     after the fault's start; the bound is out of reach if the first such cycle's least S_C-valid
     jerk is above it (or nothing passed S_C)."""
-    from cavplan.viz.explain import job_verdict
+    from cavplan.studies.explain import job_verdict
 
     v = job_verdict(_job(1, [_cycle(10.0), _cycle(10.1, least_jerk=1.0)]), 1.5)
     assert v["committed_after_fault"] and v["out_of_reach"] and v["cycles"] == 2
@@ -270,7 +270,7 @@ def test_sensor_noise_begins_with_the_episode():
     """Noise ×5 acts from t = 0 (whatever the scenario's fault_start), the MEC's and the
     link's faults at their start, no fault never: a committed cycle of a noise episode counts
     as after its fault."""
-    from cavplan.viz.explain import fault_began, job_verdict
+    from cavplan.studies.explain import fault_began, job_verdict
 
     assert fault_began("noise5", 12.0) == 0.0
     assert fault_began("ghost", 12.0) == 12.0 and fault_began("none", 12.0) is None

@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 
 from cavplan.config import PlannerConfig
+from cavplan.environment.external import ExternalMessage
 from cavplan.environment.objects import ObjectState
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.cav import SELF_GATE, CavStack, EgoDetections
 from cavplan.sim.episode import make_tracker
-from cavplan.sim.mec import ExternalMessage
 from cavplan.sim.scenario import BUILTIN
-from cavplan.sim.vehicle import VehicleModel
+from cavplan.vehicle.model import VehicleModel
 
 J = load_builtin("occluded_yield_junction")
 V = 8.0  # [m/s] the CAV's speed along its route
@@ -60,8 +60,8 @@ def test_plan_info_with_candidates_survives_the_vehicle_process_wire():
     including the candidates' (K, G') s array, kinds and statuses."""
     import msgspec
 
+    from cavplan.services.vehicle_service import _info_from_wire, _info_to_wire
     from cavplan.sim.cav import PlanInfo
-    from cavplan.v2x.vehicle_service import _info_from_wire, _info_to_wire
 
     rng = np.random.default_rng(3)
     info = PlanInfo(

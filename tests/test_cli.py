@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from cavplan.cli import main
-from cavplan.io.snapshot import BUILTIN_SNAPSHOTS, load_snapshot
+from cavplan.planning.snapshot import BUILTIN_SNAPSHOTS, load_snapshot
 
 REQUIRED_KEYS = {
     "behavior",

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from cavplan import campaign as cm
+from cavplan.studies import campaign as cm
 from test_campaign_report import _row
 from test_cli import assert_one_line_error, run
 

@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cavplan import campaign as cm
 from cavplan.config import EnvironmentParams, PlannerConfig
 from cavplan.context.situation import select_context
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
@@ -25,6 +24,7 @@ from cavplan.metrics.episode import episode_metrics
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.episode import run_episode
+from cavplan.studies import campaign as cm
 
 J = load_builtin("occluded_yield_junction")
 PLANNER = Planner(J)

@@ -118,7 +118,7 @@ def test_hold_limit_is_where_a_corner_is_5_cm_on_the_target_lane():
     """s_hold_ref against the box's corners in the target lane's Frenet frame: 2 cm before
     it every corner is less than HOLD_INTRUSION (5 cm) inside the lane edge, 2 cm after it
     one is more."""
-    from cavplan.metrics.lane_keeping import box_corners
+    from cavplan.road.geometry import box_corners
     from cavplan.safety.iss import HOLD_INTRUSION
 
     car = PLANNER.config.vehicle

@@ -42,16 +42,15 @@ from commonroad.scenario.traffic_sign import (  # noqa: E402
 from commonroad.scenario.trajectory import Trajectory  # noqa: E402
 from typer.testing import CliRunner  # noqa: E402
 
-from cavplan.campaign import make_planner  # noqa: E402
-from cavplan.cli_check import check  # noqa: E402
-from cavplan.io.commonroad_check import check_solution  # noqa: E402
-from cavplan.io.commonroad_export import export_commonroad, write_solution  # noqa: E402
+from cavplan.cli.check import check  # noqa: E402
 from cavplan.maps.commonroad import (  # noqa: E402
     MapError,
     case_from_scenario,
     closest_vehicle_type,
     load_commonroad,
 )
+from cavplan.maps.commonroad_check import check_solution  # noqa: E402
+from cavplan.maps.commonroad_export import export_commonroad, write_solution  # noqa: E402
 from cavplan.metrics.episode import episode_metrics  # noqa: E402
 from cavplan.road.junction import load_builtin  # noqa: E402
 from cavplan.sim.commonroad_traffic import (  # noqa: E402
@@ -61,6 +60,7 @@ from cavplan.sim.commonroad_traffic import (  # noqa: E402
     scenario_start,
 )
 from cavplan.sim.episode import run_episode  # noqa: E402
+from cavplan.studies.campaign import make_planner  # noqa: E402
 from junction_checks import assert_same_junction  # noqa: E402
 
 BUILT_IN = load_builtin("occluded_yield_junction")
@@ -578,7 +578,7 @@ def test_every_shipped_derived_problem_starts_no_faster_than_its_curve_speed():
     first 30 m from its reference point (circles through route points, 2 % for the 1 m
     chords); on a lanelet of its side road, not one its scenario's intersections list as a
     junction's interior; and where the episode starts too (the Scenario does not clamp it)."""
-    from cavplan.bench_real import PACKAGE_MAPS
+    from cavplan.bench.real import PACKAGE_MAPS
 
     derived = [p for p in sorted((PACKAGE_MAPS / "commonroad").glob("*.xml"))
                if b"derive_yield.py" in p.read_bytes()[:2000]]  # fmt: skip

@@ -1,4 +1,4 @@
-"""Any junction as a CommonRoad scenario (:mod:`cavplan.io.commonroad_junction`): the built-in
+"""Any junction as a CommonRoad scenario (:mod:`cavplan.maps.commonroad_junction`): the built-in
 one gives export_commonroad's lanelets; junctions from real Lanelet2 maps read back with
 commonroad-io, their lanelets on the junction's lanes; an episode on a map junction written as
 a solution and accepted by the drivability checker; trajectories moved into the building or off
@@ -27,16 +27,11 @@ from commonroad.common.solution import CommonRoadSolutionReader, CommonRoadSolut
 from commonroad_dc import pycrcc  # noqa: E402
 from commonroad_dc.boundary.boundary import create_road_boundary_obstacle  # noqa: E402
 
-from cavplan.io.commonroad_check import check_solution  # noqa: E402
-from cavplan.io.commonroad_export import export_commonroad  # noqa: E402
-from cavplan.io.commonroad_junction import (  # noqa: E402
-    NAMES,
-    junction_scenario,
-    lane_bounds,
-    solution_for,
-)
-from cavplan.io.lanelet2_export import export_lanelet2  # noqa: E402
+from cavplan.maps.commonroad_check import check_solution  # noqa: E402
+from cavplan.maps.commonroad_export import export_commonroad  # noqa: E402
+from cavplan.maps.commonroad_junction import NAMES, junction_scenario, lane_bounds, solution_for
 from cavplan.maps.lanelet2 import load_lanelet2  # noqa: E402
+from cavplan.maps.lanelet2_export import export_lanelet2  # noqa: E402
 from cavplan.planning.planner import Planner  # noqa: E402
 from cavplan.road.junction import _make_lane, load_builtin  # noqa: E402
 from cavplan.road.path import ReferencePath  # noqa: E402

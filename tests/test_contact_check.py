@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import shapely
 
-from cavplan import campaign as cm
 from cavplan.config import PlannerConfig
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.longitudinal.candidates import emergency_brake
-from cavplan.metrics.lane_keeping import box_corners
 from cavplan.planning.planner import Planner
 from cavplan.road.conflict import FOOTPRINT_STEP, contacts, lane_footprint
+from cavplan.road.geometry import box_corners
 from cavplan.road.junction import load_builtin
+from cavplan.studies import campaign as cm
 
 J = load_builtin("occluded_yield_junction")
 CFG = PlannerConfig()

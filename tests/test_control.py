@@ -14,7 +14,7 @@ import pytest
 from cavplan.control.baseline import BaselineParams, acceleration_command, steering_command
 from cavplan.road.junction import load_builtin
 from cavplan.road.path import wrap_angle
-from cavplan.sim.vehicle import VehicleModel, param_vector, step_fast
+from cavplan.vehicle.model import VehicleModel, param_vector, step_fast
 
 J = load_builtin("occluded_yield_junction")
 ROUTE = J.ego_route

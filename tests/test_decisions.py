@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavplan.io.snapshot import load_snapshot, resolve
 from cavplan.planning.planner import Planner
+from cavplan.planning.snapshot import load_snapshot, resolve
 
 
 def _plan(name: str, exhaustive: bool = False):

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from cavplan import experiment as ex
 from cavplan.cli import main
+from cavplan.studies import experiment as ex
 
 
 def _row(fig, cat, t_pga, d_lane=0.3, jerk=0.2, peak=0.4, stop=0.0, collision=False):

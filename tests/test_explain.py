@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from cavplan import campaign as cm
 from cavplan.cli import main
 from cavplan.metrics.episode import FAIL_SAFE
-from cavplan.viz.explain import explain_job, markdown
+from cavplan.studies import campaign as cm
+from cavplan.studies.explain import explain_job, markdown
 
 # Episode 1256 of seed 0 (ghost): the CAV's view contradicts L_ext 1.1 m before the line at
 # 3.6 m/s, when even the emergency brake would end in the lane; its merges on L_ego alone leave
@@ -116,7 +116,7 @@ def test_explain_from_a_results_file(tmp_path, capsys):
 def test_explain_from_results_without_a_violation(tmp_path, capsys):
     """Rows of the planner within the bound: nothing to replay (exit 0). No row of the
     planner and seed asked for (a wrong --planner or --seed): exit 2 naming what is there."""
-    from cavplan import campaign as cm
+    from cavplan.studies import campaign as cm
 
     row = {"index": 1, "planner": "full", "seed": 0, "sampler": cm.SAMPLER,
            "planned_jerk_max_nominal": 1.0}  # fmt: skip

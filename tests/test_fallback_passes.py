@@ -9,7 +9,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavplan import campaign as cm
 from cavplan.behavior.options import release_options
 from cavplan.config import LimitParams, PlannerConfig
 from cavplan.environment.objects import EgoState, PlanningInput
@@ -17,6 +16,7 @@ from cavplan.longitudinal.candidates import evaluate_batch
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.episode import run_episode
+from cavplan.studies import campaign as cm
 
 J = 1.5
 JUNCTION = load_builtin("occluded_yield_junction")

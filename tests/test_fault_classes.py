@@ -1,4 +1,4 @@
-"""The fault classes of the external path (:mod:`cavplan.sim.faults`): link faults of the
+"""The fault classes of the external path (:mod:`cavplan.v2x.faults`): link faults of the
 simulated radio link, the secured in-process link under replay and forgery, the MEC faults
 ``nan`` and ``garbage``, the sensor-noise class, the campaign's class bookkeeping, and every
 class in the closed loop.
@@ -19,8 +19,8 @@ from functools import cache
 import numpy as np
 import pytest
 
-from cavplan import campaign
 from cavplan.config import PlannerConfig
+from cavplan.environment.external import ExternalMessage, ExternalReceiver
 from cavplan.environment.objects import EgoState, LanePrediction, ObjectState, PlanningInput
 from cavplan.environment.relevance import extract_relevant_objects
 from cavplan.environment.reliability import ReliabilityEstimator
@@ -29,7 +29,11 @@ from cavplan.metrics.episode import episode_metrics
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.episode import run_episode, world_sensors
-from cavplan.sim.faults import (
+from cavplan.sim.perception import SensorParams
+from cavplan.sim.scenario import BUILTIN
+from cavplan.sim.sensing import EgoPerceptionParams, default_infra_sensors
+from cavplan.studies import campaign
+from cavplan.v2x.faults import (
     FORGE_AHEAD,
     LINK_FAULTS,
     LOSS,
@@ -42,11 +46,9 @@ from cavplan.sim.faults import (
     LinkFaultSpec,
     apply_fault,
 )
-from cavplan.sim.mec import ExternalMessage, ExternalReceiver, LinkParams, MecServer, SimulatedLink
-from cavplan.sim.perception import SensorParams
-from cavplan.sim.scenario import BUILTIN
-from cavplan.sim.sensing import EgoPerceptionParams, default_infra_sensors
 from cavplan.v2x.link import Attacker, InfraDetections, InProcessLink, MecFaultSpec, SecureChannel
+from cavplan.v2x.mec import MecServer
+from cavplan.v2x.radio import LinkParams, SimulatedLink
 from test_v2x_codec import assert_exact  # noqa: E402  (one bit-exact comparison)
 
 J = load_builtin("occluded_yield_junction")

@@ -18,9 +18,9 @@ from cavplan.behavior.options import Geometry, stop_options
 from cavplan.config import PlannerConfig
 from cavplan.context.situation import select_context
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
-from cavplan.metrics.lane_keeping import box_corners
 from cavplan.planning.planner import Planner
 from cavplan.road.conflict import box_entry
+from cavplan.road.geometry import box_corners
 from cavplan.road.junction import JunctionParams, build_junction, load_builtin
 from cavplan.safety.iss import HOLD_INTRUSION, STOP_MARGIN, STOP_TOLERANCE
 
@@ -186,7 +186,7 @@ def test_campaign_episodes_that_crept_to_the_tolerance_now_hold(index):
     at 0.1 m/s; 474: a fail-safe stop after a p_rel crash under 50 % loss) made the CAV count as
     committed and merge at p_risk up to 0.88 and 0.29: now it holds, then merges within
     p_risk,max, without a collision."""
-    from cavplan.campaign import run_job
+    from cavplan.studies.campaign import run_job
 
     row = run_job((0, index, "full"))
     assert row["outcome"] == "merged" and not row["collision"]

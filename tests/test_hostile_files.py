@@ -224,7 +224,7 @@ def test_plan(name, tmp_path, capsys):
 def osm(tmp_path_factory):
     """(text of the built-in junction as a Lanelet2 map, its route FROM TO)."""
     pytest.importorskip("lanelet2")
-    from cavplan.io.lanelet2_export import export_lanelet2
+    from cavplan.maps.lanelet2_export import export_lanelet2
     from cavplan.road.junction import load_builtin
 
     path = tmp_path_factory.mktemp("osm") / "builtin.osm"
@@ -531,7 +531,7 @@ def test_a_torn_last_line_and_blank_lines_are_skipped(tmp_path, capsys):
 
 def test_torn_rows_are_recognised():
     """Every prefix of a row is a torn row; lines with an error before their end are not."""
-    from cavplan.io.results import torn_row
+    from cavplan.studies.results import torn_row
 
     row = json.dumps({**_row(0, "full", 1.5e-3), "s": 'a"b\\c\u00e9', "x": [True, None, {}]})
     assert all(torn_row(row[:i]) for i in range(1, len(row)))
@@ -545,8 +545,8 @@ def test_a_lock_file_held_refuses_a_second_campaign(tmp_path, capsys, monkeypatc
     exits 2 before it starts a cluster, and the probe creates no file where there is none."""
     from filelock import FileLock
 
-    import cavplan.cli_campaign as cc
-    from cavplan.io.results import lock_path, locked
+    import cavplan.cli.campaign as cc
+    from cavplan.studies.results import lock_path, locked
 
     def no_cluster(workers):
         raise AssertionError("a cluster was started")

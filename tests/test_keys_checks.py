@@ -268,7 +268,7 @@ def test_simulate_keys_that_is_no_directory(kind, tmp_path, capsys):
 
 
 def test_the_checked_signer_id_is_the_one_the_mec_signs_with():
-    import cavplan.v2x.remote as remote
+    import cavplan.services.remote as remote
     from cavplan.v2x.keys import MEC_SIGNER_ID
 
     assert remote.SIGNER_ID == MEC_SIGNER_ID
@@ -321,7 +321,7 @@ def _rows(accepted: int, **rejected: int) -> list[dict]:
 
 
 def test_link_health_flags_more_than_a_few_per_cent_rejected():
-    from cavplan.sim.runner import LEXT_REJECTED_WARN, health_warnings, link_health
+    from cavplan.studies.simulate import LEXT_REJECTED_WARN, health_warnings, link_health
 
     assert LEXT_REJECTED_WARN == 0.05
     h = link_health(_rows(0, bad_signature=341))
@@ -358,8 +358,8 @@ def test_a_mismatched_pair_that_got_past_the_checks_is_reported(tmp_path, capsys
     """The run of issue 26 (a MEC key whose public half is not trusted) with the checks off:
     it runs to its end, but summary.json and a warning line say that every L_ext was
     rejected, and why that is likely."""
-    import cavplan.cli_sim as cli_sim
-    import cavplan.v2x.remote as remote
+    import cavplan.cli.simulate as cli_sim
+    import cavplan.services.remote as remote
     from cavplan.v2x.keys import load_private_key, load_trust_store
 
     keys = _keys(tmp_path)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavplan.metrics.lane_keeping import box_corners, d_lane
+from cavplan.metrics.lane_keeping import d_lane
 from cavplan.road import ReferencePath, load_builtin
+from cavplan.road.geometry import box_corners
 
 L, W = 4.8, 1.9
 

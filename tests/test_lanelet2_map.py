@@ -25,8 +25,8 @@ from lanelet2.io import Origin  # noqa: E402
 from lanelet2.projection import LocalCartesianProjector  # noqa: E402
 
 from cavplan.cli import main  # noqa: E402
-from cavplan.io.lanelet2_export import export_lanelet2  # noqa: E402
 from cavplan.maps.lanelet2 import MapError, load_lanelet2  # noqa: E402
+from cavplan.maps.lanelet2_export import export_lanelet2  # noqa: E402
 from cavplan.metrics.episode import episode_metrics  # noqa: E402
 from cavplan.planning.planner import Planner  # noqa: E402
 from cavplan.road.junction import load_builtin  # noqa: E402

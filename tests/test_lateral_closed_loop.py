@@ -98,7 +98,7 @@ def test_a_start_at_8_m_s_into_a_7_m_bend_leaves_the_lane_by_what_the_steering_r
     from cavplan.config import PlannerConfig
     from cavplan.metrics.episode import lane_margin
     from cavplan.metrics.lane_keeping import d_lane
-    from cavplan.sim.vehicle import VehicleModel, step
+    from cavplan.vehicle.model import VehicleModel, step
 
     case, scn, planner = _moelln_start(3)
     j, car, model = case.junction, PlannerConfig().vehicle, VehicleModel()

@@ -1,4 +1,4 @@
-"""MCAP logs of a closed-loop episode (cavplan.io.mcap_log) and the occlusion geometry they draw
+"""MCAP logs of a closed-loop episode (cavplan.viz.mcap_log) and the occlusion geometry they draw
 (cavplan.viz.occlusion). One short episode (the gap scenario, 25 s) for the whole file."""
 
 from __future__ import annotations
@@ -13,13 +13,13 @@ import pytest
 from shapely.geometry import MultiPolygon, Point, Polygon, box
 
 from cavplan.config import PlannerConfig
-from cavplan.io import mcap_log as ml
 from cavplan.road.junction import load_builtin
 from cavplan.road.path import wrap_angle
 from cavplan.road.visibility import visible
 from cavplan.sim.episode import run_episode
 from cavplan.sim.scenario import BUILTIN
 from cavplan.sim.sensing import EgoPerceptionParams
+from cavplan.viz import mcap_log as ml
 from cavplan.viz.occlusion import occlusion_shadow, sensor_fov, triangulate
 
 

@@ -16,19 +16,13 @@ import pytest
 from scipy.linalg import solve_discrete_are
 
 from cavplan.config import PlannerConfig
+from cavplan.environment.external import ExternalMessage, ExternalReceiver
 from cavplan.environment.objects import EgoState, PlanningInput
 from cavplan.environment.relevance import extract_relevant_objects
 from cavplan.longitudinal.candidates import time_grid
 from cavplan.road import load_builtin
-from cavplan.sim.mec import (
-    ExternalMessage,
-    ExternalReceiver,
-    LinkParams,
-    MecParams,
-    MecServer,
-    SimulatedLink,
-    fuse_detections,
-)
+from cavplan.v2x.mec import MecParams, MecServer, fuse_detections
+from cavplan.v2x.radio import LinkParams, SimulatedLink
 
 J = load_builtin("occluded_yield_junction")
 LANES = {"target": J.target_lane, "opposite": J.opposite_lane}

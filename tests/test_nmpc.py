@@ -257,7 +257,7 @@ def test_a_braking_plan_is_executed_through_the_actuator_lag(route):
     vehicle stops less than 0.2 m past the planned point. (With the former read-ahead
     a*(t + τ_a) and w_j = 0.5 it lagged by up to 0.5 m/s² and 0.35 m/s and overshot by
     0.55 m.)"""
-    from cavplan.sim.vehicle import VehicleModel, param_vector, step_fast
+    from cavplan.vehicle.model import VehicleModel, param_vector, step_fast
 
     j, a_hold, v0, s0 = 4.0, -2.5, 4.0, 40.0
     t_r = -a_hold / j

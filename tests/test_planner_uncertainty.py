@@ -237,7 +237,7 @@ def test_a_very_uncertain_car_is_no_free_gap():
     """The reported case: on merge_behind (a gentle stop) car1 with σ_pos = 1000 m made the CAV
     merge (p_risk 0.035); with timestamp NaN, width 0, coast −1 or v NaN it was dropped and the
     CAV merged. Now none of them enters the lane, and each corrupt one is counted."""
-    from cavplan.io.snapshot import SNAPSHOT_DIR, load_snapshot
+    from cavplan.planning.snapshot import SNAPSHOT_DIR, load_snapshot
 
     snap = load_snapshot(SNAPSHOT_DIR / "merge_behind.yaml")
     j = snap.build_junction()

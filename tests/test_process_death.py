@@ -18,9 +18,9 @@ import time
 
 import pytest
 
-import cavplan.v2x.remote as remote
+import cavplan.services.remote as remote
 from cavplan.cli import main
-from cavplan.v2x.vehicle_service import RemoteCav
+from cavplan.services.vehicle_service import RemoteCav
 
 SCENARIO = "no_traffic:duration=6"
 

@@ -197,7 +197,7 @@ def test_fault_free_campaign_episodes_keep_trust_in_the_mec(index, cause):
     """Campaign episodes (seed 0) without a fault in which p_rel used to crash below p_rel_min
     (to 0.48, 0.00, 0.00 and 0.33) on false evidence: now it never falls below p_rel_min, and
     the CAV merges without a collision."""
-    from cavplan.campaign import run_job
+    from cavplan.studies.campaign import run_job
 
     row = run_job((0, index, "full"))
     assert row["fault"] == "none"

@@ -103,7 +103,7 @@ def test_simulate_log_writes_the_animated_episode_as_mcap(tmp_path, capsys):
     6 s stop episode at 10 Hz: 61 cycles); the static layers once."""
     pytest.importorskip("mcap")
     pytest.importorskip("foxglove")
-    from cavplan.io.mcap_log import STATIC_TOPICS, TOPICS, read_mcap_summary
+    from cavplan.viz.mcap_log import STATIC_TOPICS, TOPICS, read_mcap_summary
 
     log = tmp_path / "run.mcap"
     code, _, err = run(
@@ -134,7 +134,7 @@ def test_simulate_commonroad_then_check_accepts_the_solution(tmp_path, capsys):
     the animated episode as a solution beside its scenario; `cavplan check` accepts it (exit
     0) and prints both verdicts; a missing solution is a one-line error."""
     pytest.importorskip("commonroad_dc")
-    from cavplan.io.commonroad_export import export_commonroad
+    from cavplan.maps.commonroad_export import export_commonroad
     from cavplan.road.junction import load_builtin
 
     xml = tmp_path / "builtin.xml"

@@ -17,8 +17,8 @@ from cavplan.config import PlannerConfig
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.episode import run_episode
-from cavplan.sim.runner import run_episodes
 from cavplan.sim.scenario import BUILTIN, parse_scenario
+from cavplan.studies.simulate import run_episodes
 
 SEEDS = list(range(5))
 J = load_builtin("occluded_yield_junction")

@@ -16,10 +16,11 @@ import pytest
 from cavplan.environment.lanes import assign_lanes
 from cavplan.environment.tracking import Track, TrackerParams, lane_prediction, lane_predictions
 from cavplan.road import load_builtin
-from cavplan.sim import traffic, vehicle
+from cavplan.sim import traffic
 from cavplan.sim.kernels import idm_accelerations
 from cavplan.sim.traffic import IDMParams, idm_param_vector, spawn
-from cavplan.sim.vehicle import VehicleModel, param_vector
+from cavplan.vehicle import model as vehicle
+from cavplan.vehicle.model import VehicleModel, param_vector
 
 J = load_builtin("occluded_yield_junction")
 LANE = J.target_lane

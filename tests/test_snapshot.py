@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cavplan.io.snapshot import (
+from cavplan.planning.snapshot import (
     BUILTIN_SNAPSHOTS,
     SnapshotError,
     load_snapshot,

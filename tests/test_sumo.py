@@ -96,8 +96,8 @@ def test_the_network_is_built_from_the_junction_object(tmp_path):
 
 def test_the_network_and_an_episode_on_a_lanelet2_map(tmp_path):
     pytest.importorskip("lanelet2")
-    from cavplan.io.lanelet2_export import export_lanelet2
     from cavplan.maps.lanelet2 import load_lanelet2
+    from cavplan.maps.lanelet2_export import export_lanelet2
 
     path = tmp_path / "builtin.osm"
     ids = export_lanelet2(J, path, (49.0, 8.4))

@@ -24,8 +24,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from cavplan.environment.external import ExternalMessage
 from cavplan.environment.objects import LanePrediction, ObjectState
-from cavplan.sim.mec import ExternalMessage
 from cavplan.v2x.codec import Codec, CodecError, NativeCodec, make_codec
 
 ASN1_DIR = Path(__file__).resolve().parents[2] / "shared" / "asn1" / "etsi-cpm-ts103324" / "asn"

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 from typer.testing import CliRunner
 
-from cavplan.cli_keys import keys_app
+from cavplan.cli.keys import keys_app
 from cavplan.v2x.keys import (
     KeyFileError,
     generate_keys,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cavplan.sim.vehicle import (
+from cavplan.vehicle.model import (
     VehicleModel,
     lateral_acceleration,
     min_turning_radius,

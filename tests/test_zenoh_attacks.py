@@ -25,21 +25,15 @@ import pytest
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 
-import cavplan.v2x.remote as remote
-import cavplan.v2x.zenoh_link as zl_mod
+import cavplan.services.remote as remote
+import cavplan.services.zenoh_link as zl_mod
 from cavplan.config import PlannerConfig
+from cavplan.environment.external import ExternalMessage
 from cavplan.environment.objects import ObjectState
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
-from cavplan.sim.episode import run_episode
-from cavplan.sim.mec import ExternalMessage, LinkParams, SimulatedLink
-from cavplan.sim.scenario import parse_scenario
-from cavplan.v2x.codec import NativeCodec
-from cavplan.v2x.keys import KeyFileError, check_link_key_file, generate_keys, write_link_key
-from cavplan.v2x.link import InfraDetections, decode_detections
-from cavplan.v2x.remote import zenoh_run
-from cavplan.v2x.security import Signer, Verifier
-from cavplan.v2x.zenoh_link import (
+from cavplan.services.remote import zenoh_run
+from cavplan.services.zenoh_link import (
     CONTROL_SIGNER,
     BoundedQueue,
     ControlGate,
@@ -53,6 +47,13 @@ from cavplan.v2x.zenoh_link import (
     queue_subscriber,
     seal_control,
 )
+from cavplan.sim.episode import run_episode
+from cavplan.sim.scenario import parse_scenario
+from cavplan.v2x.codec import NativeCodec
+from cavplan.v2x.keys import KeyFileError, check_link_key_file, generate_keys, write_link_key
+from cavplan.v2x.link import InfraDetections, decode_detections
+from cavplan.v2x.radio import LinkParams, SimulatedLink
+from cavplan.v2x.security import Signer, Verifier
 from test_cli import assert_one_line_error, run
 
 
@@ -204,7 +205,7 @@ FLOOD_SCN, FLOOD_SEED, FLOOD_S = "gap:duration=8", 1, 2.0
 
 FLOODER = """
 import json, os, sys, time
-from cavplan.v2x.zenoh_link import ZenohParams, open_session
+from cavplan.services.zenoh_link import ZenohParams, open_session
 endpoints, prefix, seconds = sys.argv[1].split(","), sys.argv[2], float(sys.argv[3])
 session = open_session(ZenohParams(connect=tuple(endpoints)))
 keys = ("lext", "cav/in", "control")

@@ -16,12 +16,12 @@ from cavplan.config import PlannerConfig
 from cavplan.metrics.episode import episode_metrics
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
+from cavplan.services.remote import zenoh_run
+from cavplan.services.zenoh_link import ZenohParams, open_session
 from cavplan.sim.episode import run_episode
 from cavplan.sim.scenario import parse_scenario
 from cavplan.v2x.keys import generate_keys, load_private_key
-from cavplan.v2x.remote import zenoh_run
 from cavplan.v2x.security import Signer
-from cavplan.v2x.zenoh_link import ZenohParams, open_session
 
 PLANNER = Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
 P_MIN = PlannerConfig().risk.p_rel_min
@@ -137,8 +137,8 @@ def test_forged_and_replayed_messages_on_the_lext_topic_are_rejected(remote, tmp
     the attack (p_rel stays above p_rel_min: nothing of the attacker reaches the planner)."""
     import msgspec
 
+    from cavplan.environment.external import ExternalMessage
     from cavplan.environment.objects import ObjectState
-    from cavplan.sim.mec import ExternalMessage
 
     generate_keys(tmp_path, "mec")
     forger = Signer("mec", load_private_key(tmp_path / "mec.key.pem"))
@@ -249,7 +249,7 @@ def test_vehicle_process_plans_with_the_configuration_it_is_sent():
     import msgspec
 
     from cavplan.config import EnvironmentParams
-    from cavplan.v2x.vehicle_service import RemoteCav, _Episode
+    from cavplan.services.vehicle_service import RemoteCav, _Episode
 
     class World:  # the simulator's side of the link: records what RemoteCav publishes
         params = SimpleNamespace(step_timeout=1.0, startup_timeout=1.0)
@@ -281,7 +281,7 @@ def test_a_retried_reset_builds_the_episode_once():
 
     import msgspec
 
-    from cavplan.v2x.vehicle_service import RemoteCav, VehicleLoop
+    from cavplan.services.vehicle_service import RemoteCav, VehicleLoop
 
     loop = VehicleLoop(PLANNER.junction)
     built = []
@@ -353,11 +353,11 @@ def test_a_mec_copy_on_lext_before_its_sync_message_goes_on_once(tmp_path):
 
     import msgspec
 
-    from cavplan.sim.mec import LinkParams, SimulatedLink
+    from cavplan.services.zenoh_link import BoundedQueue, SyncMessage, ZenohLink
     from cavplan.v2x.keys import load_trust_store
     from cavplan.v2x.link import InfraDetections
+    from cavplan.v2x.radio import LinkParams, SimulatedLink
     from cavplan.v2x.security import Verifier
-    from cavplan.v2x.zenoh_link import BoundedQueue, SyncMessage, ZenohLink
 
     generate_keys(tmp_path, "mec")
     signer = Signer("mec", load_private_key(tmp_path / "mec.key.pem"))

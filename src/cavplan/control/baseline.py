@@ -12,7 +12,7 @@ route, the commanded path curvature is
 which for small errors gives d'' + k_ψ d' + k_d d = 0 in arc length (natural spatial frequency
 √k_d [1/m], damping k_ψ / (2√k_d)). The preview t_preview [s] covers the steering lag. The
 steering angle follows from inverting the single-track model's yaw rate
-(:func:`cavplan.sim.vehicle.yaw_rate`): δ_cmd = atan(l (1 + (v/v_char)²) κ_cmd).
+(:func:`cavplan.vehicle.model.yaw_rate`): δ_cmd = atan(l (1 + (v/v_char)²) κ_cmd).
 
 Longitudinal — feed-forward of the planned acceleration, read ``a_lead`` [s] ahead to cover the
 drive/brake lag, plus proportional feedback on the errors to the plan:
@@ -29,7 +29,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from cavplan.road.path import ReferencePath
-from cavplan.sim.vehicle import VehicleModel
+from cavplan.vehicle.model import VehicleModel
 
 
 class BaselineParams(BaseModel):

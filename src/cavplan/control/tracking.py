@@ -23,7 +23,7 @@ import numpy as np
 from cavplan.control import nmpc
 from cavplan.control.baseline import BaselineParams, acceleration_command, steering_command
 from cavplan.road.path import ReferencePath
-from cavplan.sim.vehicle import VehicleModel
+from cavplan.vehicle.model import VehicleModel
 
 
 @dataclass(frozen=True)

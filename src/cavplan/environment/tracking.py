@@ -90,6 +90,13 @@ class TrackerParams(BaseModel):
     )  # fmt: skip
 
 
+# the lane tracker of the simulated sensors (the ego's and the MEC's): the sensors' 0.3 m / 0.3 m/s
+# noise, the speed measured, the noise estimated online, duplicates within 3 m merged
+SENSOR_TRACKER = TrackerParams(
+    q=0.5, sigma_s=0.3, sigma_v0=1.5, sigma_vm=0.3, adapt_window=100, merge_distance=3.0
+)
+
+
 DEFAULT_PARAMS = TrackerParams()
 ADAPT_GRID = np.geomspace(0.5, 100.0, 64)  # [-] candidate R̂ / nominal variance
 

@@ -195,10 +195,10 @@ def junction_of(
     """The Junction of ``merge`` in ``graph`` and its report (module docstring); ``approach``
     [m]: the yield line's distance from the route's start (None: the map's);
     ``turning_radius`` [m]: the CAV's minimum turning radius, which the route must not bend
-    tighter than (None: the default vehicle's, :func:`cavplan.sim.vehicle.min_turning_radius`;
+    tighter than (None: the default vehicle's, :func:`cavplan.vehicle.model.min_turning_radius`;
     0: not checked)."""
     from cavplan.road.junction import JunctionParams
-    from cavplan.sim.vehicle import VehicleModel, min_turning_radius
+    from cavplan.vehicle.model import VehicleModel, min_turning_radius
 
     if turning_radius is None:
         turning_radius = min_turning_radius(VehicleModel())

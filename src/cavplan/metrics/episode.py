@@ -53,7 +53,7 @@ from cavplan.metrics.lane_keeping import d_lane
 from cavplan.planning.planner import Planner
 from cavplan.sim.attribution import RECORDED_DRIVER
 from cavplan.sim.episode import Episode
-from cavplan.sim.vehicle import VehicleModel, lateral_acceleration
+from cavplan.vehicle.model import VehicleModel, lateral_acceleration
 
 STANDSTILL = 0.05  # [m/s]
 FAIL_SAFE = ("fail_safe", "fail_safe_emergency")  # the behaviours of importance 0

@@ -20,7 +20,7 @@ import numpy as np
 import shapely
 from shapely.ops import unary_union
 
-from cavplan.metrics.lane_keeping import box_corners
+from cavplan.road.geometry import box_corners
 from cavplan.road.junction import Junction
 
 ENTRY_STEP = 0.01  # [m] sampling of the search along the route

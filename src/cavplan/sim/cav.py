@@ -4,7 +4,7 @@
 detections into L_ego, estimates p_rel, plans at the planning ticks and tracks the plan
 (:mod:`cavplan.control.tracking`) at every physics step. The simulator
 (:func:`cavplan.sim.episode.run_episode`) calls :meth:`CavStack.step` once per physics step;
-:class:`cavplan.v2x.vehicle_service.RemoteCav` makes the same call across a process boundary
+:class:`cavplan.services.vehicle_service.RemoteCav` makes the same call across a process boundary
 (``cavplan simulate --link zenoh``).
 """
 
@@ -16,10 +16,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from cavplan.environment.external import ExternalMessage, ExternalReceiver
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.environment.reliability import ReliabilityEstimator
 from cavplan.planning.planner import Planner
-from cavplan.sim.mec import ExternalMessage, ExternalReceiver
 from cavplan.sim.scenario import Scenario
 from cavplan.sim.sensing import EgoPerception
 

@@ -43,8 +43,8 @@ from cavplan.control.baseline import BaselineParams
 from cavplan.control.nmpc import NmpcParams
 from cavplan.control.tracking import BaselineTracker, NmpcTracker, SolveRecord
 from cavplan.environment.objects import ObjectState
-from cavplan.metrics.lane_keeping import box_corners
 from cavplan.planning.planner import Planner
+from cavplan.road.geometry import box_corners
 from cavplan.road.junction import Junction, Lane, load_builtin
 from cavplan.road.path import wrap_angle
 from cavplan.sim import changing_vehicles as cv
@@ -52,8 +52,6 @@ from cavplan.sim import replay as rp
 from cavplan.sim import traffic as tr
 from cavplan.sim.attribution import collision_party
 from cavplan.sim.cav import CavStack, EgoDetections, PlanInfo
-from cavplan.sim.faults import LinkFaultSpec
-from cavplan.sim.mec import MecServer, SimulatedLink
 from cavplan.sim.minor_road import LeadVehicle, desired_speed, gap_acceptable, with_desired_speed
 from cavplan.sim.perception import SensorParams, vehicle_boxes
 from cavplan.sim.scenario import Scenario, check_lanes
@@ -64,7 +62,7 @@ from cavplan.sim.sensing import (
     default_infra_sensors,
     sense,
 )
-from cavplan.sim.vehicle import VehicleModel, param_vector, step_fast
+from cavplan.v2x.faults import LinkFaultSpec
 from cavplan.v2x.link import (
     Attacker,
     InfraDetections,
@@ -74,6 +72,9 @@ from cavplan.v2x.link import (
     MecLink,
     SecureChannel,
 )
+from cavplan.v2x.mec import MecServer
+from cavplan.v2x.radio import SimulatedLink
+from cavplan.vehicle.model import VehicleModel, param_vector, step_fast
 
 LEAD_ID = 100  # id of the minor-road vehicle ahead of the CAV
 OTHER_WIDTH = 1.8  # [m] width of the main-road vehicles
@@ -556,7 +557,7 @@ def run_episode(
                     np.concatenate([np.full(p[1].size, p[4]) for p in parts]),
                 )
             )
-        # a vehicle process checks the envelopes itself (cavplan.v2x.vehicle_service)
+        # a vehicle process checks the envelopes itself (cavplan.services.vehicle_service)
         raw = getattr(cav, "wants_raw", False)
         deliveries = mec_link.deliver_raw(t) if raw else mec_link.deliver(t)
 

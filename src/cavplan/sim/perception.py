@@ -24,8 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.geometry.base import BaseGeometry
 
-from cavplan.environment.tracking import TrackerParams
-from cavplan.metrics.lane_keeping import box_corners
+from cavplan.road.geometry import box_corners
 from cavplan.road.visibility import visible
 
 _INTERIORS_MEET = "T********"  # DE-9IM: interior(sight line) ∩ interior(box) ≠ ∅
@@ -49,13 +48,6 @@ class SensorParams(BaseModel):
     mutual_occlusion: bool = Field(
         True, description="other objects block the view (False: a sensor mounted high on a pole)"
     )
-
-
-# the lane tracker for these sensors (the ego's and the MEC's): the sensors' 0.3 m / 0.3 m/s
-# noise, the speed measured, the noise estimated online, duplicates within 3 m merged
-SENSOR_TRACKER = TrackerParams(
-    q=0.5, sigma_s=0.3, sigma_v0=1.5, sigma_vm=0.3, adapt_window=100, merge_distance=3.0
-)
 
 
 def _as_xy(viewer_xy: ArrayLike) -> NDArray[np.float64]:

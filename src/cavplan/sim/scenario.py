@@ -25,9 +25,9 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from cavplan.environment.reliability import ReliabilityParams
-from cavplan.sim.faults import LinkFault, MecFault
-from cavplan.sim.mec import LinkParams
 from cavplan.sim.minor_road import LeadVehicle
+from cavplan.v2x.faults import LinkFault, MecFault
+from cavplan.v2x.radio import LinkParams
 
 EGO_FREE_MERGE_TIME = 17.7  # [s], see the module docstring
 

@@ -6,7 +6,7 @@ view, occlusion by the house and — for the ego's sensors — by other vehicles
 probability, Gaussian noise); detections are mapped to lane coordinates with
 :func:`cavplan.environment.lanes.assign_lanes` (lanes ordered so that the target lane wins where
 the ego route runs along it). The ego tracks them with a lane Kalman filter and reports L_ego
-with predictions; the infrastructure detections go to the MEC server (:mod:`cavplan.sim.mec`).
+with predictions; the infrastructure detections go to the MEC server (:mod:`cavplan.v2x.mec`).
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from cavplan.config import CUT_IN_OFFSET
 from cavplan.environment.cut_in import cut_in_detections
 from cavplan.environment.lanes import assign_lanes, track_objects
 from cavplan.environment.objects import ObjectState
-from cavplan.environment.tracking import Detections, MultiTracker, TrackerParams
+from cavplan.environment.tracking import SENSOR_TRACKER, Detections, MultiTracker, TrackerParams
 from cavplan.road.junction import Junction, Lane
-from cavplan.sim.perception import SENSOR_TRACKER, SensorParams, detect
+from cavplan.sim.perception import SensorParams, detect
 
 
 class InfraSensor(BaseModel):

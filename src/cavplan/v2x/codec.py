@@ -35,8 +35,8 @@ import msgspec
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from cavplan.environment.external import ExternalMessage
 from cavplan.environment.objects import LanePrediction, ObjectState
-from cavplan.sim.mec import ExternalMessage
 
 NATIVE_FORMAT = "cavplan-lext/1"
 _SOURCES = ("ego", "external")

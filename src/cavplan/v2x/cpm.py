@@ -63,8 +63,8 @@ import msgspec
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from cavplan.environment.external import ExternalMessage
 from cavplan.environment.objects import LanePrediction, ObjectState
-from cavplan.sim.mec import ExternalMessage
 from cavplan.v2x.codec import CodecError, check_format_tag, one_line, prediction_arrays
 from cavplan.v2x.cpm_asn1 import compile_cpm_asn1
 

@@ -267,11 +267,11 @@ def check_key_dir(
 
 
 # ---------------------------------------------------------------------------- the link key
-# The run's shared secret of the link MAC (cavplan.v2x.zenoh_link.LinkSealer): a file of 64 hex
+# The run's shared secret of the link MAC (cavplan.services.zenoh_link.LinkSealer): a file of 64 hex
 # digits (32 bytes; `openssl rand -hex 32`), mode 0600, that `cavplan simulate --link zenoh`
 # writes into its run directory and hands to `cavplan mec` / `cavplan vehicle --link-key FILE`.
 
-LINK_KEY_BYTES = 32  # = cavplan.v2x.zenoh_link.LINK_KEY_BYTES
+LINK_KEY_BYTES = 32  # = cavplan.services.zenoh_link.LINK_KEY_BYTES
 MAX_LINK_KEY_FILE_BYTES = 4096
 
 

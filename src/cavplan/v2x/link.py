@@ -3,19 +3,19 @@
 One interface (:class:`MecLink`), two implementations:
 
 - :class:`InProcessLink` (fast simulation): the MEC server runs in the simulator's process; its
-  messages go through the simulated radio link (:class:`cavplan.sim.mec.SimulatedLink`:
+  messages go through the simulated radio link (:class:`cavplan.v2x.radio.SimulatedLink`:
   latency, jitter, loss on the simulation clock) as Python objects — or, with a
   :class:`SecureChannel` (scenario ``link_security``), encoded (native codec) and sealed in
   signed envelopes that the vehicle's verifier opens, as over Zenoh. An :class:`Attacker` in
   radio range replays or forges messages (link faults ``replayed``, ``forged``).
-- :class:`cavplan.v2x.zenoh_link.ZenohLink`: the MEC is its own process (``cavplan mec``);
+- :class:`cavplan.services.zenoh_link.ZenohLink`: the MEC is its own process (``cavplan mec``);
   detections and the signed, encoded L_ext cross a real Eclipse Zenoh session; the simulated
   radio link still adds its latency and loss on the simulation clock, and the vehicle checks
   each message's envelope (:mod:`cavplan.v2x.security`) when it is delivered.
 
 Both are lock-stepped with the simulation clock (the simulator waits for the MEC's answer to
 each batch of detections), so for the same seed both give the same messages at the same
-simulated times, and the same decisions. A MEC fault (:mod:`cavplan.sim.faults`) is applied
+simulated times, and the same decisions. A MEC fault (:mod:`cavplan.v2x.faults`) is applied
 where the MEC runs.
 
 The detections message (world → MEC, not signed: the infrastructure's own wired network) is
@@ -30,10 +30,12 @@ from typing import Protocol
 import msgspec
 import numpy as np
 
+from cavplan.environment.external import ExternalMessage
 from cavplan.road.junction import Junction
-from cavplan.sim.faults import FORGE_AHEAD, REPLAY_DELAY, MecFault, apply_fault
-from cavplan.sim.mec import ExternalMessage, MecServer, SimulatedLink
 from cavplan.v2x.codec import Codec, CodecError, NativeCodec
+from cavplan.v2x.faults import FORGE_AHEAD, REPLAY_DELAY, MecFault, apply_fault
+from cavplan.v2x.mec import MecServer
+from cavplan.v2x.radio import SimulatedLink
 from cavplan.v2x.security import Signer, Verifier
 
 DETECTIONS_FORMAT = "cavplan-detections/1"
@@ -107,7 +109,7 @@ class MecLink(Protocol):
 
 @dataclass
 class MecFaultSpec:
-    """A fault of the MEC from ``start`` [s] on (see :func:`cavplan.sim.faults.apply_fault`)."""
+    """A fault of the MEC from ``start`` [s] on (see :func:`cavplan.v2x.faults.apply_fault`)."""
 
     kind: MecFault = "none"
     start: float = 0.0
@@ -185,7 +187,7 @@ class Attacker:
     """Someone in radio range of the link who overhears every message and, from ``start`` [s]
     on, replays it ``REPLAY_DELAY`` later (``kind="replayed"``) or follows it with a forged
     "all clear" (no objects) stamped ``FORGE_AHEAD`` later, signed with the attacker's own key
-    under the genuine signer's name (``kind="forged"``); see :mod:`cavplan.sim.faults`."""
+    under the genuine signer's name (``kind="forged"``); see :mod:`cavplan.v2x.faults`."""
 
     kind: str
     start: float

@@ -19,8 +19,8 @@ from matplotlib.patches import Circle, Patch
 from matplotlib.patches import Polygon as MplPolygon
 from PIL import Image
 
-from cavplan.metrics.lane_keeping import box_corners
 from cavplan.planning.planner import Planner
+from cavplan.road.geometry import box_corners
 from cavplan.sim.episode import Episode
 from cavplan.sim.perception import shadow_polygons
 

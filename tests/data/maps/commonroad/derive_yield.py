@@ -47,7 +47,7 @@ scenario_start` clamps ``ego_s0``, on a route that begins at the start's lanelet
 start deeper into a long lanelet would be moved back).
 
 A planning problem is then kept only where its closed-loop episode, as ``cavplan benchmark
-real`` runs it (the recorded traffic replayed, seed 0, :func:`cavplan.bench_real.run_task`),
+real`` runs it (the recorded traffic replayed, seed 0, :func:`cavplan.bench.real.run_task`),
 has no collision of the CAV's and a solution the drivability checker accepts; each one
 dropped is printed with its reason. Writes ``derived/<scenario>.xml`` (none without a problem
 left).
@@ -323,7 +323,7 @@ def _qualifies(path: Path, pid: int) -> bool:
     """Whether cavplan builds the junction of planning problem ``pid`` and its closed-loop
     episode (the benchmark's, seed 0) has no collision of the CAV's and a solution the
     drivability checker accepts (module docstring); prints why not."""
-    from cavplan.bench_real import RouteTask, run_task
+    from cavplan.bench.real import RouteTask, run_task
 
     row = run_task(RouteTask(str(path), "commonroad", problem=pid), seeds=1)
     if not row["loaded"]:

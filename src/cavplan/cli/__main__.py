@@ -1,0 +1,3 @@
+from cavplan.cli import main
+
+main()
