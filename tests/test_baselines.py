@@ -17,7 +17,7 @@ from scipy.stats import norm
 from cavplan.config import PlannerConfig, RiskParams
 from cavplan.environment.objects import EgoState, PlanningInput
 from cavplan.metrics.episode import episode_metrics
-from cavplan.planning.creep import NEAR_LINE, CreepPlanner
+from cavplan.planning.creep import NEAR_LINE, creep_planner
 from cavplan.planning.planner import Planner
 from cavplan.risk.kernel import risk_fast
 from cavplan.risk.model import ObjectPredictions, SafetyGaps, safety_interval
@@ -97,45 +97,46 @@ def test_set_based_planner_ignores_p_rel(junction):
 
 
 def test_creeper_sight_distance_by_hand(junction):
-    c = CreepPlanner(junction)
-    s0 = c.s_stop_ref
+    c = creep_planner(junction)
+    s0, pol = c.s_stop_ref, c.policy
     dist = junction.s_pga - s0
-    v_go, a = c.v_go, c.creep.a_go
+    v_go, a = pol.v_go(c), pol.params.a_go
     assert v_go == pytest.approx(2.778)  # Autoware's intersection_velocity, below the curve's
     # from rest: accelerate to v_go over v_go²/(2a), then cruise
     d_acc = v_go**2 / (2 * a)
     t = v_go / a + (dist - d_acc) / v_go if dist > d_acc else math.sqrt(2 * dist / a)
-    want = junction.v_sl * 1.1 * (t + c.creep.margin)
-    assert c.required_sight(s0, 0.0) == pytest.approx(want, rel=1e-12)
+    want = junction.v_sl * 1.1 * (t + pol.params.margin)
+    assert pol.required_sight(c, s0, 0.0) == pytest.approx(want, rel=1e-12)
     # already fast: it just drives through
-    assert c.required_sight(s0, 2 * v_go) == pytest.approx(
-        junction.v_sl * 1.1 * (dist / (2 * v_go) + c.creep.margin)
+    assert pol.required_sight(c, s0, 2 * v_go) == pytest.approx(
+        junction.v_sl * 1.1 * (dist / (2 * v_go) + pol.params.margin)
     )
 
 
 def test_creeper_phases_along_the_approach(junction):
-    c = CreepPlanner(junction)
+    c = creep_planner(junction)
     merge = next(x for x in c.contexts if x.kind == "merge")
     curve = next(x for x in c.contexts if x.kind == "curve")
     at = lambda s, v: np.array([s, v, 0.0])  # noqa: E731
-    assert c.phase(curve, at(100.0, 8.0)) == "go"  # outside the merge context: the paper's
-    assert c.phase(merge, at(c.s_creep - 5.0, 4.0)) == "approach"
-    assert c.phase(merge, at(c.s_creep + 1.0, 0.8)) == "creep"
-    assert c.phase(merge, at(c.s_stop_ref - 0.1, 0.0)) == "go"  # at rest at the line
-    assert c.phase(merge, at(c.s_stop_ref + 1.0, 1.0)) == "go"  # past the line
+    phase, s_creep = (lambda ctx, x: c.policy.phase(c, ctx, x)), c.policy.s_creep(c)
+    assert phase(curve, at(100.0, 8.0)) == "go"  # outside the merge context: the paper's
+    assert phase(merge, at(s_creep - 5.0, 4.0)) == "approach"
+    assert phase(merge, at(s_creep + 1.0, 0.8)) == "creep"
+    assert phase(merge, at(c.s_stop_ref - 0.1, 0.0)) == "go"  # at rest at the line
+    assert phase(merge, at(c.s_stop_ref + 1.0, 1.0)) == "go"  # past the line
 
 
 def test_creeper_creeps_then_merges_and_is_slower(junction):
     """Empty road, no MEC: inside the creep zone, until it may go, the CAV never exceeds
     v_creep (+ tolerance); it merges, later than the paper's planner on its own sensors."""
     scn = BUILTIN["no_traffic"].model_copy(update={"external": False})
-    c = CreepPlanner(junction)
+    c = creep_planner(junction)
     ep = run_episode(scn, 0, c, record_frames=False)
     assert ep.outcome == "merged" and not ep.collision
     go = next(p.t for p in ep.plans if p.behavior == "merge")
-    zone = (ep.s >= c.s_creep + NEAR_LINE) & (ep.s <= c.s_stop_ref) & (ep.t < go)
+    zone = (ep.s >= c.policy.s_creep(c) + NEAR_LINE) & (ep.s <= c.s_stop_ref) & (ep.t < go)
     assert zone.sum() > 100  # it spends time creeping
-    assert ep.state[zone, 3].max() <= c.creep.v_creep + 0.1
+    assert ep.state[zone, 3].max() <= c.policy.params.v_creep + 0.1
     assert any(p.behavior == "creep" for p in ep.plans)
     paper = Planner(junction)
     t_paper = episode_metrics(run_episode(scn, 0, paper, record_frames=False), paper)["t_pga"]
@@ -160,8 +161,8 @@ def test_oracle_has_no_virtual_vehicle(junction):
     xy = junction.ego_route.point_at(np.array([s]))[0]
     yaw = float(junction.ego_route.heading_at(np.array([s]))[0])
     inp = PlanningInput(EgoState(float(xy[0]), float(xy[1]), yaw, 3.0), (), 1.0, 0.0, None)
-    assert oracle.prepare(inp)[2].risk_objects.count == 0
-    assert "virtual_eos" in Planner(junction).prepare(inp)[2].risk_objects.ids
+    assert oracle.prepare(inp).relevant.risk_objects.count == 0
+    assert "virtual_eos" in Planner(junction).prepare(inp).relevant.risk_objects.ids
 
 
 @pytest.mark.parametrize("name", ["gap", "behind", "stop"])
@@ -217,7 +218,7 @@ def test_creeper_follows_a_vehicle_ahead_without_emergency_braking(junction):
     """The follow scenario (a car ahead on the minor road yields, merges; the CAV follows):
     the creeper follows it to the line instead of braking in emergency, and merges."""
     scn = cm.planner_scenario(BUILTIN["follow"], "creeper")
-    c = CreepPlanner(junction)
+    c = creep_planner(junction)
     ep = run_episode(scn, 0, c, record_frames=False)
     m = episode_metrics(ep, c)
     assert m["outcome"] == "merged" and not m["collision"]
@@ -228,8 +229,8 @@ def test_creeper_follows_a_vehicle_ahead_without_emergency_braking(junction):
 def test_workers_rebuild_the_same_planner(junction):
     from cavplan.planning.creep import CreepParams
 
-    c = CreepPlanner(junction, creep=CreepParams(v_creep=0.5))
+    c = creep_planner(junction, creep=CreepParams(v_creep=0.5))
     kind, args = c.spec()
-    assert kind is CreepPlanner and kind(*args).creep.v_creep == 0.5
+    assert kind is Planner and kind(*args).policy.params.v_creep == 0.5
     kind, args = Planner(junction).spec()
-    assert kind is Planner and len(args) == 2
+    assert kind is Planner and len(args) == 3 and kind(*args).policy == Planner(junction).policy

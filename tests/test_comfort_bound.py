@@ -13,7 +13,7 @@ from cavplan.config import LimitParams, PlannerConfig
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.longitudinal.candidates import TargetBatch, evaluate_batch
 from cavplan.metrics.episode import episode_metrics
-from cavplan.planning.creep import CreepPlanner
+from cavplan.planning.creep import creep_planner
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.episode import run_episode
@@ -91,15 +91,15 @@ def test_jerk_time_reaches_the_bound_exactly(dv):
 def test_creep_stop_distance_keeps_the_creep_stop_within_the_bound():
     """The creeper's last segment: v_creep to rest over d in 2d/v_creep peaks at 1.5 v³/d²
     (by hand), which the chosen d keeps at 0.9 J."""
-    c = CreepPlanner(JUNCTION)
-    v, d = c.creep.v_creep, c.creep_stop_distance()
+    c = creep_planner(JUNCTION)
+    v, d = c.policy.params.v_creep, c.policy.creep_stop_distance(c)
     T = 2 * d / v
     traj, _ = _one_segment([0.0, v, 0.0], [d, 0.0, 0.0], T)
     peak = np.max(np.abs(traj.j[0]))
     assert peak == pytest.approx(1.5 * v**3 / d**2, rel=1e-6)
     assert peak == pytest.approx(0.9 * J, rel=1e-6)
-    assert CreepPlanner(JUNCTION, PlannerConfig(limits=LimitParams(jerk_max=None))) \
-        .creep_stop_distance() == 0.5  # fmt: skip
+    free = creep_planner(JUNCTION, PlannerConfig(limits=LimitParams(jerk_max=None)))
+    assert free.policy.creep_stop_distance(free) == 0.5
 
 
 def _random_inputs(rng, n):
@@ -137,7 +137,7 @@ def test_chosen_plans_of_importance_one_and_up_keep_the_bound():
             assert np.max(np.abs(r.j)) <= J + 1e-6, r.behavior
         if r.jerk_relaxed:
             relaxed += 1
-            bounded = [c for c in r.candidates if c.relaxed in ("", "second")]
+            bounded = [c for c in r.candidates if c.bounded]
             assert all(not np.any(c.status == "feasible") for c in bounded)
             assert np.max(np.abs(r.j)) > J  # flagged only if it leaves the bound
     assert relaxed <= 0.1 * total

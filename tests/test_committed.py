@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cavplan.config import PlannerConfig
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.longitudinal.candidates import emergency_brake
-from cavplan.planning.planner import RISK_TIE, Planner
+from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.safety.iss import STOP_TOLERANCE
 
@@ -36,16 +37,16 @@ def test_committed_merge_takes_the_least_risky_candidate_that_clears_first(past)
     res = PLANNER.plan(inp, exhaustive=True, keep_candidates=True)
     assert PLANNER.committed(np.array([s0, 1.0, 0.0]), res_ctx(s0))
     assert res.past_pnr and res.risk_relaxed and res.feasible and res.behavior == "merge"
-    (merges,) = [c for c in res.candidates if c.relaxed == "risk"]  # the least-risk pass
+    (merges,) = [c for c in res.candidates if c.pass_name == "risk_relaxed"]  # the least-risk pass
     ok = merges.status == "feasible"
     assert ok.any()
     p_min = float(np.nanmin(merges.p_risk[ok]))
-    assert p_min <= res.p_risk <= p_min + RISK_TIE + 1e-12
+    assert p_min <= res.p_risk <= p_min + PlannerConfig().risk.risk_tie + 1e-12
     assert res.p_risk > PLANNER.config.risk.p_risk_max  # the situation is really a risky one
     # of the equally risky merges (the comfortable ones, |j| within the bound, if any) the one
     # that reaches the PGA first (from the grid: the first time its s reaches s_PGA), which
     # clears the conflict zone soonest
-    tied = ok & (merges.p_risk <= p_min + RISK_TIE)
+    tied = ok & (merges.p_risk <= p_min + PlannerConfig().risk.risk_tie)
     comfy = np.max(np.abs(merges.trajectories.j), axis=1) <= PLANNER.config.limits.jerk_max
     if (tied & comfy).any():
         tied &= comfy

@@ -119,7 +119,7 @@ def test_a_rule_violator_on_the_opposite_lane_is_not_a_contact(planner):
     for x, v in ((-7.5, 0.0), (0.0, 0.0), (3.0, 1.0)):
         car = ObjectState("wrong", x, y, 0.0, v, "ego", 0.0, sigma_pos=0.2, sigma_v=0.2)
         inp = PlanningInput(_on_route(147.56), (car,), 0.0, 0.0)
-        _, _, rel, _ = planner.prepare(inp)
+        rel = planner.prepare(inp).relevant
         assert rel.violators == ("wrong",)
         assert not planner.contact(planner.plan(inp).s[None, :], rel)[0]
         assert planner.plan(inp).behavior == "merge", (x, v)
@@ -131,7 +131,7 @@ def test_contact_check_keeps_the_least_risky_merge_when_braking_meets_too(planne
     x0 = _on_route(156.0)
     car = _car(-25.0, 8.0)
     inp = PlanningInput(x0, (car,), 0.0, 0.0)
-    _, _, rel, _ = planner.prepare(inp)
+    rel = planner.prepare(inp).relevant
     brake = emergency_brake(np.array([156.0, 0.0, 0.0]), planner.t, -4.0, 10.0)[0]
     assert planner.contact(brake[None, :], rel)[0]
     res = planner.plan(inp)
@@ -153,7 +153,8 @@ def test_committed_plans_avoid_contact_when_the_brake_does(planner):
             for i in range(int(rng.integers(1, 4)))
         )  # fmt: skip
         inp = PlanningInput(_on_route(s, v), cars, 0.0, 0.0)
-        x0, ctx, rel, _ = planner.prepare(inp)
+        c = planner.prepare(inp)
+        x0, ctx, rel = c.x0, c.context, c.relevant
         if not planner.committed(x0, ctx):
             continue
         lim = planner.config.limits

@@ -58,10 +58,10 @@ def test_no_comfortable_candidate_was_valid_where_the_bound_was_left(explained):
     comfy = sum(
         int(np.sum(np.max(np.abs(s.trajectories.j), axis=1) <= bound + 1e-9))
         for s in res.candidates
-        if s.relaxed in ("", "second") and s.importance.size and s.importance[0] >= 1
+        if s.bounded and s.importance.size and s.importance[0] >= 1
     )
     assert comfy == job.cycles[0].comfortable
-    first = [s for s in res.candidates if s.relaxed in ("", "second") and s.importance.size
+    first = [s for s in res.candidates if s.bounded and s.importance.size
              and s.importance[0] >= 1]  # fmt: skip
     least = min(
         float(np.max(np.abs(s.trajectories.j[k])))

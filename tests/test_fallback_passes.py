@@ -6,6 +6,8 @@ the closed loop of the ghost episodes that did so before)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,6 +15,7 @@ from cavplan.behavior.options import release_options
 from cavplan.config import LimitParams, PlannerConfig
 from cavplan.environment.objects import EgoState, PlanningInput
 from cavplan.longitudinal.candidates import evaluate_batch
+from cavplan.planning.passes import PASSES
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import load_builtin
 from cavplan.sim.episode import run_episode
@@ -71,10 +74,12 @@ def test_second_chance_keeps_the_bound_after_the_switch_to_lane_keeping(monkeypa
     assert r.context == "lane_keeping" and r.feasible
     assert r.behavior == "recovery" and not r.jerk_relaxed
     assert np.max(np.abs(r.j)) <= J + 1e-6
-    first = [c for c in r.candidates if c.relaxed == ""]
+    first = [c for c in r.candidates if c.pass_name == "algorithm1"]
     assert not any(np.any(c.status == "feasible") for c in first)
-    assert any(c.relaxed == "second" and np.any(c.status == "feasible") for c in r.candidates)
-    monkeypatch.setattr(Planner, "_second_chance", lambda self, *a: [])
+    assert r.pass_name == "second_chance"
+    assert any(c.pass_name == "second_chance" and np.any(c.status == "feasible")
+               for c in r.candidates)  # fmt: skip
+    planner.passes = tuple(p for p in PASSES if p.name != "second_chance")
     r0 = planner.plan(inp)
     assert r0.jerk_relaxed and np.max(np.abs(r0.j)) > J
 
@@ -107,8 +112,10 @@ def test_the_changes_act_only_after_a_failed_first_pass(index, monkeypatch):
     planner = Planner(JUNCTION, CFG)
     ep, inputs = _recorded_inputs(index, planner)
     old = Planner(JUNCTION, CFG)
-    monkeypatch.setattr(old, "_second_chance", lambda *a: [])
-    monkeypatch.setattr(old, "_keeps_bound_into_lane", lambda *a: False)
+    old.passes = tuple(  # no second chance, the bound dropped for every candidate
+        replace(p, jerk="off") if p.name == "jerk_relaxed" else p
+        for p in PASSES if p.name != "second_chance"
+    )  # fmt: skip
     later = 0
     for inp in inputs:
         new, was = planner.plan(inp), old.plan(inp)

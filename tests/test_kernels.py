@@ -43,12 +43,11 @@ def test_fused_evaluation_and_check_equal_the_numpy_references(seed):
     passageways of the numpy constraint functions of eqs. 4 and 11 and of iss.passageway."""
     rng = np.random.default_rng(seed)
     for inp in _inputs(rng, 25):
-        x0, ctx, rel, groups = PLANNER.prepare(inp)
+        c = PLANNER.prepare(inp)
+        x0, ctx, rel, groups = c.x0, c.context, c.relevant, c.groups
         for level in {g.importance for g in groups}:
             lv = [g for g in groups if g.importance == level]
-            traj, reason, passage = PLANNER._evaluate_level(
-                x0, lv, PLANNER._check_args(x0, ctx, rel)
-            )
+            traj, reason, passage = PLANNER._evaluate_level(x0, lv, c.check)
             ref = concatenate(
                 [evaluate_batch(x0, g.batch, PLANNER.t, 1.0, backend="numpy") for g in lv]
             )

@@ -124,7 +124,7 @@ def test_committed_cav_without_the_comfort_bound_plans():
                       JUNCTION.v_sl, "ego", 0.0)  # fmt: skip
     inp = PlanningInput(ego, (car,), 1.0, 0.0, 0.0)
     x0, _ = p._initial_state(inp)
-    assert p.committed(x0, p.prepare(inp)[1])
+    assert p.committed(x0, p.prepare(inp).context)
     res = plan_quietly(p, inp)
     assert res.past_pnr and np.all(np.isfinite(res.s))
 
@@ -133,7 +133,9 @@ def test_committed_cav_without_the_comfort_bound_plans():
 
 
 def _first_pass_risk(res) -> dict[int, np.ndarray]:
-    return {int(c.importance[0]): c.p_risk for c in res.candidates or () if c.relaxed == ""}
+    return {
+        int(c.importance[0]): c.p_risk for c in res.candidates or () if c.pass_name == "algorithm1"
+    }
 
 
 @settings(max_examples=EXAMPLES, **FILTERED)

@@ -87,6 +87,11 @@ class RiskParams(_Frozen):
     """Risk model (paper eqs. 5-8) and perception assumptions of S_RA."""
 
     p_risk_max: float = Field(0.05, ge=0, le=1, description="maximum accepted residual risk")
+    risk_tie: float = Field(
+        0.02, ge=0, le=1, description="past the PNR, merges within this of the least p_risk "
+        "count as equally risky; among them the one that clears the conflict zone first is "
+        "taken (a crawl into the lane only prolongs it) [-]",
+    )  # fmt: skip
     p_rel_min: float = Field(
         0.95,
         ge=0,

@@ -49,8 +49,7 @@ def _option_count(planner: Planner, inp: PlanningInput, cfg: PlannerConfig) -> i
     """Options L_B offers on the snapshot under cfg's sampling (contexts do not depend on it)."""
     probe = copy.copy(planner)
     probe.config = cfg
-    _, _, _, groups = probe.prepare(inp)
-    return sum(g.batch.size for g in groups)
+    return sum(g.batch.size for g in probe.prepare(inp).groups)
 
 
 def sampling_for(
@@ -117,7 +116,8 @@ def run_case(junction: Junction, options: int, cycles: int, progress=None) -> di
     cfg = sampling_for(options, junction, inp, PlannerConfig())
     planner = Planner(junction, cfg)
     result = planner.plan(inp)  # warm-up (numba kernel load)
-    x0, _, _, groups = planner.prepare(inp)
+    prepared = planner.prepare(inp)
+    x0, groups = prepared.x0, prepared.groups
     explored = [g for g in groups if g.importance >= result.importance]
     cycle, floor = [], []
     for _ in range(cycles):

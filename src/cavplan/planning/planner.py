@@ -7,20 +7,13 @@
         if one was found: stop (early termination, options of lower I are not explored)
     fall back to the fail-safe emergency brake, which is always feasible.
 
-Beyond the paper, the classes with I ≥ 1 obey a comfort bound |j| ≤ ``LimitParams.jerk_max``
-(the fail-safe stops, I = 0, do not). If no class has a valid candidate, the classes with I ≥ 1
-are searched again without the comfort bound (``jerk_relaxed``) — but in the merge context
-before the PGA, while even the emergency brake still stops the box short of the priority lane
-(not :meth:`Planner.committed`), only for candidates that stay in the stop set: a CAV that can
-still stop does not leave the bound to go into the lane (typically the first cycles after its
-own view contradicted L_ext, braking hard, where a merge on L_ego alone would have to turn the
-braking into full acceleration at up to 10 m/s³); it stops, and merges from the line when its
-view allows. Before that, outside the merge context, a second chance within the bound: options
-that first release the initial acceleration (``Planner._second_chance``). Each of these later
-passes runs only in a cycle whose first pass failed. Past the PNR, if still none,
-the least risky merge that passes S_C (without the bound; of equally risky ones a comfortable
-one first, then the first to clear the conflict zone) is taken (``risk_relaxed``); only
-then the emergency brake. Comfort gives way before risk does.
+One cycle (:meth:`Planner.plan`): :meth:`Planner.prepare` computes what the cycle needs once
+(:class:`~cavplan.planning.cycle.Cycle`: x₀, the context, the relevant objects, the emergency
+brake, whether the CAV is committed, the behaviour options of the planner's policy — by default
+those of :data:`cavplan.behavior.table.OPTIONS`); then the passes of
+:data:`cavplan.planning.passes.PASSES` run top to bottom — Algorithm 1 first, its fall-backs
+(second chance, jerk-relaxed, risk-relaxed) only in a cycle in which every earlier pass failed —
+and the first valid candidate is the plan; else the emergency brake.
 
 The candidates of one class are evaluated together; within a class the risk model runs in order
 of increasing cost without risk, and stops once that lower bound exceeds the best total cost
@@ -35,17 +28,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from cavplan.behavior.options import (
-    Geometry,
-    OptionGroup,
-    curve_options,
-    follow_options,
-    lane_keep_option,
-    merge_options,
-    recovery_options,
-    release_options,
-    stop_options,
-)
+from cavplan.behavior.options import Geometry, OptionGroup
+from cavplan.behavior.table import SECOND_CHANCE, Lead, OptionInputs, sample
 from cavplan.config import PlannerConfig
 from cavplan.context.horizon import horizon_config
 from cavplan.context.situation import SituationContext, precompute_contexts, select_context
@@ -60,6 +44,9 @@ from cavplan.longitudinal.candidates import (
 )
 from cavplan.longitudinal.kernel import REASONS
 from cavplan.planning import constraints as cc
+from cavplan.planning.cycle import Cycle, PassLog
+from cavplan.planning.passes import EMERGENCY, PASSES, Facts, Pass, schedule
+from cavplan.planning.policy import PaperPolicy, Policy
 from cavplan.planning.result import CandidateSet, PlanResult
 from cavplan.risk.kernel import risk_fast
 from cavplan.risk.model import SafetyGaps
@@ -68,11 +55,9 @@ from cavplan.road.junction import Junction
 from cavplan.road.visibility import end_of_sight_upstream
 from cavplan.safety.iss import HOLD_INTRUSION, STOP_TOLERANCE, Passageway, passageway
 
-RISK_CHUNK = 64
-# [-]: committed merges within this of the least p_risk count as equally risky; among them the
-# one that clears the conflict zone first is taken (a crawl into the lane only prolongs it)
-RISK_TIE = 0.02
+RISK_CHUNK = 64  # candidates per call of the risk kernel (the pruning by cost between calls)
 STANDSTILL_SPEED = 1e-3  # [m/s] at or below it a negative initial acceleration is taken as 0
+P_STOP_ALL = 2.0  # [-] a threshold of the risk kernel above any p_risk: every object evaluated
 
 
 def _next_lower_limit(v_max, s0: float, v_now: float) -> tuple[float, float] | None:
@@ -88,13 +73,15 @@ class InvalidPlanningInput(ValueError):
     """The ego state cannot be planned from (non-finite, negative speed, off the map)."""
 
 
-def _clear_first(p_risk, passage: Passageway, idx: np.ndarray, cost, comfy, n_grid: int) -> int:
-    """Position in ``idx`` of the committed merge to drive: among those within ``RISK_TIE`` of
-    the least p_risk, those within the comfort bound on jerk (``comfy``) first, then the first
-    to reach the PGA (one that never does counts as reaching it after the horizon), ties by
-    cost."""
+def _clear_first(
+    p_risk, passage: Passageway, idx: np.ndarray, cost, comfy, n_grid: int, tie: float
+) -> int:
+    """Position in ``idx`` of the committed merge to drive: among those within ``tie``
+    (``RiskParams.risk_tie``) of the least p_risk, those within the comfort bound on jerk
+    (``comfy``) first, then the first to reach the PGA (one that never does counts as reaching
+    it after the horizon), ties by cost."""
     p = np.nan_to_num(p_risk, nan=0.0)
-    tied = p <= np.min(p) + RISK_TIE
+    tied = p <= np.min(p) + tie
     i_pga = np.where(passage.reaches_pga[idx], passage.i_pga[idx], n_grid)
     order = np.lexsort((cost, i_pga, ~comfy, ~tied))
     return int(order[0])
@@ -105,10 +92,17 @@ def _subset(p: Passageway, idx: np.ndarray) -> Passageway:
 
 
 class Planner:
-    """Plans on one map; contexts are pre-computed once at construction."""
+    """Plans on one map; contexts are pre-computed once at construction. ``policy`` chooses the
+    behaviour options and the speed limit the candidates are checked against (default: the
+    paper's, :class:`~cavplan.planning.policy.PaperPolicy`; the creeping baseline is
+    :class:`~cavplan.planning.creep.CreepPolicy`)."""
 
-    def __init__(self, junction: Junction, config: PlannerConfig | None = None):
+    def __init__(
+        self, junction: Junction, config: PlannerConfig | None = None, policy: Policy | None = None
+    ):
         self.junction = junction
+        self.policy: Policy = policy if policy is not None else PaperPolicy()
+        self.passes: tuple[Pass, ...] = PASSES  # Algorithm 1 and its fall-backs, in order
         # the horizon covers the way from a stop at the yield line to the PGA (context.horizon)
         self.config = horizon_config(junction, config or PlannerConfig())
         self.contexts: tuple[SituationContext, ...] = precompute_contexts(junction, self.config)
@@ -140,7 +134,7 @@ class Planner:
 
     def spec(self) -> tuple[type, tuple]:
         """(class, constructor arguments) that rebuild this planner (e.g. in a worker)."""
-        return type(self), (self.junction, self.config)
+        return type(self), (self.junction, self.config, self.policy)
 
     def _warm_up(self) -> None:
         """One cycle in the merge context, so that the compiled kernels are loaded (or, on a
@@ -221,38 +215,21 @@ class Planner:
             return Geometry(self.s_stop_ref, j.s_exit, j.s_pga, v_curve, j.v_sl)
         return Geometry(None, None, None, v_curve, j.v_sl)
 
-    def _options(
-        self, ctx: SituationContext, x0: np.ndarray, rel: RelevantObjects, geo: Geometry
-    ) -> list[OptionGroup]:
-        cfg, t = self.config, self.t
+    def option_inputs(self, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects,
+                      overshoots: bool, committed: bool) -> OptionInputs:  # fmt: skip
+        """What the cycle's behaviour options are sampled from (:mod:`cavplan.behavior.table`)."""
         lead = self._lead(rel)
-        groups: list[OptionGroup] = []
-        if ctx.kind == "merge":
-            before_line = x0[0] <= self.s_stop_ref + STOP_TOLERANCE
-            if lead is not None and lead[0][0] < self.junction.s_exit:
-                groups += follow_options(x0, geo, *lead, t, cfg, to_stop=before_line, to_pga=True)
-            else:
-                # timed to the road users' passing, not to a worst-case occupant's front
-                timed = rel.risk_objects.select(~rel.risk_objects.worst_mask())
-                groups += merge_options(x0, geo, timed, t, cfg)
-            if before_line:
-                groups += stop_options(x0, geo, cfg, "gentle_stop")
-                groups += stop_options(x0, geo, cfg, "fail_safe")
-            if (not before_line or self._overshoots(x0)) and not self.committed(x0, ctx):
-                # overshot the line, or will: hold before the lane
-                groups += stop_options(x0, geo, cfg, "gentle_stop", s_limit=self.s_hold_ref)
-                groups += stop_options(x0, geo, cfg, "fail_safe", s_limit=self.s_hold_ref)
-            return groups
-        if lead is not None:
-            groups += follow_options(x0, geo, *lead, t, cfg, to_stop=False, to_pga=False)
-        if ctx.kind == "curve":
-            groups += curve_options(ctx, x0, cfg)
-        v_target = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
-        if ctx.kind == "lane_keeping" or not groups:
-            groups += lane_keep_option(x0, v_target, cfg)
-        v_back, entry = self._recovery_target(ctx, x0, lead)
-        groups += recovery_options(x0, v_back, cfg, entry)
-        return groups
+        before_line = bool(x0[0] <= self.s_stop_ref + STOP_TOLERANCE)
+        return OptionInputs(
+            x0=x0, context=ctx, geometry=self._geometry(ctx), t=self.t, config=self.config,
+            lead=None if lead is None else Lead(*lead),
+            # timed to the road users' passing, not to a worst-case occupant's front
+            timed=rel.risk_objects.select(~rel.risk_objects.worst_mask()),
+            s_exit=self.junction.s_exit, before_line=before_line,
+            hold=(not before_line or overshoots) and not committed, s_hold=self.s_hold_ref,
+            v_now=float(ctx.constraints.v_max(np.array([x0[0]]))[0]),
+            recovery=self._recovery_target(ctx, x0, lead),
+        )  # fmt: skip
 
     def _lead(self, rel: RelevantObjects) -> tuple | None:
         """(μ, v, length) of the nearest leader on the ego lane, or None."""
@@ -279,20 +256,13 @@ class Planner:
             v_target = min(v_target, float(max(lead[1][0], 0.0)))
         return v_target, entry
 
-    def _second_chance(self, ctx: SituationContext, x0: np.ndarray, rel) -> list[OptionGroup]:
-        """Options tried, within the comfort bound, only once no class had a valid candidate:
-        outside the merge context, release the initial acceleration first, then go on
-        (:func:`~cavplan.behavior.options.release_options`, I = 1)."""
-        if ctx.kind == "merge":
-            return []
-        v_target, _ = self._recovery_target(ctx, x0, self._lead(rel))
-        return release_options(x0, v_target, self.config)
-
     # ------------------------------------------------------------------ checks
-    def _check_args(self, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects) -> tuple:
+    def _check_args(
+        self, x0: np.ndarray, ctx: SituationContext, rel: RelevantObjects, overshoots: bool
+    ) -> tuple:
         """The constraint arguments of `kernel.check_grid` (after s, v, a, t) for this cycle."""
         lim = self.config.limits
-        vmax = ctx.constraints.v_max
+        breaks, values = self._speed_limit(ctx, x0)
         lims = np.array(
             [
                 lim.a_min,
@@ -304,7 +274,7 @@ class Planner:
                 lim.v_negative_tolerance,
             ]
         )
-        s_stop, s_pga = self._stop_and_pga(ctx, x0)
+        s_stop, s_pga = self._stop_and_pga(ctx, x0, overshoots)
         stop = np.array(
             [
                 np.nan if s_stop is None else s_stop,
@@ -318,7 +288,7 @@ class Planner:
         mu = np.ascontiguousarray(lead.mu.reshape(lead.count, self.t.size))
         v_l = np.ascontiguousarray(lead.v.reshape(lead.count, self.t.size))
         return (
-            lims, vmax.breaks, vmax.values, stop, mu, v_l,
+            lims, breaks, values, stop, mu, v_l,
             np.ascontiguousarray(half, dtype=float), np.array(self._lead_gap()),
         )  # fmt: skip
 
@@ -342,11 +312,6 @@ class Planner:
             self._jerk_check(traj, reason, groups[0].importance if groups else 0)
         return traj, reason, Passageway(leaves, reaches, i_pnr, i_pga)
 
-    def _keeps_bound_into_lane(self, x0: np.ndarray, ctx: SituationContext, committed: bool):
-        """True where the jerk-relaxed pass keeps the comfort bound on candidates that leave
-        the stop set: in the merge context before the PGA, while the CAV is not committed."""
-        return ctx.kind == "merge" and float(x0[0]) < self.junction.s_pga and not committed
-
     def _jerk_check(
         self, traj: Trajectories, reason: np.ndarray, importance: int, only=None
     ) -> None:
@@ -368,21 +333,35 @@ class Planner:
         return (c.safety.ego_reaction_time, -c.limits.a_min, c.safety.other_brake_lead,
                 c.safety.standstill_gap)  # fmt: skip
 
+    def _speed_limit(self, ctx: SituationContext, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """v_max (breaks, values) the candidates are checked against: the policy's, if it caps
+        the context's."""
+        capped = self.policy.speed_limit(self, ctx, x0)
+        vmax = ctx.constraints.v_max
+        return (vmax.breaks, vmax.values) if capped is None else capped
+
     def _v0_excess(self, x0: np.ndarray, ctx: SituationContext) -> float:
-        """Initial excess over v_max beyond the tolerance (so the tolerance cannot ratchet the
-        allowance up from cycle to cycle)."""
-        v_lim = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
+        """Initial excess over v_max (the policy's, if it caps it) beyond the tolerance (so the
+        tolerance cannot ratchet the allowance up from cycle to cycle)."""
+        capped = self.policy.speed_limit(self, ctx, x0)
+        if capped is None:
+            v_lim = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
+        else:
+            breaks, values = capped
+            i = int(np.clip(np.searchsorted(breaks, x0[0], side="right") - 1, 0, values.size - 1))
+            v_lim = float(values[i])
         return max(0.0, float(x0[1]) - v_lim - self.config.limits.v_tolerance)
 
     def _stop_and_pga(
-        self, ctx: SituationContext, x0: np.ndarray
+        self, ctx: SituationContext, x0: np.ndarray, overshoots: bool
     ) -> tuple[float | None, float | None]:
         """The stop set's bound (the yield line plus the tolerance; for a CAV already past
-        it, the hold limit before the priority lane) and s_PGA [m], or (None, None)."""
+        it, or that overshoots it, the hold limit before the priority lane) and s_PGA [m], or
+        (None, None)."""
         if ctx.constraints.s_stop is None:
             return None, None
         line = self.s_stop_ref + STOP_TOLERANCE
-        held = x0[0] > line or (ctx.kind == "merge" and self._overshoots(x0))
+        held = x0[0] > line or (ctx.kind == "merge" and overshoots)
         return (self.s_hold_ref if held else line), ctx.assumptions.s_pga
 
     def reference_check(
@@ -411,7 +390,7 @@ class Planner:
                 traj.s, traj.v, rel.leaders, cfg.vehicle.length, self._lead_gap(), lim.v_tolerance
             )
             checks.append(("v_max_dynamic", bad))
-        s_stop, s_pga = self._stop_and_pga(ctx, x0)
+        s_stop, s_pga = self._stop_and_pga(ctx, x0, self._overshoots(x0))
         passage = passageway(
             traj.s, traj.v, s_stop, s_pga, cfg.safety.ego_reaction_time, -lim.a_min
         )
@@ -424,10 +403,9 @@ class Planner:
         return reason, passage
 
     # ------------------------------------------------------------------ main
-    def prepare(
-        self, inp: PlanningInput
-    ) -> tuple[np.ndarray, SituationContext, RelevantObjects, list[OptionGroup]]:
-        """Algorithm 1 lines 1-3 and the option sampling: x₀, C, L_rel ∪ O_virt, L_B.
+    def prepare(self, inp: PlanningInput) -> Cycle:
+        """Algorithm 1 lines 1-3 and the option sampling: x₀, C, L_rel ∪ O_virt, L_B, and what
+        the passes need of them, computed once (:class:`~cavplan.planning.cycle.Cycle`).
 
         A NaN p_rel counts as 0 (unreliable: the external list is not used); others are clipped
         to [0, 1].
@@ -440,152 +418,148 @@ class Planner:
         rel = extract_relevant_objects(
             self.junction, float(x0[0]), inp, self.t, self.config, self.ego_end_of_sight(x0[0])
         )
-        groups = self._options(ctx, x0, rel, self._geometry(ctx))
-        return x0, ctx, rel, groups
+        brake = self._brake(x0)
+        overshoots = self._overshoots_at(brake)
+        committed = self._committed_at(x0, ctx, brake)
+        inputs = self.option_inputs(x0, ctx, rel, overshoots, committed)
+        return Cycle(
+            x0=x0, context=ctx, relevant=rel, brake=brake, overshoots=overshoots,
+            committed=committed,
+            can_stop=ctx.kind == "merge" and float(x0[0]) < self.junction.s_pga and not committed,
+            groups=self.policy.options(self, inputs), inputs=inputs,
+            check=self._check_args(x0, ctx, rel, overshoots),
+        )  # fmt: skip
 
     def plan(
         self, inp: PlanningInput, exhaustive: bool = False, keep_candidates: bool = False
     ) -> PlanResult:
-        """One planning cycle (Algorithm 1). Never returns without a trajectory."""
+        """One planning cycle: the passes of :data:`~cavplan.planning.passes.PASSES` in order
+        until one finds a valid candidate, else the emergency brake. Never returns without a
+        trajectory."""
         tick = time.perf_counter()
-        timings: dict[str, float] = {}
-        cfg = self.config
-        x0, ctx, rel, groups = self.prepare(inp)
-        timings["context_ms"] = (time.perf_counter() - tick) * 1e3
-
-        total_options = sum(g.batch.size for g in groups) + 1
-        rejections: dict[str, int] = {}
-        evaluated = 0
-        chosen = None
-        sets: list[CandidateSet] = []
-        t_traj = t_risk = 0.0
-        check_args = self._check_args(x0, ctx, rel)
-        committed = self.committed(x0, ctx)
-        # before the PGA in the merge context a CAV that can still stop short of the lane does
-        # not leave the comfort bound to merge: it brakes (module docstring)
-        can_stop = self._keeps_bound_into_lane(x0, ctx, committed)
-        risk_relaxed = False
-        levels = sorted({g.importance for g in groups}, reverse=True)
-        # Algorithm 1; past the PNR a second pass takes the least risky merge, but only if no
-        # class (stops included) had a valid candidate in the first; last, before the
-        # emergency brake, the classes with I ≥ 1 again without the comfort bound on jerk
-        # (a second chance within the bound comes first: _second_chance)
-        passes = [(lv, False, False, False) for lv in levels]
-        if cfg.limits.jerk_max is not None:  # comfort gives way before risk does
-            passes.append((1, False, False, True))
-            passes += [(lv, False, True, False) for lv in levels if lv >= 1]
-        merge_level = max((g.importance for g in groups if g.kind == "merge"), default=None)
-        if committed and merge_level is not None:
-            passes.append((merge_level, True, True, False))
-        jerk_relaxed = False
-        first_pass = False
-        evaluated_levels: dict[tuple, tuple] = {}
-        for n_pass, (level, relax, no_jerk, extra) in enumerate(passes):
-            if chosen is not None:
-                break
-            if extra:
-                lv = self._second_chance(ctx, x0, rel)
-                if not lv:
-                    continue
-            else:
-                lv = [g for g in groups if g.importance == level]
+        cycle = self.prepare(inp)
+        timings = {"context_ms": (time.perf_counter() - tick) * 1e3}
+        levels = tuple(sorted({g.importance for g in cycle.groups}, reverse=True))
+        merge_level = max((g.importance for g in cycle.groups if g.kind == "merge"), default=None)
+        facts = Facts(levels, merge_level, self.config.limits.jerk_max is not None,
+                      cycle.committed)  # fmt: skip
+        log = PassLog(keep_candidates)
+        evaluated: dict[tuple, tuple] = {}  # (source, class) → candidates (a pass judges again)
+        chosen, by = None, None
+        for p, level in schedule(facts, self.passes):
+            groups = self._pass_groups(cycle, p, level)
+            if not groups:
+                continue
+            key = (p.source, level)
             t1 = time.perf_counter()
-            if (level, extra) not in evaluated_levels:  # a relaxed pass judges the same ones
-                evaluated_levels[level, extra] = self._evaluate_level(x0, lv, check_args, False)
-            traj, reason, passage = evaluated_levels[level, extra]
-            reason = reason.copy()
-            if not no_jerk:
-                self._jerk_check(traj, reason, level)
-            elif can_stop:  # the comfort bound stays on candidates into the priority lane
-                self._jerk_check(traj, reason, level, passage.leaves_stop_set)
-            t2 = t3 = time.perf_counter()
-            base = traj.cost_jerk + cfg.cost.w_tf * traj.cost_time
-            p_risk, reason = self._risk(traj, passage, base, reason, rel, exhaustive or relax)
-            if relax:
-                reason = np.where(reason == "risk", "feasible", reason)
-                reason = self._contact_check(x0, traj, reason, rel)
-            t4 = time.perf_counter()
-            t_traj, t_risk = t_traj + t2 - t1, t_risk + t4 - t3
-            if not (relax or no_jerk or extra):
-                evaluated += traj.size
-                for r in reason:
-                    if r not in ("", "feasible"):
-                        rejections[r] = rejections.get(r, 0) + 1
-            cost = base + cfg.cost.w_risk * np.nan_to_num(p_risk, nan=0.0)
-            ok = reason == "feasible"
-            kinds = np.concatenate([np.full(g.batch.size, g.kind, dtype=object) for g in lv])
-            rows = np.concatenate([np.arange(g.batch.size) for g in lv])
-            gidx = np.concatenate([np.full(g.batch.size, i) for i, g in enumerate(lv)])
-            if keep_candidates:
-                if relax:
-                    stage = "risk"
-                elif no_jerk:
-                    stage = "jerk"
-                else:
-                    stage = "second" if extra else ""
-                sets.append(
-                    CandidateSet(
-                        kinds, np.full(traj.size, level), traj, reason, cost, p_risk, stage
-                    )
-                )
-            if ok.any():
-                idx = np.flatnonzero(ok)
-                if relax:
-                    jm = cfg.limits.jerk_max
-                    comfy = (
-                        np.max(np.abs(traj.j[idx]), axis=1) <= jm
-                        if jm is not None else np.ones(idx.size, dtype=bool)
-                    )  # fmt: skip
-                    n_grid = traj.s.shape[1]
-                    k = int(idx[_clear_first(p_risk[idx], passage, idx, cost[idx], comfy, n_grid)])
-                    risk_relaxed = True
-                else:
-                    k = int(idx[np.argmin(cost[idx])])
-                # the chosen plan leaves the comfort bound (a least-risky merge may keep it)
-                jm = cfg.limits.jerk_max
-                jerk_relaxed = no_jerk and jm is not None and not (np.max(np.abs(traj.j[k])) <= jm)
-                g = lv[gidx[k]]
-                chosen = (g, int(rows[k]), traj, k, float(cost[k]), float(p_risk[k]), passage)
-                first_pass = n_pass < len(levels)
-        timings.update(trajectories_and_constraints_ms=t_traj * 1e3, risk_ms=t_risk * 1e3)
-        result = self._result(chosen, x0, ctx, rel, total_options, evaluated, rejections)
+            if key not in evaluated:
+                evaluated[key] = self._evaluate_level(cycle.x0, groups, cycle.check, False)
+            log.t_traj += time.perf_counter() - t1
+            chosen = self._run_pass(cycle, p, level, groups, evaluated[key], exhaustive, log)
+            if chosen is not None:
+                by = p
+                break
+        timings.update(trajectories_and_constraints_ms=log.t_traj * 1e3, risk_ms=log.t_risk * 1e3)
+        total_options = sum(g.batch.size for g in cycle.groups) + 1
+        result = self._result(chosen, cycle, total_options, log.evaluated, log.rejections)
         timings["total_ms"] = (time.perf_counter() - tick) * 1e3
-        cands = None
-        if keep_candidates:
-            cands = tuple(sets)
-        return replace(
-            result, past_pnr=committed, risk_relaxed=risk_relaxed, jerk_relaxed=jerk_relaxed,
-            first_pass=first_pass,
-            timings_ms=timings, candidates=cands,
+        jm = self.config.limits.jerk_max
+        jerk_relaxed = (
+            by is not None and not by.bounded and jm is not None
+            and not (np.max(np.abs(result.j)) <= jm)
         )  # fmt: skip
+        return replace(
+            result, past_pnr=cycle.committed, risk_relaxed=by is not None and by.risk != "bound",
+            jerk_relaxed=bool(jerk_relaxed), first_pass=by is self.passes[0],
+            pass_name=EMERGENCY if by is None else by.name, timings_ms=timings,
+            candidates=tuple(log.sets) if keep_candidates else None,
+        )  # fmt: skip
+
+    def _pass_groups(self, cycle: Cycle, p: Pass, level: int) -> list[OptionGroup]:
+        """The options pass ``p`` judges for class ``level``."""
+        if p.source == "second_chance":
+            return sample(SECOND_CHANCE, cycle.inputs)
+        return [g for g in cycle.groups if g.importance == level]
+
+    def _run_pass(
+        self, cycle: Cycle, p: Pass, level: int, groups: list[OptionGroup],
+        candidates: tuple, exhaustive: bool, log: PassLog,
+    ) -> tuple | None:  # fmt: skip
+        """Pass ``p`` on the (evaluated, checked) candidates of ``groups``: the chosen one as
+        (group, row, trajectories, index, cost, p_risk, passageway), or None."""
+        cfg, rel = self.config, cycle.relevant
+        traj, reason, passage = candidates
+        reason = reason.copy()
+        if p.jerk == "bound":
+            self._jerk_check(traj, reason, level)
+        elif p.jerk == "relaxed" and cycle.can_stop:  # the bound stays on those into the lane
+            self._jerk_check(traj, reason, level, passage.leaves_stop_set)
+        t3 = time.perf_counter()
+        base = traj.cost_jerk + cfg.cost.w_tf * traj.cost_time
+        least_risky = p.risk == "least_risky"
+        p_risk, reason = self._risk(traj, passage, base, reason, rel, exhaustive or least_risky)
+        if least_risky:
+            reason = np.where(reason == "risk", "feasible", reason)
+            reason = self._contact_check(cycle, traj, reason)
+        log.t_risk += time.perf_counter() - t3
+        if p.counted:
+            log.evaluated += traj.size
+            for r in reason:
+                if r not in ("", "feasible"):
+                    log.rejections[r] = log.rejections.get(r, 0) + 1
+        cost = base + cfg.cost.w_risk * np.nan_to_num(p_risk, nan=0.0)
+        kinds = np.concatenate([np.full(g.batch.size, g.kind, dtype=object) for g in groups])
+        if log.keep:
+            log.sets.append(CandidateSet(kinds, np.full(traj.size, level), traj, reason, cost,
+                                         p_risk, p.name, p.bounded))  # fmt: skip
+        ok = reason == "feasible"
+        if not ok.any():
+            return None
+        idx = np.flatnonzero(ok)
+        if least_risky:
+            jm = cfg.limits.jerk_max
+            comfy = (
+                np.max(np.abs(traj.j[idx]), axis=1) <= jm
+                if jm is not None else np.ones(idx.size, dtype=bool)
+            )  # fmt: skip
+            n_grid = traj.s.shape[1]
+            k = int(idx[_clear_first(p_risk[idx], passage, idx, cost[idx], comfy, n_grid,
+                                     cfg.risk.risk_tie)])  # fmt: skip
+        else:
+            k = int(idx[np.argmin(cost[idx])])
+        rows = np.concatenate([np.arange(g.batch.size) for g in groups])
+        gidx = np.concatenate([np.full(g.batch.size, i) for i, g in enumerate(groups)])
+        return groups[gidx[k]], int(rows[k]), traj, k, float(cost[k]), float(p_risk[k]), passage
+
+    def _brake(self, x0: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The emergency brake from x0: (s, v, a, j) over the time grid."""
+        lim = self.config.limits
+        return emergency_brake(x0, self.t, lim.a_min, lim.jerk_emergency)
+
+    def _overshoots_at(self, brake: tuple[np.ndarray, ...]) -> bool:
+        return float(brake[0][-1]) > self.s_stop_ref + STOP_TOLERANCE
+
+    def _committed_at(self, x0: np.ndarray, ctx: SituationContext, brake: tuple) -> bool:
+        if ctx.kind != "merge" or float(x0[0]) >= self.junction.s_pga:
+            return False
+        return float(brake[0][-1]) > self.s_hold_ref
 
     def _overshoots(self, x0: np.ndarray) -> bool:
         """True if even the emergency brake would end past the yield line's tolerance (a CAV
         braking late, or carried on by the actuator's lag): it is offered the stops to
         ``s_hold_ref`` as well (a stop candidate's jerk is not bounded, so one to the line
         may still exist)."""
-        lim = self.config.limits
-        s_brake = emergency_brake(x0, self.t, lim.a_min, lim.jerk_emergency)[0]
-        return float(s_brake[-1]) > self.s_stop_ref + STOP_TOLERANCE
+        return self._overshoots_at(self._brake(x0))
 
     def committed(self, x0: np.ndarray, ctx: SituationContext) -> bool:
         """True once even the emergency brake would end with the box on a priority lane (past
         ``s_hold_ref``), before the PGA in the merge context: the CAV can no longer stop
         before the conflict zone, so braking is no longer the safe reaction — clearing the
-        zone is. (A CAV that overshot the yield line's tolerance, or will overshoot it, but
-        can still stop short of the lane is offered stops to there, and holds.) If
-        then no class of Algorithm 1 has a valid candidate (no merge within p_risk,max and no
-        stop that passes S_C), the least risky merge that passes S_C is taken (within
-        ``RISK_TIE`` of the least p_risk one within the comfort bound on jerk, then the first to
-        reach the PGA, then the cheapest; the
-        result says ``risk_relaxed=True``); the emergency brake remains only if none
-        passes S_C. Otherwise Algorithm 1 chooses as usual. (The emergency brake's jerk is
-        bounded, the stop candidates' is not, so a stop can exist past this point.)"""
-        if ctx.kind != "merge" or float(x0[0]) >= self.junction.s_pga:
-            return False
-        lim = self.config.limits
-        s_brake = emergency_brake(x0, self.t, lim.a_min, lim.jerk_emergency)[0]
-        return float(s_brake[-1]) > self.s_hold_ref
+        zone is (the ``risk_relaxed`` pass of :mod:`cavplan.planning.passes`). A CAV that
+        overshot the yield line's tolerance, or will, but can still stop short of the lane is
+        offered stops to there, and holds. (The emergency brake's jerk is bounded, the stop
+        candidates' is not, so a stop can exist past this point.)"""
+        return self._committed_at(x0, ctx, self._brake(x0))
 
     def comfort_committed(self, inp: PlanningInput) -> bool:
         """True past the comfort point of no return: in the merge context before the PGA, a
@@ -619,19 +593,17 @@ class Planner:
             s, self._footprint, self.config.vehicle.length, mu, length, sf.contact_margin
         )
 
-    def _contact_check(self, x0, traj, reason, rel) -> np.ndarray:
+    def _contact_check(self, cycle: Cycle, traj, reason) -> np.ndarray:
         """Past the PNR, among the merges the least risky one is taken from: a merge that
         would drive into an observed vehicle's mean prediction is no way out ("contact"), if
         the emergency brake avoids that contact or another merge does. (If every merge and the
         brake meet one, the least risky merge is still taken: clearing the lane is then the
         better bet.)"""
-        ok = reason == "feasible"
+        ok, rel = reason == "feasible", cycle.relevant
         hit = self.contact(traj.s, rel)
         if not (ok & hit).any():
             return reason
-        lim = self.config.limits
-        s_brake = emergency_brake(x0, self.t, lim.a_min, lim.jerk_emergency)[0]
-        if bool(self.contact(s_brake[None, :], rel)[0]) and not (ok & ~hit).any():
+        if bool(self.contact(cycle.brake[0][None, :], rel)[0]) and not (ok & ~hit).any():
             return reason
         return np.where(ok & hit, "contact", reason)
 
@@ -660,7 +632,7 @@ class Planner:
                 _subset(passage, idx),
                 rel.risk_objects,
                 self.gaps,
-                *self._risk_mode(rel.p_rel, 2.0 if exhaustive else cfg.risk.p_risk_max),
+                *self._risk_mode(rel.p_rel, P_STOP_ALL if exhaustive else cfg.risk.p_risk_max),
                 sigma_floor=cfg.risk.sigma_min,
             )
             p_risk[idx] = p
@@ -678,8 +650,8 @@ class Planner:
             return 1.0, p_stop, rk.set_k
         return p_rel, p_stop, 0.0
 
-    def _result(self, chosen, x0, ctx, rel, total, evaluated, rejections) -> PlanResult:
-        cfg = self.config
+    def _result(self, chosen, cycle: Cycle, total, evaluated, rejections) -> PlanResult:
+        cfg, x0, ctx, rel = self.config, cycle.x0, cycle.context, cycle.relevant
         common = dict(
             context=ctx.kind,
             options_total=total,
@@ -695,17 +667,17 @@ class Planner:
             t=self.t,
         )
         if chosen is None:
-            s, v, a, j = emergency_brake(x0, self.t, cfg.limits.a_min, cfg.limits.jerk_emergency)
+            s, v, a, j = cycle.brake
             w = (cfg.cost.w_t + self.t) / (2 + 2 * self.t)
             cost = float(np.trapezoid(w * j * j, self.t))
             # its residual risk is reported, not used: nothing else was valid
-            s_stop, s_pga = self._stop_and_pga(ctx, x0)
+            s_stop, s_pga = self._stop_and_pga(ctx, x0, cycle.overshoots)
             passage = passageway(
                 s[None], v[None], s_stop, s_pga, cfg.safety.ego_reaction_time, -cfg.limits.a_min
             )
             p_em, _ = risk_fast(
                 s[None], v[None], passage, rel.risk_objects, self.gaps,
-                *self._risk_mode(rel.p_rel, 2.0), sigma_floor=cfg.risk.sigma_min,
+                *self._risk_mode(rel.p_rel, P_STOP_ALL), sigma_floor=cfg.risk.sigma_min,
             )  # fmt: skip
             return PlanResult(
                 behavior="fail_safe_emergency",

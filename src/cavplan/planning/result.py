@@ -14,9 +14,9 @@ class CandidateSet:
     """All candidates of one importance class as evaluated (for plots and diagnostics).
 
     status: "feasible", a rejection reason, or "pruned_by_cost"; p_risk NaN where not evaluated.
-    relaxed: "" for Algorithm 1's pass, "second" for the second chance within the comfort bound
-    (other options), "jerk" for the pass without the comfort bound, "risk" for the least-risky
-    merge past the PNR (the same candidates again, judged differently).
+    pass_name: the pass of :data:`cavplan.planning.passes.PASSES` that judged them
+    ("algorithm1", "second_chance", "jerk_relaxed", "risk_relaxed": later passes judge the same
+    candidates again, differently); bounded: that pass kept the comfort bound on jerk.
     """
 
     kind: np.ndarray
@@ -25,7 +25,8 @@ class CandidateSet:
     status: np.ndarray
     cost: np.ndarray
     p_risk: np.ndarray
-    relaxed: str = ""
+    pass_name: str = "algorithm1"
+    bounded: bool = True
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class PlanResult:
     # chosen by Algorithm 1's first pass (every class within the comfort bound); False for a
     # choice of a later pass (second chance, jerk- or risk-relaxed) and the emergency brake
     first_pass: bool = True
+    pass_name: str = "algorithm1"  # the pass that chose (passes.PASSES), or "emergency_brake"
     timings_ms: dict[str, float] = field(default_factory=dict)
     candidates: tuple[CandidateSet, ...] | None = None
 
@@ -85,6 +87,7 @@ class PlanResult:
             "past_pnr": self.past_pnr,
             "risk_relaxed": self.risk_relaxed,
             "jerk_relaxed": self.jerk_relaxed,
+            "pass": self.pass_name,
             "cost": self.cost,
             "p_risk": self.p_risk,
             "t_pga": self.t_pga,

@@ -159,7 +159,7 @@ class CavStack:
             ext_objs = tuple(o for o in held.objects if o.source == "external")
         cand_s, cand_kind, cand_status = np.zeros((0, 0)), (), ()
         # Algorithm 1's own pass, and its second chance (other options, within the bound)
-        sets = [c for c in plan.candidates or () if c.relaxed in ("", "second")]
+        sets = [c for c in plan.candidates or () if c.bounded]
         if sets:
             cand_s = np.concatenate([c.trajectories.s[:, ::CANDIDATE_STRIDE] for c in sets])
             cand_kind = tuple(str(k) for c in sets for k in c.kind)

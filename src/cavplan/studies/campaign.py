@@ -156,13 +156,13 @@ def make_planner(name: str, junction=None):
     """The planner of a campaign variant (:data:`PLANNERS`) on ``junction`` (default: the
     built-in one)."""
     from cavplan.config import EnvironmentParams, PlannerConfig, RiskParams
-    from cavplan.planning.creep import CreepPlanner
+    from cavplan.planning.creep import creep_planner
     from cavplan.planning.planner import Planner
     from cavplan.road.junction import load_builtin
 
     j = junction if junction is not None else load_builtin("occluded_yield_junction")
     if name == "creeper":
-        return CreepPlanner(j)
+        return creep_planner(j)
     cfg = {
         "t2t_ci": PlannerConfig(environment=EnvironmentParams(fusion="t2t_ci")),
         "set_based": PlannerConfig(risk=RiskParams(mode="set_based")),

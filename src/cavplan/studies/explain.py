@@ -144,7 +144,7 @@ def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1
         comfy_status: Counter = Counter()
         risk_only, jerks, n = [], [], 0
         for c in full.candidates or ():
-            if c.relaxed not in ("", "second") or int(np.max(c.importance, initial=0)) < 1:
+            if not c.bounded or int(np.max(c.importance, initial=0)) < 1:
                 continue
             jk = np.max(np.abs(c.trajectories.j), axis=1)
             ok = ~cc.jerk_violation(c.trajectories.j, bound)  # the planner's own tolerance

@@ -43,7 +43,7 @@ def _draw_candidates(ax, result: PlanResult) -> list:
         return handles
     by_class: dict[str, list[np.ndarray]] = {k: [] for k in STYLES}
     for cs in result.candidates:
-        if cs.relaxed not in ("", "second"):  # the same ones again, judged without a bound
+        if not cs.bounded:  # the same ones again, judged without a bound
             continue
         tr = cs.trajectories
         for i, status in enumerate(cs.status):
