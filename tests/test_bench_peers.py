@@ -95,7 +95,7 @@ def test_cli_json(capsys):
         main(["bench", "peers", "--json", "--candidates", "40", "--repeats", "1"])
     assert exc.value.code == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["machine"]["cores"] >= 1 and out["machine"]["python"]
+    assert out["machine"]["cpus"] >= 1 and out["machine"]["python"]
     assert out["problem"]["grid_points"] == 51 and out["target_ratio"] == 1.5
     (case,) = out["cases"]
     assert case["candidates"] == 40

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
-from scipy.stats import binom
+from scipy.stats import beta, binom
 
 from cavplan.cli import main
 from cavplan.studies import campaign as cm
@@ -28,8 +28,11 @@ def test_sampling_is_reproducible_and_varied():
 
 @pytest.mark.parametrize("k,n", [(0, 10), (3, 50), (10, 10), (1, 10000)])
 def test_clopper_pearson_bounds_are_exact_binomial_tails(k, n):
-    """At the bounds the binomial tail probabilities are 2.5 % (the defining property)."""
+    """At the bounds the binomial tail probabilities are 2.5 % (the defining property), and
+    they are the beta quantiles of the textbook formula."""
     lo, hi = cm.clopper_pearson(k, n)
+    assert lo == (0.0 if k == 0 else pytest.approx(beta.ppf(0.025, k, n - k + 1), rel=1e-9))
+    assert hi == (1.0 if k == n else pytest.approx(beta.ppf(0.975, k + 1, n - k), rel=1e-9))
     if k > 0:
         assert binom.sf(k - 1, n, lo) == pytest.approx(0.025, rel=1e-6)
     else:

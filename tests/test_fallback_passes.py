@@ -87,17 +87,9 @@ def test_second_chance_keeps_the_bound_after_the_switch_to_lane_keeping(monkeypa
 def _recorded_inputs(index: int, planner: Planner):
     """The planning inputs of campaign episode ``index`` (seed 0, full planner), in order."""
     scn = cm.planner_scenario(cm.sample_scenario(0, index), "full")
-    calls, plan = [], planner.plan
-
-    def recording(inp, *a, **kw):
-        calls.append(inp)
-        return plan(inp, *a, **kw)
-
-    planner.plan = recording
-    try:
-        ep = run_episode(scn, index, planner, record_frames=False)
-    finally:
-        del planner.plan
+    calls = []
+    ep = run_episode(scn, index, planner, record_frames=False,
+                     recorder=lambda inp, res: calls.append(inp))  # fmt: skip
     return ep, calls
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import math
+import os
 import sys
 
 import numpy as np
@@ -347,3 +348,22 @@ def test_reading_a_file_that_is_not_mcap_is_a_log_error(tmp_path):
         ml.read_mcap_summary(bad)
     with pytest.raises(ml.LogError):
         ml.read_mcap_summary(tmp_path / "none.mcap")
+
+
+@viz
+def test_the_run_metadata_is_the_logs_metadata_record(episode, junction, tmp_path):
+    """A log written with the run's metadata carries it, as text, in one metadata record
+    named cavplan.run."""
+    from mcap.reader import make_reader
+
+    from cavplan.studies.metadata import as_strings, run_metadata
+
+    meta = as_strings(run_metadata([0], argv=["cavplan", "simulate", "gap", "--log", "x.mcap"]))
+    path = tmp_path / "m.mcap"
+    ml.write_episode_mcap(episode, junction, path, PlannerConfig(), metadata=meta)
+    with path.open("rb") as f:
+        records = list(make_reader(f).iter_metadata())
+    assert [r.name for r in records] == ["cavplan.run"]
+    got = dict(records[0].metadata)
+    assert got == meta and got["command"] == "cavplan simulate gap --log x.mcap"
+    assert got["seeds"] == "[0]" and got["machine.cpus"] == str(os.cpu_count())

@@ -165,3 +165,30 @@ def test_simulate_traffic_and_commonroad_errors(argv, needle, capsys):
     code, out, err = run(argv, capsys)
     assert_one_line_error(code, out, err)
     assert needle in err
+
+
+@pytest.mark.parametrize(
+    "argv,module,needle",
+    [
+        (
+            ["--animate", "no_traffic@0", "--log", "{tmp}/x.mcap"],
+            "foxglove",
+            "--log needs the 'viz'",
+        ),
+        (["--traffic", "sumo"], "libsumo", "traffic 'sumo' needs the 'sumo' extra"),
+    ],
+)
+def test_a_missing_extra_is_found_before_the_run(argv, module, needle, tmp_path, monkeypatch,
+                                                 capsys):  # fmt: skip
+    """Without the extra a run needs (its module not importable), the command stops at once
+    with one line naming the extra and how to install it — before any episode ran."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == module else real(name, *a))  # fmt: skip
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    code, _, err = run(["simulate", "no_traffic:duration=5", "--seeds", "1", "--out",
+                        str(tmp_path / "o"), *argv], capsys)  # fmt: skip
+    assert code == 2 and needle in err and "pip install 'cavplan[" in err
+    assert not (tmp_path / "o" / "summary.json").exists()

@@ -31,9 +31,9 @@ def run(
     machine."""
     from distributed import Client
 
-    from cavplan.bench.planning import machine
     from cavplan.studies import campaign as cm
     from cavplan.studies.campaign import local_cluster
+    from cavplan.studies.metadata import machine
 
     planners, code = tuple(planners), cm.code_fingerprint()
     cases = []

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import math
 import os
-import platform
 import statistics
 import time
 import types
@@ -46,6 +45,7 @@ from importlib import metadata
 import numpy as np
 
 from cavplan.longitudinal.candidates import TargetBatch, evaluate_batch, time_grid
+from cavplan.studies.metadata import machine
 
 END_TIMES = (3.0, 3.5, 4.0, 4.5, 5.0)  # t_f [s]
 HORIZON = 5.0  # [s]
@@ -355,11 +355,6 @@ def reactive_planner_peer(problem: PeerProblem, repeats: int, reference: np.ndar
                   commonroad_io=_version("commonroad-io"),
                   disagree=int((ok != reference[: sub.size]).sum()),
                   path="Python sampling objects + ReactivePlanner._check_kinematics")  # fmt: skip
-
-
-def machine() -> dict:
-    return {"python": platform.python_version(), "cores": os.cpu_count(),
-            "machine": platform.machine(), "processor": platform.processor() or None}  # fmt: skip
 
 
 def describe() -> dict:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import copy
 import os
-import platform
 import time
 
 import numpy as np
@@ -24,6 +23,7 @@ from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.longitudinal.candidates import evaluate_sva
 from cavplan.planning.planner import Planner
 from cavplan.road.junction import Junction, load_builtin
+from cavplan.studies.metadata import machine
 
 # five external objects on the target lane [target-lane s, speed]: a dense stream from the left
 BENCH_OBJECTS = ((188.0, 8.0), (160.0, 8.3), (140.0, 7.5), (115.0, 8.0), (90.0, 8.2))
@@ -173,15 +173,6 @@ def run_memory(junction: Junction, options: int, cycles: int, progress=None) -> 
         "rss_end_mb": rss[-1],
         "rss_growth_mb": rss[-1] - rss[0],
         "peak_rss_mb": _peak_rss_mb(),
-    }
-
-
-def machine() -> dict:
-    return {
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "cpus": os.cpu_count(),
-        "processor": platform.processor() or platform.machine(),
     }
 
 

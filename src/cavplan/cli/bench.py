@@ -209,7 +209,7 @@ def _flood_rates(text: str) -> tuple[float | None, ...]:
 def _bench_link(as_json: bool, asn1: Path | None, endpoint: str, messages: int, seeds: int,
                 flood: tuple[float | None, ...] = ()) -> None:  # fmt: skip
     from cavplan.bench import link as bl
-    from cavplan.bench.planning import machine
+    from cavplan.studies.metadata import machine
     from cavplan.v2x.codec import CodecError
     from cavplan.v2x.link import LinkError
 
@@ -365,8 +365,8 @@ def _bench_campaign(as_json: bool, episodes: int, workers: tuple[int, ...],
 
 def _bench_lateral(as_json: bool, every: int, all_solvers: bool) -> None:
     from cavplan.bench.lateral import collect_problems, run_lateral
-    from cavplan.bench.planning import machine
     from cavplan.control.nmpc import NmpcParams
+    from cavplan.studies.metadata import machine
 
     console = Console(stderr=True)
     if sys.stderr.isatty():

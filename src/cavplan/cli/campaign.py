@@ -535,9 +535,11 @@ def _write_files(out: Path, rows: list[dict], summary: dict, as_json: bool, name
                  explained: dict | None) -> bool:  # fmt: skip
     from cavplan.io.jsonable import jsonable
     from cavplan.studies import campaign as cm
+    from cavplan.studies.metadata import run_metadata
     from cavplan.studies.plots import faults_by_planner, t_pga_by_planner
     from cavplan.studies.report import report_markdown
 
+    summary.setdefault("run", run_metadata(summary.get("seed")))
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=1))
     (out / "table.md").write_text(cm.table_markdown(jsonable(summary)))
     (out / "report.md").write_text(

@@ -123,6 +123,9 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``cavplan`` script: runs :data:`app`, maps errors to exit codes.
     Printed to a pipe or a file, the tables are laid out 160 columns wide (rich's default of
     80 would cut their headers and names), unless ``COLUMNS`` says otherwise."""
+    from cavplan.studies.metadata import set_command
+
+    set_command(None if argv is None else ["cavplan", *argv])
     pipe = not sys.stdout.isatty() and "COLUMNS" not in os.environ
     if pipe:
         os.environ["COLUMNS"] = str(PIPE_COLUMNS)

@@ -93,7 +93,10 @@ def experiment(
     figs["fig6"] = ep_plots.st_by_category(f6, planner, out_dir, "fig6_st.png")
     figs["fig7"] = ep_plots.velocity_acceleration_jerk(f34, planner, out_dir, "fig7_v_a_jerk.png")
     table = ex.table_rows(measured)
-    doc = {"paper": ex.PAPER, "measured": measured, "episodes": rows,
+    from cavplan.studies.metadata import run_metadata
+
+    doc = {"run": run_metadata(sorted({r["seed"] for r in rows if "seed" in r}) or None),
+           "paper": ex.PAPER, "measured": measured, "episodes": rows,
            "figures": {k: str(v) for k, v in figs.items() if v is not None}}  # fmt: skip
     (out_dir / "experiment.json").write_text(json.dumps(jsonable(doc), indent=1))
     md = ["# cavplan experiment paper — Sec. V of the seed paper in simulation", "",

@@ -13,7 +13,13 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from cavplan.cli.util import UsageError, endpoint_error, progress_bar, writable_dir_error
+from cavplan.cli.util import (
+    UsageError,
+    endpoint_error,
+    missing_extra,
+    progress_bar,
+    writable_dir_error,
+)
 
 DEFAULT_SIM_ENDPOINT = "tcp/127.0.0.1:7447"  # where `cavplan mec` connects by default
 
@@ -190,7 +196,10 @@ def _write_log(path: Path, episodes, anim: tuple[str, int], planner) -> None:
     if ep is None:
         raise UsageError(f"--log: episode {anim[0]}@{anim[1]} has no frames")
     try:
-        write_episode_mcap(ep, planner.junction, path, planner.config)
+        from cavplan.studies.metadata import as_strings, run_metadata
+
+        meta = as_strings(run_metadata([anim[1]]))
+        write_episode_mcap(ep, planner.junction, path, planner.config, metadata=meta)
     except LogError as e:
         raise UsageError(f"--log: {e}") from None
 
@@ -428,6 +437,10 @@ def simulate(
         raise UsageError("--log needs an episode to log: --animate NAME[@SEED]")
     if log is not None and (log.is_dir() or not log.parent.is_dir()):
         raise UsageError(f"--log: {log} is not a file in an existing directory")
+    if log is not None and (why := missing_extra("viz")) is not None:
+        raise UsageError(f"--log {why}")
+    if any(s.traffic == "sumo" for s in scns) and (why := missing_extra("sumo")) is not None:
+        raise UsageError(f"traffic 'sumo' {why}")
     out_dir = out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"--out: {out_dir} is not a directory")

@@ -5,6 +5,7 @@ starts any work; and the one progress bar of long runs (:func:`progress_bar`).""
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import math
 import sys
@@ -26,6 +27,7 @@ from cavplan.services.zenoh_link import endpoint_error, prefix_error
 __all__ = [
     "UsageError",
     "endpoint_error",
+    "missing_extra",
     "positive_seconds_error",
     "prefix_error",
     "progress_bar",
@@ -114,6 +116,28 @@ def progress_bar(
         "[progress.description]{task.description}", *columns,
         console=console or Console(stderr=True), transient=True, disable=_QUIET,
     )  # fmt: skip
+
+
+EXTRAS = {  # extra → the modules a run needs of it
+    "viz": ("foxglove", "mcap", "google.protobuf"),
+    "sumo": ("libsumo", "sumolib"),
+    "maps": ("lanelet2",),
+    "peers": ("commonroad", "commonroad_dc"),
+}
+
+
+def missing_extra(extra: str) -> str | None:
+    """Why the optional extra ``extra`` cannot be used (a module of it is not installed), as
+    the line to print, or None: checked before a run starts, not at its end."""
+    for module in EXTRAS[extra]:
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):  # (a parent package missing, a broken install)
+            found = False
+        if not found:
+            return (f"needs the '{extra}' extra ({module} is not installed): "
+                    f"pip install 'cavplan[{extra}]'")  # fmt: skip
+    return None
 
 
 def positive_seconds_error(value: float, zero: bool = False) -> str | None:

@@ -12,14 +12,17 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 
 from cavplan.environment.external import ExternalMessage, ExternalReceiver
 from cavplan.environment.objects import EgoState, ObjectState, PlanningInput
 from cavplan.environment.reliability import ReliabilityEstimator
-from cavplan.planning.planner import Planner
+from cavplan.planning.interface import PlannerLike
+from cavplan.planning.result import PlanResult
 from cavplan.sim.scenario import Scenario
 from cavplan.sim.sensing import EgoPerception
 
@@ -79,20 +82,27 @@ class PlanInfo:
     # position (PlanResult.corrupt_objects, unplaced_objects)
     n_corrupt: int = 0
     n_unplaced: int = 0
+    pass_name: str = "algorithm1"  # the pass that chose (PlanResult.pass_name)
 
 
 @dataclass
 class CavStack:
     """The vehicle side of an episode (module docstring)."""
 
+    # a CAV given the L_ext envelopes as delivered verifies them itself (a vehicle process,
+    # services.vehicle_service); this one is given the verified messages
+    wants_raw: ClassVar[bool] = False
     scn: Scenario
-    planner: Planner
+    planner: PlannerLike
     tracker: object  # BaselineTracker | NmpcTracker
     perception: EgoPerception = field(init=False)
     receiver: ExternalReceiver = field(default_factory=ExternalReceiver)
     plan: object = None
     t_plan: float = 0.0
     keep_candidates: bool = False  # record Algorithm 1's candidates in PlanInfo (for logs)
+    # called with (input, result) of every planning call, in order (a second plan under
+    # commit_hold included): what explain and tests record, instead of patching the planner
+    recorder: Callable[[PlanningInput, PlanResult], None] | None = None
     # the last usable L_ext: (its external objects, time stamp, p_rel), for commit_hold
     usable: tuple | None = None
     # last time [s] the ego's view contradicted L_ext (Evidence ghosts, missed, offset,
@@ -150,7 +160,7 @@ class CavStack:
             EgoState(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[5]), t),
             ego_objs + ext_objs, p_rel, t, ext_stamp,
         )  # fmt: skip
-        plan = self.planner.plan(inp, keep_candidates=self.keep_candidates)
+        plan = self._plan(inp)
         tick = time.perf_counter()
         plan_ms = plan.timings_ms["total_ms"]
         plan, held = self._hold(plan, inp, ego_objs)
@@ -168,14 +178,25 @@ class CavStack:
         upto = self.planner.t <= 1.0 / scn.plan_rate + 1e-9  # both ends of the driven part
         jerk_next = float(np.max(np.abs(plan.j[upto]))) if upto.any() else 0.0
         return PlanInfo(
-            t, float(s_e), plan.behavior, plan.feasible, plan.p_risk, plan.t_pga,
-            total_ms, plan.use_external, plan.s.copy(), plan.v.copy(),
-            plan.context, len(ego_objs), len(ext_objs), plan.past_pnr, plan.risk_relaxed, p_rel,
-            np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
-            np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence, jerk_next,
-            plan.jerk_relaxed, held is not None, cand_s, cand_kind, cand_status, plan.first_pass,
-            len(plan.corrupt_objects), len(plan.unplaced_objects),
+            t=t, s=float(s_e), behavior=plan.behavior, feasible=plan.feasible,
+            p_risk=plan.p_risk, t_pga=plan.t_pga, total_ms=total_ms,
+            use_external=plan.use_external, plan_s=plan.s.copy(), plan_v=plan.v.copy(),
+            context=plan.context, n_ego=len(ego_objs), n_ext=len(ext_objs),
+            past_pnr=plan.past_pnr, risk_relaxed=plan.risk_relaxed, p_rel=p_rel,
+            ego_xy=np.array([[o.x, o.y] for o in ego_objs]).reshape(-1, 2),
+            ext_xy=np.array([[o.x, o.y] for o in ext_objs]).reshape(-1, 2), evidence=evidence,
+            jerk_next=jerk_next, jerk_relaxed=plan.jerk_relaxed, held=held is not None,
+            candidates_s=cand_s, candidates_kind=cand_kind, candidates_status=cand_status,
+            first_pass=plan.first_pass, n_corrupt=len(plan.corrupt_objects),
+            n_unplaced=len(plan.unplaced_objects), pass_name=plan.pass_name,
         )  # fmt: skip
+
+    def _plan(self, inp: PlanningInput) -> PlanResult:
+        """One call of the planner, passed on to the recorder."""
+        result = self.planner.plan(inp, keep_candidates=self.keep_candidates)
+        if self.recorder is not None:
+            self.recorder(inp, result)
+        return result
 
     def _hold(self, plan, inp: PlanningInput, ego_objs: tuple):
         """Commitment under a loss of L_ext (``EnvironmentParams.commit_hold``). A cycle whose
@@ -204,7 +225,7 @@ class CavStack:
             return plan, None
         held = replace(inp, objects=ego_objs + usable[0], p_rel=usable[2],
                        external_timestamp=usable[1], held=True)  # fmt: skip
-        again = self.planner.plan(held, keep_candidates=self.keep_candidates)
+        again = self._plan(held)
         if again.use_external and again.behavior in MERGING:
             return again, held
         return plan, None

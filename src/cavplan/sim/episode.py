@@ -42,8 +42,10 @@ from cavplan.config import PlannerConfig
 from cavplan.control.baseline import BaselineParams
 from cavplan.control.nmpc import NmpcParams
 from cavplan.control.tracking import BaselineTracker, NmpcTracker, SolveRecord
-from cavplan.environment.objects import ObjectState
+from cavplan.environment.objects import ObjectState, PlanningInput
+from cavplan.planning.interface import PlannerLike
 from cavplan.planning.planner import Planner
+from cavplan.planning.result import PlanResult
 from cavplan.road.geometry import box_corners
 from cavplan.road.junction import Junction, Lane, load_builtin
 from cavplan.road.path import wrap_angle
@@ -388,21 +390,24 @@ def _closing_sumo(run: Callable[..., Episode]) -> Callable[..., Episode]:
 def run_episode(
     scn: Scenario,
     seed: int,
-    planner: Planner | None = None,
+    planner: PlannerLike | None = None,
     controller: BaselineParams | NmpcParams | None = None,
     model: VehicleModel | None = None,
     record_frames: bool = True,
     tracker: BaselineTracker | NmpcTracker | None = None,
     transport: Callable[[SimulatedLink], MecLink] | None = None,
     cav: CavStack | None = None,
+    recorder: Callable[[PlanningInput, PlanResult], None] | None = None,
 ) -> Episode:
-    """Simulate one episode of ``scn`` with ``seed`` (module docstring). ``controller``
-    overrides the settings of the tracker ``scn.controller`` selects (its type must match);
-    ``tracker`` replaces the tracker altogether (it must be fresh); ``transport`` makes the
-    MEC link from the episode's simulated radio link (default: the MEC in this process,
-    :class:`cavplan.v2x.link.InProcessLink`; the caller closes what it made); ``cav`` the
-    vehicle's software (default :class:`cavplan.sim.cav.CavStack` in this process, with
-    ``tracker``). ``scn.traffic == "sumo"``: SUMO drives the main road
+    """Simulate one episode of ``scn`` with ``seed`` (module docstring). ``planner``: any
+    :class:`~cavplan.planning.interface.PlannerLike` (default the paper's planner on the
+    built-in junction); ``controller`` overrides the settings of the tracker ``scn.controller``
+    selects (its type must match); ``tracker`` replaces the tracker altogether (it must be
+    fresh); ``transport`` makes the MEC link from the episode's simulated radio link (default:
+    the MEC in this process, :class:`cavplan.v2x.link.InProcessLink`; the caller closes what it
+    made); ``cav`` the vehicle's software (default :class:`cavplan.sim.cav.CavStack` in this
+    process, with ``tracker``); ``recorder`` is called with the input and the result of every
+    planning call. ``scn.traffic == "sumo"``: SUMO drives the main road
     (:mod:`cavplan.sim.sumo_traffic`; the minor-road vehicle ahead stays on the internal model
     until it has merged); ``"replay"``: ``scn.recorded`` replayed (:mod:`cavplan.sim.replay`)."""
     planner = planner or Planner(load_builtin("occluded_yield_junction"), PlannerConfig())
@@ -471,7 +476,7 @@ def run_episode(
     else:
         mec_link = transport(link)
     if cav is None:
-        cav = CavStack(scn, planner, tracker, keep_candidates=record_frames)
+        cav = CavStack(scn, planner, tracker, keep_candidates=record_frames, recorder=recorder)
     evidence: list = []
 
     dt = scn.physics_dt
@@ -558,7 +563,7 @@ def run_episode(
                 )
             )
         # a vehicle process checks the envelopes itself (cavplan.services.vehicle_service)
-        raw = getattr(cav, "wants_raw", False)
+        raw = cav.wants_raw
         deliveries = mec_link.deliver_raw(t) if raw else mec_link.deliver(t)
 
         # the CAV: deliveries, a planning cycle at the planning ticks, the command

@@ -44,7 +44,7 @@ from itertools import islice
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import beta
+from scipy.stats import binomtest
 
 from cavplan.config import LimitParams
 from cavplan.sim.scenario import BUILTIN, EGO_FREE_MERGE_TIME, MainRoadVehicle, Scenario
@@ -426,11 +426,10 @@ def _run_windowed(
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    """Two-sided Clopper–Pearson interval of a binomial rate k/n at ``level``."""
-    a = 1.0 - level
-    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
-    return lo, hi
+    """Two-sided Clopper–Pearson interval of a binomial rate k/n at ``level`` (scipy.stats'
+    exact binomial interval)."""
+    ci = binomtest(k, n).proportion_ci(confidence_level=level, method="exact")
+    return float(ci.low), float(ci.high)
 
 
 def _stats(rows: list[dict]) -> dict:

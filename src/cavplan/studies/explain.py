@@ -106,19 +106,9 @@ def explain_job(seed: int, index: int, planner_name: str = "full", keep: int = 1
     fault = fault_class(scn)
     scn = planner_scenario(scn, planner_name)
     planner = make_planner(planner_name)
-    calls: list[tuple] = []  # (input, result) of every call, in order
-    plan = planner.plan
-
-    def recording(inp, *args, **kw):
-        res = plan(inp, *args, **kw)
-        calls.append((inp, res))
-        return res
-
-    planner.plan = recording  # the instance's attribute shadows the method
-    try:
-        ep = run_episode(scn, index, planner, record_frames=False)
-    finally:
-        del planner.plan
+    calls: list[tuple] = []  # (input, result) of every planning call, in order
+    ep = run_episode(scn, index, planner, record_frames=False,
+                     recorder=lambda inp, res: calls.append((inp, res)))  # fmt: skip
     m = episode_metrics(ep, planner)
     cfg = planner.config
     jmax = cfg.limits.jerk_max

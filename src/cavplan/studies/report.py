@@ -22,6 +22,7 @@ fingerprint, as they do not change how an episode runs.
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import bootstrap
 
 from cavplan.studies.campaign import JERK_BOUND, first_pass_failed, jerk_over
 
@@ -66,11 +67,12 @@ def paired_ratio(
     ex = p[:, 0] - p[:, 1]
     ci = sd = se = None
     if n > 1:
-        rng = np.random.default_rng(seed)
-        chunk = max(1, BOOT_CHUNK // n)  # resamples at a time: bounded memory at any n
-        boot = np.concatenate([_resampled_ratio(p, rng, min(chunk, n_boot - i))
-                               for i in range(0, n_boot, chunk)])  # fmt: skip
-        lo, hi = np.percentile(boot, [2.5, 97.5])
+        boot = bootstrap(
+            (p[:, 0], p[:, 1]), _ratio_of_means, paired=True, vectorized=True,
+            n_resamples=n_boot, batch=max(1, BOOT_CHUNK // n),  # bounded memory at any n
+            method="percentile", confidence_level=0.95, rng=np.random.default_rng(seed),
+        )  # fmt: skip
+        lo, hi = boot.confidence_interval
         ci, sd = (float(lo), float(hi)), float(ex.std(ddof=1))
         se = sd / np.sqrt(n)
     return {
@@ -81,10 +83,9 @@ def paired_ratio(
     }  # fmt: skip
 
 
-def _resampled_ratio(p: np.ndarray, rng: np.random.Generator, k: int) -> np.ndarray:
-    """Ratio of the column means of ``k`` resamples (with replacement) of the rows of ``p``."""
-    pick = rng.integers(0, p.shape[0], size=(k, p.shape[0]))
-    return p[pick, 0].mean(axis=1) / p[pick, 1].mean(axis=1)
+def _ratio_of_means(a: np.ndarray, b: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Ratio of the means of the paired samples a and b along ``axis``."""
+    return a.mean(axis=axis) / b.mean(axis=axis)
 
 
 def fault_table(rows: list[dict], planner: str, ref: str) -> list[dict]:

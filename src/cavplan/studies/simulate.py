@@ -236,8 +236,11 @@ def write_results(
 
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
-    summary = {"episodes": rows, "scenarios": category_summary(rows), **link_health(rows),
-               "aborted": aborted}  # fmt: skip
+    from cavplan.studies.metadata import run_metadata
+
+    seeds = sorted({r["seed"] for r in rows if "seed" in r})
+    summary = {"run": run_metadata(seeds), "episodes": rows, "scenarios": category_summary(rows),
+               **link_health(rows), "aborted": aborted}  # fmt: skip
     files["summary"] = out_dir / "summary.json"
     files["summary"].write_text(json.dumps(jsonable(summary), indent=1) + "\n")
     for name, fn in (
@@ -257,5 +260,6 @@ def write_results(
             files["animation"] = animate_episode(ep, planner, out_dir / "episode.gif")
             if progress:
                 progress("animation")
-    files["report"] = report.write_report(out_dir, rows, summary["scenarios"], files)
+    files["report"] = report.write_report(out_dir, rows, summary["scenarios"], files,
+                                          summary["run"])  # fmt: skip
     return files

@@ -326,6 +326,7 @@ def write_episode_mcap(
     path: str | os.PathLike,
     planner_config: PlannerConfig | None = None,
     ego_sensor: SensorParams | None = None,
+    metadata: dict[str, str] | None = None,
 ) -> dict:
     """Write ``episode`` (run on ``junction``, with frames) as an MCAP file at ``path``.
 
@@ -333,7 +334,8 @@ def write_episode_mcap(
     ``PlannerConfig()``, as in ``run_episode``); ``ego_sensor`` the ego's field of view
     (default ``EgoPerceptionParams().sensor``, as in the simulation). An existing file is
     replaced; the log is written to a temporary file beside it first, so a failed write leaves
-    no partial log. Returns {"path", "frames", "t_end" [s], "channels": {topic: {"schema",
+    no partial log. ``metadata`` (text values) goes into the log as its metadata record
+    ``cavplan.run``. Returns {"path", "frames", "t_end" [s], "channels": {topic: {"schema",
     "messages"}}}. Raises :class:`LogError` (module docstring)."""
     cycles = _frames_and_plans(episode)
     target = _target_path(path)
@@ -366,6 +368,8 @@ def write_episode_mcap(
             else:
                 js = _JSON_SCHEMAS[topic]
                 channels[topic] = foxglove.Channel(topic, schema=js, context=context)
+        if metadata:
+            writer.write_metadata("cavplan.run", {str(k): str(v) for k, v in metadata.items()})
         for ns, batch in _messages(d, cycles, ctx):
             for topic, msg in batch:
                 channels[topic].log(msg, log_time=ns)

@@ -50,8 +50,11 @@ def _table(rows: list[dict], columns) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def write_report(out_dir: Path, rows: list[dict], scenarios: list[dict], files: dict) -> Path:
-    """Write ``out_dir/report.html`` and return its path."""
+def write_report(
+    out_dir: Path, rows: list[dict], scenarios: list[dict], files: dict, run: dict | None = None
+) -> Path:
+    """Write ``out_dir/report.html`` and return its path; ``run``: the run's metadata
+    (:func:`cavplan.studies.metadata.run_metadata`), shown at the end."""
     figs = "".join(
         f"<figure><img src='{html.escape(files[key].name)}' alt='{html.escape(cap)}'>"
         f"<figcaption>{html.escape(cap)}</figcaption></figure>"
@@ -78,8 +81,24 @@ img {{ max-width: 900px; border: 1px solid #ddd; }}
 {figs}
 <h2>Episodes</h2>
 {_table(rows, COLUMNS)}
+{_run_section(run)}
 </body></html>
 """
     path = out_dir / "report.html"
     path.write_text(page, encoding="utf-8")
     return path
+
+
+def _run_section(run: dict | None) -> str:
+    """The run's metadata as a two-column table (nothing without it)."""
+    if not run:
+        return ""
+    flat = []
+    for k, v in run.items():
+        if isinstance(v, dict):
+            flat += [(f"{k}.{kk}", vv) for kk, vv in v.items()]
+        else:
+            flat.append((k, v))
+    body = "".join(f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(str(v))}</td></tr>"
+                   for k, v in flat)  # fmt: skip
+    return f"<h2>Run</h2>\n<table>{body}</table>"
