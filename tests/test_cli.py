@@ -224,3 +224,26 @@ def test_help_keeps_units_and_brackets(argv: list[str], needle: str, capsys) -> 
         main(argv)
     assert e.value.code == 0
     assert needle in " ".join(capsys.readouterr().out.split())
+
+
+def test_snapshots_json_lists_every_shipped_snapshot(capsys):
+    from cavplan.planning.snapshot import BUILTIN_SNAPSHOTS
+
+    code, out, _ = run(["snapshots", "--json"], capsys)
+    items = json.loads(out)
+    assert code == 0 and [i["name"] for i in items] == [f"builtin:{n}" for n in
+                                                         sorted(BUILTIN_SNAPSHOTS)]  # fmt: skip
+    assert all(Path(i["path"]).is_file() and i["description"] for i in items)
+
+
+def test_version_help_and_output_options(capsys):
+    from cavplan import __version__
+
+    assert run(["--version"], capsys)[:2] == (0, f"cavplan {__version__}\n")
+    code, out, _ = run(["-h"], capsys)
+    assert code == 0 and "--quiet" in out and "--verbose" in out and "Commands" in out
+    code, out, _ = run(["plan", "-h"], capsys)
+    assert code == 0 and "SNAPSHOT" in out.upper()
+    code, out, err = run(["-q", "-v", "version"], capsys)
+    assert_one_line_error(code, out, err)
+    assert "exclude each other" in err

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import json
 import math
 import os
 import sys
@@ -367,3 +368,20 @@ def test_the_run_metadata_is_the_logs_metadata_record(episode, junction, tmp_pat
     got = dict(records[0].metadata)
     assert got == meta and got["command"] == "cavplan simulate gap --log x.mcap"
     assert got["seeds"] == "[0]" and got["machine.cpus"] == str(os.cpu_count())
+
+
+def test_the_foxglove_layout_shows_the_logs_topics():
+    """The shipped layout (written beside a log by `simulate --log`) is JSON whose 3D panel
+    shows every scene topic of the log, and whose plots and message panel read topics and
+    fields the log has."""
+    layout = json.loads(ml.LAYOUT.read_text())
+    panels = layout["configById"]
+    scene = {t for t, s in ml.TOPICS.items() if s == ml.SCENE}
+    assert set(panels["3D!cavplan"]["topics"]) == scene
+    for key, cfg in panels.items():
+        for path in [p["value"] for p in cfg.get("paths", [])] + [cfg.get("topicPath", "")]:
+            if path:
+                topic, _, field = path.partition(".")
+                assert topic in ml.TOPICS, key
+                assert not field or field in ml._DECISION_FIELDS, path
+    assert ml.layout_path("/a/run.mcap").name == "run.layout.json"

@@ -401,10 +401,22 @@ def _bench_lateral(as_json: bool, every: int, all_solvers: bool) -> None:
     out_console.print(f"machine: {out['machine']}")
 
 
-def snapshots() -> None:
+def snapshots(
+    as_json: Annotated[
+        bool, typer.Option("--json", help="print [{name, description, path}] as JSON")
+    ] = False,
+) -> None:
     """List the shipped planning snapshots (use them as builtin:NAME)."""
     from cavplan.planning.snapshot import BUILTIN_SNAPSHOTS, load_snapshot
 
+    if as_json:
+        items = [
+            {"name": f"builtin:{name}", "description": load_snapshot(path).description or "",
+             "path": str(path)}
+            for name, path in sorted(BUILTIN_SNAPSHOTS.items())
+        ]  # fmt: skip
+        sys.stdout.write(json.dumps(items, indent=1) + "\n")
+        return
     table = Table(title="shipped snapshots")
     table.add_column("name")
     table.add_column("description")

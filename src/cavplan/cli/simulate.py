@@ -190,7 +190,7 @@ def _write_solution(out_dir: Path, episodes, anim: tuple[str, int], case) -> Pat
 
 def _write_log(path: Path, episodes, anim: tuple[str, int], planner) -> None:
     """The MCAP log of the animated episode (one-line error if it did not run or fails)."""
-    from cavplan.viz.mcap_log import LogError, write_episode_mcap
+    from cavplan.viz.mcap_log import LAYOUT, LogError, layout_path, write_episode_mcap
 
     ep = next((e for e in episodes if e.frames and (e.scenario.name, e.seed) == anim), None)
     if ep is None:
@@ -200,6 +200,8 @@ def _write_log(path: Path, episodes, anim: tuple[str, int], planner) -> None:
 
         meta = as_strings(run_metadata([anim[1]]))
         write_episode_mcap(ep, planner.junction, path, planner.config, metadata=meta)
+        # the Foxglove layout of these topics beside it (Layouts → Import from file)
+        layout_path(path).write_text(LAYOUT.read_text())
     except LogError as e:
         raise UsageError(f"--log: {e}") from None
 
@@ -507,6 +509,7 @@ def simulate(
         )  # fmt: skip
     console = Console()
     console.print(table)
+    console.print(f"trajectories (CSV per episode): {files['trajectories']}")
     console.print(f"report: {files['report']}")
     if solution is not None:
         console.print(f"CommonRoad solution for planning problem {case.planning_problem_id}: "

@@ -223,12 +223,29 @@ def health_warnings(health: dict) -> list[str]:
     return out
 
 
+TRAJECTORY_COLUMNS = ("t_s", "x_m", "y_m", "yaw_rad", "v_mps", "steer_rad", "a_mps2", "s_m",
+                      "d_m")  # fmt: skip
+
+
+def write_trajectories(out_dir: Path, episodes: list[Episode]) -> Path:
+    """The CAV's executed trajectory of each episode as ``out_dir/SCENARIO-SEED.csv``, one row
+    per physics step, columns :data:`TRAJECTORY_COLUMNS` (SI units, map frame; s and d on the
+    route). Returns ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for ep in episodes:
+        table = np.column_stack([ep.t, ep.state[:, :6], ep.s, ep.d])
+        np.savetxt(out_dir / f"{ep.scenario.name}-{ep.seed}.csv", table, delimiter=",",
+                   fmt="%.6g", header=",".join(TRAJECTORY_COLUMNS), comments="")  # fmt: skip
+    return out_dir
+
+
 def write_results(
     out_dir: Path, episodes: list[Episode], rows: list[dict], planner: Planner,
     animate: tuple[str, int] | None, progress: Callable[[str], None] | None = None,
     aborted: dict | None = None,
 ) -> dict[str, Path]:  # fmt: skip
-    """summary.json, the PNG figures, the animation (if its episode ran) and report.html.
+    """summary.json, the CAV's trajectory per episode (:func:`write_trajectories`), the PNG
+    figures, the animation (if its episode ran) and report.html.
     summary.json: the rows, the per-scenario summary, :func:`link_health` and ``aborted``
     (:meth:`RunAborted.summary`, None for a run that ran to its end)."""
     from cavplan.viz import episode_plots, report
@@ -243,6 +260,7 @@ def write_results(
                **link_health(rows), "aborted": aborted}  # fmt: skip
     files["summary"] = out_dir / "summary.json"
     files["summary"].write_text(json.dumps(jsonable(summary), indent=1) + "\n")
+    files["trajectories"] = write_trajectories(out_dir / "trajectories", episodes)
     for name, fn in (
         ("st", episode_plots.st_by_category),
         ("d_lane", episode_plots.d_lane_over_s),

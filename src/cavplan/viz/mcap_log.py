@@ -114,6 +114,15 @@ _JSON_SCHEMAS = {
 }  # fmt: skip
 
 
+LAYOUT = Path(__file__).resolve().parents[1] / "data" / "foxglove_layout.json"  # Foxglove layout
+
+
+def layout_path(log: str | os.PathLike) -> Path:
+    """Where the Foxglove layout goes beside the log ``log``: ``NAME.layout.json``."""
+    p = Path(log)
+    return p.with_name(p.name.removesuffix(".mcap") + ".layout.json")
+
+
 class LogError(ValueError):
     """An MCAP log that cannot be written or read (one-line message)."""
 

@@ -91,7 +91,7 @@ def _input(j, s_ego: float, v: float, a: float, car_x: float) -> PlanningInput:
 
 @pytest.mark.parametrize("v0", [1.0, 2.0])
 def test_committed_exactly_when_the_brake_ends_past_the_hold_limit(v0):
-    """Hand kinematics of the brake ramp (as in test_committed), against s_hold_ref."""
+    """Hand kinematics of the brake ramp (as in test_planner_committed.py), against s_hold_ref."""
     lim = PFAR.config.limits
     a, jk = -lim.a_min, lim.jerk_emergency
     tau = a / jk
