@@ -4,8 +4,8 @@ Hypothesis draws the ego anywhere on the built-in junction's route (biased towar
 junction), 0-6 objects on the target lane, the opposite lane, the ego lane or anywhere, with
 random sources, ages (stale, fresh, future), predictions, reliabilities and external-source
 states, plus absurd values (NaN/inf fields, NaN p_rel, huge speeds). The truths are the
-constraints of paper eq. 11 as stated in MATH.md §2 and planning/constraints.py, checked here on
-the returned arrays point by point: the speed-limit profile is rebuilt in this file from the
+constraints of paper eq. 11 as stated in docs/design.md §2 and planning/constraints.py, checked
+here on the returned arrays point by point: the speed-limit profile is rebuilt in this file from the
 route's curvature samples (validated against hand values in test_safety.py), and the emergency
 fallback is checked against its physical contract (it only brakes).
 """

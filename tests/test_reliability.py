@@ -41,7 +41,8 @@ def _run(est, cycles, ego_xy, ego_fn, ext_fn, t0=0.0, stamp_lag=0.02):
 
 @pytest.mark.parametrize("r,s", [(50, 1), (50, 5), (0, 0), (12.3, 0.7), (80, 20)])
 def test_p_rel_is_the_beta_tail_integral(r, s):
-    """1 − I_ϑ(α, β) against ∫_ϑ^1 Beta(x; α, β) dx by quadrature; MATH.md's examples."""
+    """1 − I_ϑ(α, β) against ∫_ϑ^1 Beta(x; α, β) dx by quadrature; the examples of
+    docs/design.md §5."""
     a, b = r + P.base_rate * P.prior_weight, s + (1 - P.base_rate) * P.prior_weight
     tail, _ = quad(lambda x: x ** (a - 1) * (1 - x) ** (b - 1) / beta_fn(a, b), P.threshold, 1)
     assert float(p_rel_from_evidence(r, s)) == pytest.approx(tail, rel=1e-7, abs=1e-12)

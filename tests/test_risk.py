@@ -1,4 +1,4 @@
-"""Tests of the risk model (paper eqs. 5-8, MATH.md §4) and its compiled kernel.
+"""Tests of the risk model (paper eqs. 5-8, docs/design.md §4) and its compiled kernel.
 
 Independent truths: numerical quadrature of the Gaussian pdf (scipy.integrate.quad), hand
 computations of the safety interval where both vehicles stand still (s⁺ = s⁻ = half the summed

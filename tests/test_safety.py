@@ -95,7 +95,7 @@ def random_safe_distance_cases(n: int, seed: int) -> list[tuple[float, float, fl
 
 
 def leader_outlives_follower(v_f, v_l, delta, a_f, a_l) -> bool:
-    """D_cross region of MATH.md *and* the speeds really equalise at a positive speed.
+    """D_cross region of docs/design.md §3 *and* the speeds really equalise at a positive speed.
 
     With v_l' = v_l − |a_l|δ the speeds meet at τ = (v_f − v_l')/(|a_f| − |a_l|) after δ at speed
     v_l' − |a_l|τ, which is positive iff v_l'/|a_l| > v_f/|a_f|.

@@ -53,7 +53,7 @@ class LimitParams(_Frozen):
 
 
 class SafetyParams(_Frozen):
-    """Parameters of the safe distance (MATH.md §3) and the rational-driver assumption."""
+    """Parameters of the safe distance (docs/design.md §3) and the rational-driver assumption."""
 
     ego_reaction_time: float = Field(0.3, ge=0, description="ego reaction time δ [s]")
     other_reaction_time: float = Field(1.0, ge=0, description="other road users' δ [s]")

@@ -1,4 +1,4 @@
-"""Speed-limit profiles of the situation context (paper eqs. 2 and 4, MATH.md §2).
+"""Speed-limit profiles of the situation context (paper eqs. 2 and 4, docs/design.md §2).
 
 Static: v_max(s) = min(v_sl(s), sqrt(a⊥,max/|κ(s)|)) (eq. 2). The S_RA heuristic "passengers
 drive through curves at constant speed" makes it piecewise constant: v_sl, or the speed at the

@@ -1,4 +1,4 @@
-"""Frenet single-track model of the lateral NMPC (MATH.md §6) as compiled kernels.
+"""Frenet single-track model of the lateral NMPC (docs/design.md §6) as compiled kernels.
 
 State x = (s [m], d [m], Δψ [rad], v [m/s], a [m/s²], δ [rad]), input u = (u_δ [rad/s],
 u_a [m/s³]); along the horizon the route curvature is linearised, κ(s) = κ̄ + κ̄' (s − s̄):

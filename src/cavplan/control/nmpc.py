@@ -1,4 +1,4 @@
-"""Lateral trajectory tracking by nonlinear MPC (paper Sec. IV-E, MATH.md §6).
+"""Lateral trajectory tracking by nonlinear MPC (paper Sec. IV-E, docs/design.md §6).
 
 The longitudinal planner fixes s∥(t), v∥(t), a∥(t); this controller stabilises that plan along
 the reference path with the nonlinear single-track model in Frenet coordinates of

@@ -478,7 +478,7 @@ def extract_relevant_objects(
                               rk.sigma_min), zero, rk.worst_case_length, worst=True))  # fmt: skip
         on_ego.append(True)
 
-    # virtual vehicle at the end of sight of the source in use (MATH.md §4); a source that
+    # virtual vehicle at the end of sight of the source in use (docs/design.md §4); a source that
     # reported an object without a usable position observes nothing (rule 1)
     if eos_ego is None:
         ego_xy = route.point_at(np.array([s_ego]))[0]

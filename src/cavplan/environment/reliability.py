@@ -1,4 +1,4 @@
-"""Online reliability p_rel of the external environment model (paper eq. 6, MATH.md §5).
+"""Online reliability p_rel of the external environment model (paper eq. 6, docs/design.md §5).
 
 Subjective logic with a Beta opinion: positive evidence r, negative evidence s, prior weight W
 and base rate a give Beta(α = r + aW, β = s + (1 − a)W), and

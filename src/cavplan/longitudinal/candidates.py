@@ -143,7 +143,7 @@ def _gather_closed_form(
     w_t: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Closed-form s, v, a, u on the grid: per-segment coefficients gathered by flat index,
-    then Horner's scheme (MATH.md §1 formulas)."""
+    then Horner's scheme (docs/design.md §1 formulas)."""
     k, n1 = t_start.shape
     flat = (np.arange(k)[:, None] * n1 + seg).ravel()
 

@@ -1,10 +1,11 @@
 """Compiled evaluation of candidates on the grid (numba), the planner's hot path.
 
-`evaluate_grid` is the closed-form solution of eq. 9 (MATH.md §1) evaluated at every grid time of
-every candidate, one fused loop instead of ~40 numpy temporaries; it is what `cavplan bench` calls
-the floor. `check_grid` then walks the same arrays once for the constraints of eq. 11 and the
-PNR/PGA of the stop set (MATH.md §3). Both produce exactly what the numpy reference functions in
-`candidates.py`, `planning/constraints.py` and `safety/iss.py` produce (tested).
+`evaluate_grid` is the closed-form solution of eq. 9 (docs/design.md §1) evaluated at every grid
+time of every candidate, one fused loop instead of ~40 numpy temporaries; it is what `cavplan
+bench` calls the floor. `check_grid` then walks the same arrays once for the constraints of
+eq. 11 and the PNR/PGA of the stop set (docs/design.md §3). Both produce exactly what the numpy
+reference functions in `candidates.py`, `planning/constraints.py` and `safety/iss.py` produce
+(tested).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def _evaluate_poly(starts, t_start, r, t, s, v, a, j):  # pragma: no cover - com
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _evaluate_log(starts, t_start, r, t, w_t, s, v, a, j):  # pragma: no cover - compiled
-    """General w_t: the polynomial part plus R times the log antiderivatives (MATH.md §1)."""
+    """General w_t: the polynomial part plus R times the log antiderivatives (docs/design.md §1)."""
     _evaluate_poly(starts, t_start, r, t, s, v, a, j)
     k_n, n_seg = t_start.shape
     g_n = t.shape[0]

@@ -1,4 +1,4 @@
-"""Analytic solution of the time-weighted-jerk OCP (paper eq. 9, MATH.md §1).
+"""Analytic solution of the time-weighted-jerk OCP (paper eq. 9, docs/design.md §1).
 
 Minimise ∫₀ᵀ w(t) u(t)² dt, w(t) = (w_t + t)/(2 + 2t), for the triple integrator s' = v, v' = a,
 a' = u with both end states fixed. The optimal jerk is u(t) = q(t)(1 + t)/(t + w_t) with
@@ -48,7 +48,7 @@ def _log_basis(t: np.ndarray, w_t: float) -> tuple[np.ndarray, np.ndarray, np.nd
 def _closed_form_state(
     x0: np.ndarray, c: np.ndarray, t: np.ndarray, w_t: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(s, v, a, u) at local time t of the segment (MATH.md §1 formulas)."""
+    """(s, v, a, u) at local time t of the segment (docs/design.md §1 formulas)."""
     s0, v0, a0 = x0[..., 0], x0[..., 1], x0[..., 2]
     r0, r1, r2, big_r = _r_coefficients(c, w_t)
     t2 = t * t

@@ -2,7 +2,7 @@
 
 The numpy version materialises (K, W, N_o) arrays for the safe distances and the normal masses;
 at 1,000 candidates that dominates a planning cycle (see `cavplan bench`). This kernel walks each
-candidate's passageway once, computes s⁻, s⁺ (MATH.md §3) and the enveloped normal mass
+candidate's passageway once, computes s⁻, s⁺ (docs/design.md §3) and the enveloped normal mass
 (corrected eq. 7 under the σ rule of `cavplan.risk.model`) in registers, and skips the two Φ
 evaluations where the mass is below 1e-16.
 """

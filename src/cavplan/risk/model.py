@@ -1,4 +1,4 @@
-"""Risk model: set-based safety plus probabilistic perception (paper eqs. 5-8, MATH.md §4).
+"""Risk model: set-based safety plus probabilistic perception (paper eqs. 5-8, docs/design.md §4).
 
 For each candidate and each relevant or virtual object i with Gaussian prediction μ_i(t), σ_i(t)
 along the target lane, the probability that the object is inside the ego's safety interval

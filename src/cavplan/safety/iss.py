@@ -1,4 +1,5 @@
-"""Invariably-safe-set under-approximations along the ego path (MATH.md §3, paper Sec. III-B).
+"""Invariably-safe-set under-approximations along the ego path (docs/design.md §3, paper
+Sec. III-B).
 
 Stop set: s + v δ + v²/(2|a_min|) ≤ s_stop — the fail-safe braking still stops before the yield
 line. The point of no return (PNR) of a candidate is its last grid state in the stop set; the point

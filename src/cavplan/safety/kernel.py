@@ -1,6 +1,6 @@
 """Compiled scalar safe distance (numba), shared by the constraint and the risk kernels.
 
-The same formula as `safe_distance.safe_distance` (MATH.md §3, with the crossing condition
+The same formula as `safe_distance.safe_distance` (docs/design.md §3, with the crossing condition
 t* ≤ v_l/|a_l|), for one pair of speeds; tested against it.
 """
 

@@ -1,4 +1,5 @@
-"""Reachable positions of another road user under the rational-driver assumption (MATH.md §3).
+"""Reachable positions of another road user under the rational-driver assumption
+(docs/design.md §3).
 
 A rational driver keeps v ≤ v_cap and brakes no harder than |a_brake|; it accelerates at most with
 a_acc. Its position at time t lies in [lo(t), hi(t)]: lo from braking at once to standstill, hi

@@ -1,4 +1,4 @@
-"""Safe distance between a follower and a leader that both brake (MATH.md §3).
+"""Safe distance between a follower and a leader that both brake (docs/design.md §3).
 
 The follower reacts after δ [s] and brakes with |a_f| [m/s²]; the leader brakes at once with
 |a_l|. Δ_safe is the smallest gap [m] (between reference points, vehicle lengths excluded) that
@@ -25,8 +25,8 @@ def safe_distance(
     D_cross = (v_f − v_l)δ + ½|a_l|δ² + (v_f − v_l')²/(2(|a_f| − |a_l|)), v_l' = v_l − |a_l|δ,
     applied only when |a_f| > |a_l|, v_f > v_l' > 0 and the speeds equalise at
     t* = (v_f − v_l + |a_f|δ)/(|a_f| − |a_l|) before the leader stands still (t* ≤ v_l/|a_l|);
-    otherwise the leader stops first and D_end is the binding gap. (MATH.md §3 prints the
-    condition without the last clause, which overestimates the gap; checked against simulation.)
+    otherwise the leader stops first and D_end is the binding gap. (Without the last clause
+    the condition overestimates the gap; checked against simulation, docs/design.md §3.)
     """
     v_f = np.maximum(np.asarray(v_f, dtype=float), 0.0)
     v_l = np.maximum(np.asarray(v_l, dtype=float), 0.0)

@@ -1,7 +1,7 @@
 """Ego vehicle: nonlinear single-track (bicycle) model with actuator lag and limits.
 
 State x = (x [m], y [m], ψ [rad], v [m/s], δ [rad], a [m/s²]) in the map frame; inputs are the
-commanded steering angle δ_cmd [rad] and acceleration a_cmd [m/s²]. Dynamics (MATH.md §6, the
+commanded steering angle δ_cmd [rad] and acceleration a_cmd [m/s²]. Dynamics (docs/design.md §6, the
 model of the lateral tracking, here in world coordinates):
 
     ẋ = v cos ψ,  ẏ = v sin ψ,  ψ̇ = v δ / (l (1 + (v/v_char)²)),
