@@ -26,6 +26,7 @@ from cavplan.safety.iss import Passageway
 from cavplan.sim.episode import oracle_objects, run_episode
 from cavplan.sim.scenario import BUILTIN
 from cavplan.studies import campaign as cm
+from cavplan.studies import statistics as cst
 
 GAPS = SafetyGaps(ego_reaction=0.3, ego_brake=4.0, other_reaction=1.0, other_brake_follow=4.0,
                   other_brake_lead=6.0, ego_length=4.8)  # fmt: skip
@@ -194,9 +195,9 @@ def test_t_pga_ratio_and_table_on_hand_rows(tmp_path):
     rows = [row("full", 0, 20.0), row("full", 1, 24.0), row("full", 2, None),
             row("oracle", 0, 20.0), row("oracle", 1, 20.0), row("oracle", 2, 22.0),
             row("creeper", 0, 30.0), row("creeper", 1, 30.0), row("creeper", 2, 31.0)]  # fmt: skip
-    r = cm.t_pga_ratio(rows, "full", "oracle")
+    r = cst.t_pga_ratio(rows, "full", "oracle")
     assert r == {"episodes": 2, "ratio_of_means": 22.0 / 20.0, "mean_ratio": (1.0 + 1.2) / 2}
-    agg = cm.aggregate(rows)
+    agg = cst.aggregate(rows)
     assert agg["ratios"]["full/creeper"]["ratio_of_means"] == pytest.approx(22.0 / 30.0)
     assert "oracle/oracle" not in agg["ratios"]
     # from the merge context: (5 + 9)/2 over (15 + 15)/2
@@ -205,7 +206,7 @@ def test_t_pga_ratio_and_table_on_hand_rows(tmp_path):
     assert st["nominal_jerk_over_episodes"] == 3 and st["fail_safe_episodes"] == 1
     assert agg["planners"]["full"]["nominal_jerk_over_episodes"] == 0
     assert st["t_pga_context_mean"] == pytest.approx((15 + 15 + 16) / 3)
-    md = cm.table_markdown({"episodes": 3, "seed": 0, **agg})
+    md = cst.table_markdown({"episodes": 3, "seed": 0, **agg})
     assert "| full | 3 | 2 | 0 |" in md and "| full/oracle | 2 | 1.100 | 1.100 |" in md
     assert "| full/creeper | 2 | 0.733 | 0.733 | 0.467 | 0.467 |" in md
     from cavplan.studies.plots import faults_by_planner, t_pga_by_planner

@@ -13,6 +13,8 @@ from scipy.stats import beta, binom
 
 from cavplan.cli import main
 from cavplan.studies import campaign as cm
+from cavplan.studies import runner as crun
+from cavplan.studies import statistics as cst
 from cavplan.studies.results import locked
 
 
@@ -30,7 +32,7 @@ def test_sampling_is_reproducible_and_varied():
 def test_clopper_pearson_bounds_are_exact_binomial_tails(k, n):
     """At the bounds the binomial tail probabilities are 2.5 % (the defining property), and
     they are the beta quantiles of the textbook formula."""
-    lo, hi = cm.clopper_pearson(k, n)
+    lo, hi = cst.clopper_pearson(k, n)
     assert lo == (0.0 if k == 0 else pytest.approx(beta.ppf(0.025, k, n - k + 1), rel=1e-9))
     assert hi == (1.0 if k == n else pytest.approx(beta.ppf(0.975, k + 1, n - k), rel=1e-9))
     if k > 0:
@@ -53,7 +55,7 @@ def test_aggregate_against_hand_computed_rows():
 
     rows = [row("full", "none", False, 20.0, 1.0), row("full", "ghost", True, 22.0, 2.0),
             row("ego_only", "none", False, 25.0, 0.5)]  # fmt: skip
-    agg = cm.aggregate(rows)
+    agg = cst.aggregate(rows)
     full = agg["planners"]["full"]
     assert full["episodes"] == 2 and full["collisions"] == 1 and full["t_pga_mean"] == 21.0
     assert full["max_abs_jerk"] == 2.0 and full["collision_rate"] == 0.5
@@ -127,7 +129,7 @@ def test_rows_of_other_code_are_neither_resumed_nor_aggregated(tmp_path):
     old = {**base, "planner": "full", "code": "000000000000", "outcome": "merged"}
     kept = {**base, "planner": "ego_only", "code": code, "outcome": "merged"}
     (tmp_path / "results.jsonl").write_text(json.dumps(old) + "\n" + json.dumps(kept) + "\n")
-    rows, ran = cm.run_campaign(tmp_path, 1, 0, ("full", "ego_only"))
+    rows, ran = crun.run_campaign(tmp_path, 1, 0, ("full", "ego_only"))
     assert ran == 1
     assert sorted(r["planner"] for r in rows) == ["ego_only", "full"]
     assert all(r["code"] == code for r in rows)
@@ -154,7 +156,7 @@ def test_a_second_campaign_on_the_same_results_is_refused(tmp_path, capsys):
         fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
         assert locked(path)
         with pytest.raises(cm.CampaignBusy, match="another campaign"):
-            cm.run_campaign(tmp_path, 1, 0, ("ego_only",))
+            crun.run_campaign(tmp_path, 1, 0, ("ego_only",))
         with pytest.raises(SystemExit) as e:
             main(["campaign", "--episodes", "1", "--planners", "ego_only", "--out",
                   str(tmp_path)])  # fmt: skip
@@ -162,7 +164,7 @@ def test_a_second_campaign_on_the_same_results_is_refused(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith("error: --out: another campaign is writing to") and "\n" == err[-1]
     assert path.read_text() == "" and not locked(path)
-    rows, ran = cm.run_campaign(tmp_path, 1, 0, ("ego_only",))
+    rows, ran = crun.run_campaign(tmp_path, 1, 0, ("ego_only",))
     assert ran == 1 and len(cm.load_results(path)) == 1
     assert not locked(tmp_path / "none.jsonl")
     assert not (tmp_path / "none.jsonl").exists()  # the check creates no file
@@ -173,11 +175,11 @@ def test_a_row_after_a_torn_line_starts_a_line_of_its_own(tmp_path):
     not glued to it (and lost with it) but read back, and the job is not run a third time."""
     path = tmp_path / "results.jsonl"
     path.write_text('{"index": 0, "planner": "ego_only", "se')
-    rows, ran = cm.run_campaign(tmp_path, 1, 0, ("ego_only",))
+    rows, ran = crun.run_campaign(tmp_path, 1, 0, ("ego_only",))
     assert ran == 1
     lines = path.read_text().splitlines()
     assert len(lines) == 2 and lines[0].endswith('"se') and json.loads(lines[1])["index"] == 0
-    assert cm.run_campaign(tmp_path, 1, 0, ("ego_only",))[1] == 0
+    assert crun.run_campaign(tmp_path, 1, 0, ("ego_only",))[1] == 0
 
 
 def test_load_results_names_the_line_of_a_malformed_row(tmp_path):
@@ -201,7 +203,7 @@ def _one_worker():
     """A client of the campaign's 1-worker LocalCluster on loopback (closed on exit)."""
     from distributed import Client
 
-    from cavplan.studies.campaign import local_cluster
+    from cavplan.studies.runner import local_cluster
 
     with local_cluster(1) as cluster, Client(cluster) as client:
         yield client
@@ -218,7 +220,7 @@ def test_local_cluster_serves_only_health_on_a_free_loopback_port():
 
     from distributed import Client
 
-    from cavplan.studies.campaign import local_cluster
+    from cavplan.studies.runner import local_cluster
 
     with contextlib.ExitStack() as stack:
         s = stack.enter_context(socket.socket())
@@ -249,7 +251,7 @@ def test_campaign_keeps_few_jobs_in_flight_and_releases_them(tmp_path):
     futures exist (all 6 would, if every job were submitted at once and kept), none after."""
     with _one_worker() as client:
         seen: list[int] = []
-        rows, ran = cm.run_campaign(
+        rows, ran = crun.run_campaign(
             tmp_path, 3, 0, ("ego_only", "creeper"), client,
             progress=lambda r: seen.append(len(client.futures)),
         )  # fmt: skip
@@ -299,12 +301,12 @@ def test_a_hung_worker_is_restarted_and_its_jobs_run_again(tmp_path, monkeypatch
     with _one_worker() as client:
         rows: list[dict] = []
         todo = [(i, str(tmp_path / f"m{i}")) for i in range(4)]
-        cm._run_windowed(client, todo, rows.append, fn=me._hang_first, stall_s=10.0)
+        crun._run_windowed(client, todo, rows.append, fn=me._hang_first, stall_s=10.0)
         assert sorted(r["index"] for r in rows) == [0, 1, 2, 3]
         assert "restarting the workers (1/3)" in capsys.readouterr().err
-        monkeypatch.setattr(cm, "MAX_RESTARTS", 0)
+        monkeypatch.setattr(crun, "MAX_RESTARTS", 0)
         with pytest.raises(RuntimeError, match="stalled once"):
-            cm._run_windowed(client, [(0, "x")], rows.append, fn=me._hang, stall_s=5.0)
+            crun._run_windowed(client, [(0, "x")], rows.append, fn=me._hang, stall_s=5.0)
         for _ in range(50):  # the hung job was cancelled, not left behind
             if not client.futures:
                 break

@@ -2,10 +2,10 @@
 process and of more, and the speed-up (issue 6: 2 workers over 1, target ≥ 1.8×).
 
 Each worker count runs episodes 0 … N−1 of the campaign (seed, planners) into a directory of
-its own, from nothing, on its own cluster (:func:`cavplan.studies.campaign.local_cluster`). Before
+its own, from nothing, on its own cluster (:func:`cavplan.studies.runner.local_cluster`). Before
 the clock starts every worker runs one untimed job (episode N: imports, caches, compilation),
 so the timed part is the steady state a long campaign runs in. Timed: the wall time from the
-first submission to the last row (:func:`cavplan.studies.campaign.run_campaign`); the
+first submission to the last row (:func:`cavplan.studies.runner.run_campaign`); the
 speed-up is the ratio of the job rates; ``utilisation`` is the sum of the jobs' own wall times
 over (workers × wall time): below 1 by the scheduling overhead and the idle tail of the last jobs.
 """
@@ -32,8 +32,9 @@ def run(
     from distributed import Client
 
     from cavplan.studies import campaign as cm
-    from cavplan.studies.campaign import local_cluster
+    from cavplan.studies import runner as crun
     from cavplan.studies.metadata import machine
+    from cavplan.studies.runner import local_cluster
 
     planners, code = tuple(planners), cm.code_fingerprint()
     cases = []
@@ -51,7 +52,7 @@ def run(
             ]
             client.gather(warm)  # one untimed job on every worker
             t0 = time.perf_counter()
-            rows, ran = cm.run_campaign(Path(d), episodes, seed, planners, client,
+            rows, ran = crun.run_campaign(Path(d), episodes, seed, planners, client,
                                         progress=(lambda _row: progress()) if progress
                                         else None)  # fmt: skip
             wall = time.perf_counter() - t0

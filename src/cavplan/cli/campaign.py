@@ -128,6 +128,7 @@ def campaign(
     Clopper–Pearson bound, time to PGA (and its ratio to the oracle's and the creeper's),
     jerk, d_Lane, planning time; per fault class the same."""
     from cavplan.studies import campaign as cm
+    from cavplan.studies import statistics as cst
 
     if episodes is not None and not 1 <= episodes <= 1_000_000:
         raise UsageError("--episodes must be between 1 and 1000000")
@@ -184,7 +185,7 @@ def campaign(
                                         f"planner of {', '.join(names)}")  # fmt: skip
         n_ep = len({r["index"] for r in rows})
         summary = {"episodes": n_ep, "seed": seed, "planners": list(names), "ran_now": 0,
-                   "code": code, **cm.aggregate(rows)}  # fmt: skip
+                   "code": code, **cst.aggregate(rows)}  # fmt: skip
         dest = out / "report"
         if not _write(dest, rows, summary, as_json, names, out / "explain.json"):
             _print(summary, rows, dest, out, f"cavplan campaign report — {n_ep} complete "
@@ -198,7 +199,7 @@ def campaign(
     summary = {"episodes": episodes, "seed": seed, "planners": list(names), "ran_now": ran,
                "wall_s": time.perf_counter() - t0, "jobs_wall_s": t_jobs,
                "workers": workers if scheduler is None
-               else None, "code": cm.code_fingerprint(), **cm.aggregate(rows)}  # fmt: skip
+               else None, "code": cm.code_fingerprint(), **cst.aggregate(rows)}  # fmt: skip
     if not _write(out, rows, summary, as_json, names, out / "explain.json"):
         _print(summary, rows, out, out, f"cavplan campaign — {episodes} episodes × {len(names)} "
                f"planners, {ran} run now in {summary['wall_s']:.0f} s")  # fmt: skip
@@ -213,6 +214,7 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
     complete episodes with those rows replaced by OUT's (to OUT/report/), refused if a
     verified row differs."""
     from cavplan.studies import campaign as cm
+    from cavplan.studies import statistics as cst
     from cavplan.studies.report import complete
 
     if base.resolve() == out.resolve():
@@ -279,7 +281,7 @@ def _redo(base: Path, out: Path, seed: int, code: str | None, episodes: int | No
     summary = {"episodes": len({r["index"] for r in rows}), "seed": seed,
                "planners": list(names), "ran_now": 0, "code": label, "base_code": base_code,
                "redo_code": redo_code, "redone": len(keys), "verified_identical": checked,
-               **cm.aggregate(rows)}  # fmt: skip
+               **cst.aggregate(rows)}  # fmt: skip
     dest = out / "report"
     if not _write(dest, rows, summary, as_json, names, out / "explain.json"):
         _print(summary, rows, dest, out, f"cavplan campaign report — {summary['episodes']} "
@@ -350,9 +352,9 @@ def _differ_text(differ: list) -> str:
 
 
 def local_cluster(workers: int):
-    """:func:`cavplan.studies.campaign.local_cluster` (imported when a campaign starts: the
+    """:func:`cavplan.studies.runner.local_cluster` (imported when a campaign starts: the
     command line starts without Dask)."""
-    from cavplan.studies.campaign import local_cluster as cluster
+    from cavplan.studies.runner import local_cluster as cluster
 
     return cluster(workers)
 
@@ -371,6 +373,7 @@ def _run(
     from distributed import Client
 
     from cavplan.studies import campaign as cm
+    from cavplan.studies import runner as crun
 
     try:
         if scheduler is not None:
@@ -400,7 +403,7 @@ def _run(
 
             t_jobs = time.perf_counter()
             try:
-                rows, ran = cm.run_campaign(out, episodes, seed, names, client,
+                rows, ran = crun.run_campaign(out, episodes, seed, names, client,
                                             progress=on_row, only=only)  # fmt: skip
             except (cm.CampaignBusy, cm.ResultsError) as exc:  # since _check_out
                 raise UsageError(f"--out: {exc}") from None
@@ -534,14 +537,14 @@ def _explained(path: Path) -> dict | None:
 def _write_files(out: Path, rows: list[dict], summary: dict, as_json: bool, names,
                  explained: dict | None) -> bool:  # fmt: skip
     from cavplan.io.jsonable import jsonable
-    from cavplan.studies import campaign as cm
+    from cavplan.studies import statistics as cst
     from cavplan.studies.metadata import run_metadata
     from cavplan.studies.plots import faults_by_planner, t_pga_by_planner
     from cavplan.studies.report import report_markdown
 
     summary.setdefault("run", run_metadata(summary.get("seed")))
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=1))
-    (out / "table.md").write_text(cm.table_markdown(jsonable(summary)))
+    (out / "table.md").write_text(cst.table_markdown(jsonable(summary)))
     (out / "report.md").write_text(
         report_markdown([r for r in rows if r["planner"] in names], explained=explained)
     )

@@ -1,5 +1,5 @@
 """The results file of a campaign, ``results.jsonl``: one JSON object per line and job
-(episode index, planner), appended as jobs finish (:func:`cavplan.studies.campaign.run_campaign`).
+(episode index, planner), appended as jobs finish (:func:`cavplan.studies.runner.run_campaign`).
 
 Reading is strict: a torn row (the beginning of a JSON object cut off, as an interrupted run
 leaves its last line; a run resumed after it starts a new line, so it may be followed by more)
