@@ -347,6 +347,70 @@ def oracle_objects(others: np.ndarray, ids: list[str], t: float) -> tuple[Object
     )  # fmt: skip
 
 
+def _collision(
+    x: np.ndarray, others: np.ndarray, ids: list[str], replayed, ego_len: float, ego_w: float
+) -> tuple[str, str] | None:
+    """(id, party at fault) of the first vehicle whose box overlaps the CAV's (state x), or
+    None; ``others`` (N, 6) = (x, y, ψ, v, length, width) of the others [SI]."""
+    if not others.shape[0]:
+        return None
+    # (a box lies within half its diagonal of its centre: long recorded ones too)
+    reach = 0.5 * (np.hypot(ego_len, ego_w) + np.hypot(others[:, 4], others[:, 5]))
+    near = np.hypot(others[:, 0] - x[0], others[:, 1] - x[1]) < np.maximum(_NEAR, reach)
+    if not near.any():
+        return None
+    ego_box = vehicle_boxes(x[None, :3], ego_len, ego_w)[0]
+    boxes = vehicle_boxes(others[near, :3], others[near, 4], others[near, 5])
+    hit = shapely.intersects(ego_box, boxes)
+    if not hit.any():
+        return None
+    first = np.flatnonzero(near)[np.flatnonzero(hit)[0]]
+    recorded = replayed is not None and ids[first] in replayed.names
+    return ids[first], collision_party(x[:4], others[first, :4], recorded)
+
+
+def _infra_detections(
+    rng: np.random.Generator, infra, j: Junction, t: float, others: np.ndarray, x: np.ndarray,
+    ego_len: float, ego_w: float,
+) -> InfraDetections:  # fmt: skip
+    """What the infrastructure sensors ``infra`` ((sensor, σ) each) detect at t [s] of the
+    others and the CAV, on the main road's lanes."""
+    truth_all = np.vstack([others, [[x[0], x[1], x[2], x[3], ego_len, ego_w]]])
+    lanes = (j.target_lane, j.opposite_lane, *j.parallel_lanes)
+    parts = [
+        (i, *sense(rng, np.array([sn.x, sn.y]), sn.yaw, truth_all[:, :4], truth_all[:, 4],
+                   truth_all[:, 5], j, lanes, sn.sensor, j.infra_fov), sigma)
+        for i, (sn, sigma) in enumerate(infra)
+    ]  # fmt: skip
+    return InfraDetections(
+        t,
+        np.concatenate([np.full(p[1].size, p[0]) for p in parts]),
+        np.concatenate([p[1] for p in parts]),
+        np.concatenate([p[2] for p in parts]),
+        np.concatenate([p[3] for p in parts]),
+        np.concatenate([np.full(p[1].size, p[4]) for p in parts]),
+    )
+
+
+def _ego_detections(
+    scn: Scenario, sensors, rng: np.random.Generator, x: np.ndarray, others: np.ndarray,
+    ids: list[str], t: float,
+) -> EgoDetections:  # fmt: skip
+    """What the CAV's sensors detect at a planning tick (the oracle: the others themselves)."""
+    if scn.perception == "oracle":
+        none = np.zeros(0)
+        return EgoDetections(none.astype(str), none, none, oracle_objects(others, ids, t))
+    return EgoDetections(*sensors.sense(rng, x[:2], float(x[2]), others[:, :4], others[:, 4],
+                                        others[:, 5]))  # fmt: skip
+
+
+def _frame(t: float, x: np.ndarray, others: np.ndarray, ids, info: PlanInfo, route) -> Frame:
+    """The animation's frame of a planning cycle."""
+    cand = route.point_at(info.candidates_s.ravel()).reshape(*info.candidates_s.shape, 2)
+    return Frame(t, x[:4].copy(), others.copy(), tuple(ids), info.ego_xy, info.ext_xy,
+                 route.point_at(info.plan_s[::5]), cand, info.candidates_status)  # fmt: skip
+
+
 def make_tracker(
     scn: Scenario, route, model: VehicleModel, a_perp_max: float,
     controller: BaselineParams | NmpcParams | None = None, record: bool = False,
@@ -522,58 +586,23 @@ def run_episode(
         # collision check (boxes overlap): main-road vehicles cannot be near before the CAV is
         # near the main road (replayed ones can: checked always); the minor-road vehicle ahead
         # can always be
-        if check and others.shape[0]:
-            # (a box lies within half its diagonal of its centre: long recorded ones too)
-            reach = 0.5 * (np.hypot(ego_len, ego_w) + np.hypot(others[:, 4], others[:, 5]))
-            near = np.hypot(others[:, 0] - x[0], others[:, 1] - x[1]) < np.maximum(_NEAR, reach)
-            if near.any():
-                ego_box = vehicle_boxes(x[None, :3], ego_len, ego_w)[0]
-                boxes = vehicle_boxes(others[near, :3], others[near, 4], others[near, 5])
-                hit = shapely.intersects(ego_box, boxes)
-                if hit.any():
-                    first = np.flatnonzero(near)[np.flatnonzero(hit)[0]]
-                    collision_with = other_ids[first]
-                    recorded = replayed is not None and collision_with in replayed.names
-                    collision_fault = collision_party(x[:4], others[first, :4], recorded)
-                    outcome, last = "collision", k
-                    break
+        contact = _collision(x, others, other_ids, replayed, ego_len, ego_w) if check else None
+        if contact is not None:
+            (collision_with, collision_fault), outcome, last = contact, "collision", k
+            break
         if s_e >= j.s_pga + scn.past_pga:
             outcome, last = "merged", k
             break
 
         # infrastructure: sense, MEC, send
         if scn.external and k % infra_every == infra_offset:
-            truth_all = np.vstack([others, [[x[0], x[1], x[2], x[3], ego_len, ego_w]]])
-            parts = [
-                (i, *sense(r_infra, np.array([sn.x, sn.y]), sn.yaw, truth_all[:, :4],
-                           truth_all[:, 4], truth_all[:, 5], j,
-                           (j.target_lane, j.opposite_lane, *j.parallel_lanes), sn.sensor,
-                           j.infra_fov), sigma)
-                for i, (sn, sigma) in enumerate(infra)
-            ]  # fmt: skip
-            sensor = np.concatenate([np.full(p[1].size, p[0]) for p in parts])
-            mec_link.publish(
-                InfraDetections(
-                    t,
-                    sensor,
-                    np.concatenate([p[1] for p in parts]),
-                    np.concatenate([p[2] for p in parts]),
-                    np.concatenate([p[3] for p in parts]),
-                    np.concatenate([np.full(p[1].size, p[4]) for p in parts]),
-                )
-            )
+            mec_link.publish(_infra_detections(r_infra, infra, j, t, others, x, ego_len, ego_w))
         # a vehicle process checks the envelopes itself (cavplan.services.vehicle_service)
         raw = cav.wants_raw
         deliveries = mec_link.deliver_raw(t) if raw else mec_link.deliver(t)
 
         # the CAV: deliveries, a planning cycle at the planning ticks, the command
-        det = None
-        if plan_tick and scn.perception == "oracle":
-            none = np.zeros(0)
-            det = EgoDetections(none.astype(str), none, none, oracle_objects(others, other_ids, t))
-        elif plan_tick:
-            det = EgoDetections(*sensors.sense(r_ego, x[:2], float(x[2]), others[:, :4],
-                                               others[:, 4], others[:, 5]))  # fmt: skip
+        det = _ego_detections(scn, sensors, r_ego, x, others, other_ids, t) if plan_tick else None
         try:
             delta_cmd, a_cmd, info = cav.step(t, x, s_e, d_e, dpsi_e, det, deliveries)
         except LinkError as exc:  # the vehicle process has died or stopped answering
@@ -591,21 +620,7 @@ def run_episode(
                 ttc = _ttc(x, j.target_lane, traffic["target"], ego_len, s_e + j.target_offset)
                 min_ttc = min(min_ttc, ttc)
             if record_frames:
-                frames.append(
-                    Frame(
-                        t,
-                        x[:4].copy(),
-                        others.copy(),
-                        tuple(other_ids),
-                        info.ego_xy,
-                        info.ext_xy,
-                        route.point_at(info.plan_s[::5]),
-                        route.point_at(info.candidates_s.ravel()).reshape(
-                            *info.candidates_s.shape, 2
-                        ),
-                        info.candidates_status,
-                    )  # fmt: skip
-                )
+                frames.append(_frame(t, x, others, other_ids, info, route))
 
         # physics
         x = step_fast(x, np.array([delta_cmd, a_cmd]), dt, vp)
