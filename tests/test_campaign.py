@@ -363,6 +363,19 @@ def test_same_as_compares_two_campaigns_job_by_job(tmp_path, capsys):
     write(new, [row])
     code, out = run()
     assert code == 1 and "1 jobs in both, 1 identical" in out and f"1 only in {base}" in out
+    for argv, needle in (
+        (["--workers", "2"], "--same-as runs nothing"),
+        (["--episodes", "5"], "--same-as runs nothing"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            main(["campaign", "--out", str(new), "--same-as", str(base), *argv])
+        assert e.value.code == 2 and needle in capsys.readouterr().err
+    for rows, needle in (([{"index": 1, "sampler": cm.SAMPLER}], "planner"),
+                         ([{"index": 1}], "no rows of sampler version")):  # fmt: skip
+        write(new, rows)
+        with pytest.raises(SystemExit) as e:
+            main(["campaign", "--out", str(new), "--same-as", str(base)])
+        assert e.value.code == 2 and needle in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
-        main(["campaign", "--out", str(new), "--same-as", str(base), "--workers", "2"])
-    assert e.value.code == 2 and "--same-as runs nothing" in capsys.readouterr().err
+        main(["campaign", "--out", str(base), "--same-as", str(base)])
+    assert e.value.code == 2 and "--out itself" in capsys.readouterr().err

@@ -247,3 +247,29 @@ def test_version_help_and_output_options(capsys):
     code, out, err = run(["-q", "-v", "version"], capsys)
     assert_one_line_error(code, out, err)
     assert "exclude each other" in err
+
+
+def test_line_progress_without_a_terminal_ends_with_the_final_count():
+    """Plain progress lines: at most one per period, always one when a task completes, also
+    when its total is only known at the end."""
+    import io
+
+    from cavplan.cli.util import LineProgress
+
+    out = io.StringIO()
+    bar = LineProgress(period=3600.0, stream=out)
+    task = bar.add_task("episodes", total=10)
+    for _ in range(3):
+        bar.advance(task)
+    assert out.getvalue().count("\n") == 1  # the first, then none within the period
+    bar.update(task, description="written", total=4, completed=4)
+    last = out.getvalue().splitlines()[-1]
+    assert last.startswith("written: 4/4 (100 %)")
+
+
+def test_verbose_logs_and_quiet_does_not(tmp_path, capsys):
+    argv = ["simulate", "no_traffic:duration=3", "--seeds", "1", "--animate", "none", "--out"]
+    code, _, err = run(["-v", *argv, str(tmp_path / "v")], capsys)
+    assert code == 0 and "INFO: simulate: 1 scenarios × 1 seeds" in err
+    code, _, err = run(["-q", *argv, str(tmp_path / "q")], capsys)
+    assert code == 0 and "INFO" not in err and "1/" not in err

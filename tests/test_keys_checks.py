@@ -367,7 +367,7 @@ def test_a_mismatched_pair_that_got_past_the_checks_is_reported(tmp_path, capsys
     monkeypatch.setattr(cli_sim, "_check_keys", lambda keys: None)
     monkeypatch.setattr(remote, "check_key_dir", lambda d, s: (
         load_private_key(d / f"{s}.key.pem"), load_trust_store(d)))  # fmt: skip
-    from test_process_death import _free_endpoint
+    from test_remote_process_death import _free_endpoint
 
     code, out, err = run(["simulate", "no_traffic:duration=4", "--seeds", "1", "--link",
                           "zenoh", "--endpoint", _free_endpoint(), "--keys", str(keys),

@@ -26,7 +26,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from cavplan.cli.util import UsageError, progress_bar
+from cavplan.cli.util import LOG, UsageError, progress_bar
 from cavplan.studies.results import REPORT_FIELDS
 
 SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
@@ -166,7 +166,9 @@ def campaign(
     if not 0 <= verify <= 100_000:
         raise UsageError("--verify must be between 0 and 100000")
     if same_as is not None:
-        if report or redo_from is not None or workers is not None or scheduler is not None:
+        if (report or redo_from is not None or workers is not None or scheduler is not None
+                or episodes is not None or planners is not None or seed or as_json
+                or code is not None or verify):  # fmt: skip
             raise UsageError("--same-as runs nothing: it goes with --out only")
         _same_as(same_as, out)
         return
@@ -194,7 +196,10 @@ def campaign(
     episodes = 100 if episodes is None else episodes
     _check_out(out)
     t0 = time.perf_counter()
+    LOG.info("campaign: %d episodes × %s, seed %d, code %s, out %s", episodes,
+             ",".join(names), seed, cm.code_fingerprint(), out)  # fmt: skip
     rows, ran, t_jobs = _run(out, episodes, seed, names, workers, scheduler)
+    LOG.info("campaign: %d jobs run now, %d rows", ran, len(rows))
     rows = [r for r in rows if r["planner"] in names]  # (OUT may hold others: --report)
     summary = {"episodes": episodes, "seed": seed, "planners": list(names), "ran_now": ran,
                "wall_s": time.perf_counter() - t0, "jobs_wall_s": t_jobs,
@@ -314,11 +319,16 @@ def _same_as(base: Path, out: Path) -> None:
     one line of result; exit code 1 unless every job is in both and identical."""
     from cavplan.studies import campaign as cm
 
+    if base.resolve() == out.resolve():
+        raise UsageError("--same-as: the campaign to compare with is --out itself")
     rows = {}
     for opt, d in (("--same-as", base), ("--out", out)):
         if not (d / "results.jsonl").is_file():
             raise UsageError(f"{opt}: no results in {d} (results.jsonl is missing)")
-        rows[opt] = load_rows(d / "results.jsonl", opt, ("index", "planner"))
+        got = load_rows(d / "results.jsonl", opt, ("index", "planner", "seed", "sampler"))
+        rows[opt] = [r for r in got if r.get("sampler") == cm.SAMPLER]  # (this sampler's)
+        if not rows[opt]:
+            raise UsageError(f"{opt}: no rows of sampler version {cm.SAMPLER} in {d}")
     c = cm.compare_rows(rows["--same-as"], rows["--out"])
     _say(f"same-as: {c.compared} jobs in both, {c.compared - len(c.differ)} identical (all "
          f"fields but {', '.join(cm.ROW_TIMING)}), {len(c.differ)} differ; "
@@ -344,7 +354,7 @@ def _verified(base_rows: list[dict], out: Path, code: str) -> tuple[int, list]:
 
 def _say(msg: str, err: bool = False) -> None:
     """One message line on stdout (stderr with ``err``), never wrapped (it may hold paths)."""
-    Console(stderr=err, soft_wrap=True).print(msg)
+    Console(stderr=err, soft_wrap=True).print(msg, markup=False, highlight=False)
 
 
 def _differ_text(differ: list) -> str:

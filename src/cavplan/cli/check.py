@@ -13,6 +13,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from cavplan.cli.util import UsageError
+
 EXIT_ACCEPTED, EXIT_REJECTED, EXIT_USAGE = 0, 1, 2
 
 
@@ -53,9 +55,7 @@ def check(
             raise MapError(f"{file}: no such solution file")
         report = check_solution(scenario, file)
     except MapError as exc:
-        Console(stderr=True).print(f"error: {' '.join(str(exc).split())}", markup=False,
-                                   highlight=False, soft_wrap=True)  # fmt: skip
-        raise typer.Exit(EXIT_USAGE) from None
+        raise UsageError(str(exc)) from None
     table = Table(title=f"cavplan check — {file.name}", show_header=False, title_justify="left")
     table.add_column("check", style="bold")
     table.add_column("verdict")

@@ -132,6 +132,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         _run(argv)
     finally:
+        set_command(None)
         if pipe:
             os.environ.pop("COLUMNS", None)
 

@@ -20,9 +20,8 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import Progress
 
-from cavplan.cli.util import UsageError
+from cavplan.cli.util import UsageError, progress_bar
 
 MAX_EPISODES = 1000
 MAX_INDEX = 1_000_000  # episode indices of a campaign (at most 1,000,000 episodes) are below it
@@ -135,7 +134,7 @@ def explain(
     if row_code is not None and row_code != here:
         console.print(f"note: rows of code {row_code}, replayed on {here}")
     jobs = []
-    with Progress(console=console, transient=True) as bar:
+    with progress_bar(console) as bar:
         task = bar.add_task("episodes", total=len(idx))
         for i in idx:
             job, kept, pl = explain_job(seed, i, planner)

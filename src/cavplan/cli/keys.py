@@ -2,8 +2,8 @@
 
 ``cavplan keys generate --id mec1 --out keys/`` writes ``keys/mec1.key.pem`` (private, mode 0600;
 give it to the MEC server) and ``keys/mec1.pub.pem`` (public; put it in the vehicle's trust-store
-directory). User errors raise :class:`typer.BadParameter`, which ``cavplan.cli.main`` prints as one
-``error:`` line with exit code 2.
+directory). User errors raise :class:`cavplan.cli.util.UsageError`, which ``cavplan.cli.main``
+prints as one ``error:`` line with exit code 2.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from cavplan.cli.util import UsageError
 
 keys_app = typer.Typer(
     name="keys",
@@ -43,14 +45,14 @@ def generate(
     try:
         check_signer_id(signer_id)
     except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--id") from None
+        raise UsageError(f"--id: {exc}") from None
     if out.exists() and not out.is_dir():
-        raise typer.BadParameter(f"{out} exists and is not a directory", param_hint="--out")
+        raise UsageError(f"--out: {out} exists and is not a directory")
     try:
         private_path, public_path = generate_keys(out, signer_id, overwrite=force)
     except KeyFileExistsError as exc:
-        raise typer.BadParameter(f"{exc} (use --force to overwrite)", param_hint="--out") from None
+        raise UsageError(f"--out: {exc} (use --force to overwrite)") from None
     except KeyFileError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--out") from None
+        raise UsageError(f"--out: {exc}") from None
     typer.echo(f"private key written to {private_path} (mode 0600, keep it secret)")
     typer.echo(f"public key written to {public_path} (copy it to the receivers' trust store)")

@@ -5,7 +5,7 @@
 It connects to (or listens on) Zenoh endpoints, takes infrastructure detections, tracks and
 predicts them, and publishes the signed environment model L_ext. ``cavplan simulate --link
 zenoh`` starts it by itself; run it by hand to serve a simulator elsewhere on loopback. User
-errors raise :class:`typer.BadParameter` (one ``error:`` line, exit code 2).
+errors raise :class:`cavplan.cli.util.UsageError` (one ``error:`` line, exit code 2).
 """
 
 from __future__ import annotations
@@ -15,26 +15,27 @@ from typing import Annotated
 
 import typer
 
-from cavplan.cli.util import endpoint_error, positive_seconds_error, prefix_error
+from cavplan.cli.util import UsageError, endpoint_error, positive_seconds_error, prefix_error
 
 
 def _check_link(endpoints: dict[str, list[str]], prefix: str, times: dict[str, tuple]) -> None:
     """The endpoints (per option), the key prefix and the times [s] (per option: value, and
-    whether 0 is allowed) of `cavplan mec` / `cavplan vehicle`: a :class:`typer.BadParameter`
-    for the first bad one, before a Zenoh session opens."""
+    whether 0 is allowed) of `cavplan mec` / `cavplan vehicle`: a
+    :class:`~cavplan.cli.util.UsageError` for the first bad one, before a Zenoh session opens."""
     for option, values in endpoints.items():
         for endpoint in values:
             if (why := endpoint_error(endpoint)) is not None:
-                raise typer.BadParameter(why, param_hint=option)
+                raise UsageError(f"{option}: {why}")
     if (why := prefix_error(prefix)) is not None:
-        raise typer.BadParameter(why, param_hint="--prefix")
+        raise UsageError(f"--prefix: {why}")
     for option, (value, zero) in times.items():
         if (why := positive_seconds_error(value, zero)) is not None:
-            raise typer.BadParameter(why, param_hint=option)
+            raise UsageError(f"{option}: {why}")
 
 
 def _check_control_trust(path: Path | None) -> dict:
-    """The trust store of ``--control-trust`` ({} without), or a :class:`typer.BadParameter`."""
+    """The trust store of ``--control-trust`` ({} without), or a
+    :class:`~cavplan.cli.util.UsageError`."""
     from cavplan.v2x.keys import KeyFileError, load_trust_store
 
     if path is None:
@@ -42,12 +43,12 @@ def _check_control_trust(path: Path | None) -> dict:
     try:
         return load_trust_store(path)
     except KeyFileError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--control-trust") from None
+        raise UsageError(f"--control-trust: {exc}") from None
 
 
 def _check_link_key(path: Path | None) -> bytes | None:
-    """The secret of ``--link-key`` (None without), or a :class:`typer.BadParameter` for a
-    file that is missing, unreadable, not regular, readable by group or others, or no key."""
+    """The secret of ``--link-key`` (None without), or a :class:`~cavplan.cli.util.UsageError` for
+    a file that is missing, unreadable, not regular, readable by group or others, or no key."""
     from cavplan.v2x.keys import KeyFileError, check_link_key_file
 
     if path is None:
@@ -55,7 +56,7 @@ def _check_link_key(path: Path | None) -> bytes | None:
     try:
         return check_link_key_file(path)
     except KeyFileError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--link-key") from None
+        raise UsageError(f"--link-key: {exc}") from None
 
 
 LINK_KEY_HELP = (
@@ -119,10 +120,9 @@ def mec(
     from cavplan.v2x.security import check_signer_id
 
     if fault not in ("none", "outage", "offset", "ghost", "missing"):
-        raise typer.BadParameter(f"unknown fault {fault!r}", param_hint="--fault")
+        raise UsageError(f"--fault: unknown fault {fault!r}")
     if fault == "none" and fault_start is not None:
-        raise typer.BadParameter("goes with --fault (no fault is injected)",
-                                 param_hint="--fault-start")  # fmt: skip
+        raise UsageError("--fault-start goes with --fault (no fault is injected)")
     fault_start = 0.0 if fault_start is None else fault_start
     _check_link({"--connect": connect or [], "--listen": listen or []}, prefix,
                 {"--fault-start": (fault_start, True), "--idle-timeout": (idle_timeout, False),
@@ -130,7 +130,7 @@ def mec(
     try:
         check_signer_id(signer_id)
     except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--signer-id") from None
+        raise UsageError(f"--signer-id: {exc}") from None
     if not connect and not listen:
         connect = [DEFAULT_ENDPOINT]
     try:
@@ -144,18 +144,18 @@ def mec(
     except ValidationError as exc:
         err = exc.errors()[0]
         where = ".".join(str(x) for x in err["loc"])
-        raise typer.BadParameter(f"{where}: {err['msg']}") from None
+        raise UsageError(f"{where}: {err['msg']}") from None
     if key_file is not None:  # missing, not a regular file, mode & 0o077, public, encrypted…
         try:
             check_private_key_file(key_file)
         except KeyFileError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--key-file") from None
+            raise UsageError(f"--key-file: {exc}") from None
     _check_control_trust(control_trust)
     _check_link_key(link_key)
     try:
         stats = serve(params, load_builtin("occluded_yield_junction"), log=typer.echo)
     except (LinkError, CodecError) as exc:
-        raise typer.BadParameter(str(exc)) from None
+        raise UsageError(str(exc)) from None
     _echo_refused("mec", stats)
     typer.echo(
         f"mec: {stats['batches']} batches, {stats['published']} messages published, "
@@ -207,7 +207,7 @@ def vehicle(
         stats = serve_vehicle(params, load_builtin("occluded_yield_junction"), idle_timeout,
                               max_runtime, control_trust=trust, link_key=secret)  # fmt: skip
     except LinkError as exc:
-        raise typer.BadParameter(str(exc)) from None
+        raise UsageError(str(exc)) from None
     _echo_refused("vehicle", stats)
     typer.echo(f"vehicle: {stats['episodes']} episodes, {stats['steps']} steps, "
                f"{stats['bad_input']} bad inputs, {stats['repeated']} repeated requests, "

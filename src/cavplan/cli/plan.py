@@ -36,6 +36,7 @@ def _decision_table(result: PlanResult, title: str) -> Table:
     behaviour = result.behavior if result.feasible else f"[red]{result.behavior}[/red]"
     table.add_row("behavior", behaviour)
     table.add_row("importance", str(result.importance))
+    table.add_row("chosen by", result.pass_name)
     table.add_row("context", result.context)
     targets = [
         f"s={x[0]:.2f} m, v={x[1]:.2f} m/s, a={x[2]:.2f} m/s², t_f={tf:.2f} s"

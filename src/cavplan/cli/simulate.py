@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.table import Table
 
 from cavplan.cli.util import (
+    LOG,
     UsageError,
     endpoint_error,
     missing_extra,
@@ -454,13 +455,20 @@ def simulate(
         raise UsageError(f"--out: cannot write to {out_dir}: {why}")
 
     err = Console(stderr=True)
+    LOG.info("simulate: %d scenarios × %d seeds (%s), planner %s, link %s, %d workers, out %s",
+             len(scns), seeds, ", ".join(names), planner_name, link, workers, out_dir)  # fmt: skip
     if case is not None:  # which traffic ran (stderr: --json keeps stdout to summary.json)
         err.print(_traffic_line(case, scns[0]), markup=False, highlight=False, soft_wrap=True)
     with progress_bar(err) as bar:
-        task = bar.add_task("preparing the planner", total=len(scns) * seeds + 5)
+        # episodes, 4 figures, the animation, the timing on a user's map, the MEC process
+        total = (len(scns) * seeds + 4 + (anim is not None) + (case is None and map_file
+                 is not None) + (link == "zenoh"))  # fmt: skip
+        task = bar.add_task("preparing the planner", total=total)
         planner = cm.make_planner(planner_name, junction)
+        done = [0]
 
         def step(msg: str) -> None:
+            done[0] += 1
             bar.update(task, advance=1, description=msg)
 
         if case is None and map_file is not None:  # a user's junction: its own timing
@@ -486,6 +494,8 @@ def simulate(
             )
         files = write_results(out_dir, episodes, rows, planner, anim, progress=step,
                               aborted=aborted)  # fmt: skip
+        bar.update(task, description="written", total=done[0], completed=done[0])
+        LOG.info("simulate: %d episodes written to %s", len(rows), out_dir)
     if log is not None and aborted is None:
         _write_log(log, episodes, anim, planner)
     solution = None

@@ -46,6 +46,18 @@ LINE_PERIOD = 10.0  # [s] without a terminal, a progress line at most this often
 _QUIET = False
 
 
+class _Stderr(logging.StreamHandler):
+    """A handler writing to the ``sys.stderr`` of the moment (not the one at its making)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value) -> None:
+        pass
+
+
 def set_output(quiet: bool = False, verbose: bool = False) -> None:
     """What the commands print on stderr besides errors: nothing (``quiet``), progress
     (default), progress and log messages of level INFO (``verbose``; warnings always)."""
@@ -53,7 +65,7 @@ def set_output(quiet: bool = False, verbose: bool = False) -> None:
     _QUIET = quiet
     level = logging.ERROR if quiet else logging.INFO if verbose else logging.WARNING
     if not LOG.handlers:
-        handler = logging.StreamHandler()  # (stderr at the time of each message)
+        handler = _Stderr()
         handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
         LOG.addHandler(handler)
     LOG.setLevel(level)
@@ -84,9 +96,14 @@ class LineProgress:
     def advance(self, task: int, advance: float = 1) -> None:
         self.update(task, advance=advance)
 
-    def update(self, task: int, advance: float = 0, description: str | None = None, **_) -> None:
+    def update(
+        self, task: int, advance: float = 0, description: str | None = None,
+        total: float | None = None, completed: float | None = None,
+    ) -> None:  # fmt: skip
         t = self._tasks[task]
-        t["done"] += advance
+        t["done"] = (t["done"] if completed is None else completed) + advance
+        if total is not None:
+            t["total"] = total
         if description is not None:
             t["description"] = description
         now = time.monotonic()

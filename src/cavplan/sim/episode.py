@@ -539,6 +539,8 @@ def run_episode(
         )  # fmt: skip
     else:
         mec_link = transport(link)
+    if cav is not None and recorder is not None:
+        raise ValueError("recorder goes with the default CAV stack (give the stack its own)")
     if cav is None:
         cav = CavStack(scn, planner, tracker, keep_candidates=record_frames, recorder=recorder)
     evidence: list = []

@@ -68,12 +68,13 @@ _WITHOUT_MEC = ("ego_only", "creeper", "oracle")
 
 
 # the sources that drive an episode of a campaign: the layers up to the metrics, the package
-# data (maps, snapshots) and this module (sampling, jobs). Not: the command line, plots, the
-# processes over Zenoh (a campaign runs in-process), the runner (it runs the jobs as they
-# are), statistics and reports (they read rows), benchmarks
+# data the episodes read (maps, snapshots; not the viewer's layout) and this module (sampling,
+# jobs). Not: the command line, plots, the processes over Zenoh (a campaign runs in-process),
+# the runner (it runs the jobs as they are), statistics and reports (they read rows), benchmarks
 FINGERPRINTED = (
-    "config.py", "data", "io", "vehicle", "road", "safety", "longitudinal", "risk", "context",
-    "behavior", "environment", "planning", "control", "maps", "v2x", "sim", "metrics",
+    "config.py", "data/maps", "data/snapshots", "io", "vehicle", "road", "safety",
+    "longitudinal", "risk", "context", "behavior", "environment", "planning", "control", "maps",
+    "v2x", "sim", "metrics",
     "studies/campaign.py",
 )  # fmt: skip
 
@@ -282,19 +283,23 @@ class Comparison:
 
 def compare_rows(base_rows: Iterable[dict], rows: Iterable[dict]) -> Comparison:
     """Each job's row of ``rows`` against the base's, all fields but :data:`ROW_TIMING`
-    (whatever code each came from); a field only one row has is a difference too."""
-    base = {_key(r): r for r in unique_rows(base_rows)}
-    other = {_key(r): r for r in unique_rows(rows)}
-    both = sorted(set(base) & set(other))
+    (whatever code each came from); a field only one row has is a difference too. A job is
+    (seed, index, planner); the results name jobs by (index, planner)."""
+
+    def jobs(rs: Iterable[dict]) -> dict:
+        return {(r.get("seed"), *_key(r)): r for r in unique_rows(rs)}
+
+    base, other = jobs(base_rows), jobs(rows)
+    both = sorted(set(base) & set(other), key=str)
     differ = []
     for k in both:
         a, b = base[k], other[k]
         fields = sorted(f for f in set(a) | set(b) if f not in ROW_TIMING
                         and (f not in a or f not in b or a[f] != b[f]))  # fmt: skip
         if fields:
-            differ.append((*k, fields))
-    return Comparison(len(both), differ, sorted(set(base) - set(other)),
-                      sorted(set(other) - set(base)))  # fmt: skip
+            differ.append((*k[1:], fields))
+    return Comparison(len(both), differ, sorted((k[1:] for k in set(base) - set(other)), key=str),
+                      sorted((k[1:] for k in set(other) - set(base)), key=str))  # fmt: skip
 
 
 def verify_sample(base_rows: Iterable[dict], k: int, seed: int = 0) -> set[tuple[int, str]]:

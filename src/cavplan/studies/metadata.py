@@ -45,14 +45,15 @@ def run_metadata(seeds=None, argv: list[str] | None = None) -> dict:
     from cavplan.studies.campaign import code_fingerprint
 
     args = list(argv if argv is not None else _COMMAND if _COMMAND is not None else sys.argv)
-    if args:
-        args[0] = os.path.basename(args[0])
+    if args:  # (python -m cavplan: __main__.py)
+        name = os.path.basename(args[0])
+        args[0] = "cavplan" if name in ("__main__.py", "cavplan") else name
     return {
         "cavplan": __version__,
         "command": shlex.join(args),
         "code": code_fingerprint(),
         "seeds": seeds,
-        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "machine": machine(),
     }
 

@@ -22,7 +22,7 @@ from cavplan.v2x.security import _is_p256, check_signer_id
 
 PRIVATE_KEY_SUFFIX = ".key.pem"
 PUBLIC_KEY_SUFFIX = ".pub.pem"
-MEC_SIGNER_ID = "mec"  # the MEC's signer id in `simulate --link zenoh` (v2x.remote.SIGNER_ID)
+MEC_SIGNER_ID = "mec"  # the MEC's signer id in `simulate --link zenoh` (services.remote.SIGNER_ID)
 
 
 class KeyFileError(ValueError):

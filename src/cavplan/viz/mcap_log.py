@@ -101,7 +101,7 @@ _DECISION_FIELDS = {  # PlanInfo field → JSON type ("number?": number or null 
     "p_risk": "number?", "p_rel": "number?", "context": "string", "t_pga": "number?",
     "use_external": "boolean", "past_pnr": "boolean", "risk_relaxed": "boolean",
     "jerk_relaxed": "boolean", "n_ego": "integer", "n_ext": "integer", "total_ms": "number?",
-    "jerk_next": "number?",
+    "jerk_next": "number?", "pass_name": "string",
 }  # fmt: skip
 _OPT = {"type": ["number", "null"]}
 _JSON_SCHEMAS = {
