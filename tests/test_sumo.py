@@ -181,7 +181,9 @@ def test_the_idm_path_never_touches_sumo():
 def test_the_session_is_closed_when_an_episode_fails():
     import libsumo
 
-    class Broken:
+    class Broken:  # a CAV stack (sim.cav.CavStack's members the loop uses) that fails
+        wants_raw = False
+
         def step(self, *args):
             raise RuntimeError("boom")
 
