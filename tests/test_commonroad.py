@@ -418,7 +418,7 @@ def test_malformed_files_give_one_line_errors(tmp_path):
         assert text in str(err.value) and "\n" not in str(err.value), str(err.value)
 
 
-def test_the_check_command_exit_codes(closed_loop, tmp_path):
+def test_the_check_command_exit_codes(closed_loop, tmp_path, capsys):
     """0 accepted (the first 40 states), 1 rejected (the position jump), 2 with one error line
     for a missing or malformed file; the scenario defaults to the one beside the solution."""
     app = typer.Typer()
@@ -441,10 +441,12 @@ def test_the_check_command_exit_codes(closed_loop, tmp_path):
         # no scenario beside it either: the file asked about is reported first
         (["check", str(bad)], "not a valid CommonRoad solution"),
         (["check", str(ok), "--scenario", str(tmp_path / "none.xml")], "no such scenario"),
-    ):
-        result = runner.invoke(app, argv)
-        assert result.exit_code == 2 and text in result.stderr, (argv, result.stderr)
-        assert result.stderr.count("\n") == 1 and result.stderr.startswith("error: ")
+    ):  # (a usage error is the entry point's to print: cavplan.cli.main)
+        from test_cli import assert_one_line_error, run
+
+        code, out, err = run(argv, capsys)
+        assert_one_line_error(code, out, err)
+        assert text in err, (argv, err)
 
 
 # ------------------------------------------------------------------------------ problems, API

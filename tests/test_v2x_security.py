@@ -395,7 +395,17 @@ def test_key_file_errors(tmp_path):
 # ---------------------------------------------------------------------------- CLI
 
 
-def test_cli_generates_keys_and_refuses_to_overwrite(tmp_path):
+def _main(argv: list[str], capsys) -> tuple[int, str]:
+    """`cavplan ARGV` through the entry point: (exit code, stdout + stderr)."""
+    from cavplan.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    out = capsys.readouterr()
+    return int(exc.value.code or 0), out.out + out.err
+
+
+def test_cli_generates_keys_and_refuses_to_overwrite(tmp_path, capsys):
     runner = CliRunner()
     out = tmp_path / "k"
     result = runner.invoke(keys_app, ["generate", "--id", "mec1", "--out", str(out)])
@@ -404,16 +414,16 @@ def test_cli_generates_keys_and_refuses_to_overwrite(tmp_path):
     assert load_trust_store(out).keys() == {"mec1"}
     key_before = (out / "mec1.key.pem").read_bytes()
 
-    again = runner.invoke(keys_app, ["generate", "--id", "mec1", "--out", str(out)])
-    assert again.exit_code == 2
-    assert "already exist" in again.output and "--force" in again.output
+    code, output = _main(["keys", "generate", "--id", "mec1", "--out", str(out)], capsys)
+    assert code == 2 and output.startswith("error: --out:")
+    assert "already exist" in output and "--force" in output
     assert (out / "mec1.key.pem").read_bytes() == key_before
 
     forced = runner.invoke(keys_app, ["generate", "--id", "mec1", "--out", str(out), "--force"])
     assert forced.exit_code == 0 and (out / "mec1.key.pem").read_bytes() != key_before
 
 
-def test_cli_rejects_bad_signer_id(tmp_path):
-    result = CliRunner().invoke(keys_app, ["generate", "--id", "../x", "--out", str(tmp_path)])
-    assert result.exit_code == 2 and "bad signer id" in result.output
+def test_cli_rejects_bad_signer_id(tmp_path, capsys):
+    code, output = _main(["keys", "generate", "--id", "../x", "--out", str(tmp_path)], capsys)
+    assert code == 2 and output.startswith("error: --id: bad signer id")
     assert list(tmp_path.iterdir()) == []
