@@ -64,13 +64,13 @@ class OptionInputs:
     t: np.ndarray  # the time grid [s]
     config: PlannerConfig
     lead: Lead | None
-    timed: ObjectPredictions  # the road users a merge's arrival is timed to
+    timed: ObjectPredictions  # the road users a merge's arrival is timed to (merge context)
     s_exit: float  # the curve exit: a leader beyond it is not followed to the line
     before_line: bool  # at or before the yield line's tolerance
     hold: bool  # overshot the line (or will) and can still stop short of the priority lane
     s_hold: float  # the hold limit before the priority lane
     v_now: float  # the speed limit valid at x0
-    recovery: tuple[float, tuple[float, float] | None]  # (v, entry) of the back-up options
+    recovery: tuple[float, tuple[float, float] | None]  # (v, entry) of the back-ups (not merge)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from cavplan.cli.util import UsageError, progress_bar, writable_dir_error
+from cavplan.cli.util import UsageError, make_out_dir, progress_bar
 
 
 def experiment(
@@ -50,12 +50,7 @@ def experiment(
     if not 1 <= workers <= 64:
         raise UsageError("--workers must be between 1 and 64")
     out_dir = out or Path("runs") / _dt.datetime.now().strftime("experiment-%Y%m%d-%H%M%S")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UsageError(f"--out: cannot create {out_dir}: {e.strerror}") from None
-    if (why := writable_dir_error(out_dir)) is not None:
-        raise UsageError(f"--out: cannot write to {out_dir}: {why}")
+    make_out_dir(out_dir)
     jobs = ex.jobs()
     groups: dict[str, list] = {}
     for fig, scn, seed in jobs:

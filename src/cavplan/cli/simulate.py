@@ -17,9 +17,9 @@ from cavplan.cli.util import (
     LOG,
     UsageError,
     endpoint_error,
+    make_out_dir,
     missing_extra,
     progress_bar,
-    writable_dir_error,
 )
 
 DEFAULT_SIM_ENDPOINT = "tcp/127.0.0.1:7447"  # where `cavplan mec` connects by default
@@ -447,12 +447,7 @@ def simulate(
     out_dir = out or Path("runs") / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"--out: {out_dir} is not a directory")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UsageError(f"--out: cannot create {out_dir}: {e.strerror}") from None
-    if (why := writable_dir_error(out_dir)) is not None:
-        raise UsageError(f"--out: cannot write to {out_dir}: {why}")
+    make_out_dir(out_dir)
 
     err = Console(stderr=True)
     LOG.info("simulate: %d scenarios × %d seeds (%s), planner %s, link %s, %d workers, out %s",

@@ -27,6 +27,7 @@ from cavplan.services.zenoh_link import endpoint_error, prefix_error
 __all__ = [
     "UsageError",
     "endpoint_error",
+    "make_out_dir",
     "missing_extra",
     "positive_seconds_error",
     "prefix_error",
@@ -163,6 +164,17 @@ def positive_seconds_error(value: float, zero: bool = False) -> str | None:
         bound = "at or above 0" if zero else "above 0"
         return f"need a finite number of seconds {bound}, not {value}"
     return None
+
+
+def make_out_dir(path: Path, option: str = "--out") -> None:
+    """Create the output directory ``path`` and check it can be written to, before a run:
+    a :class:`UsageError` naming ``option`` otherwise."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"{option}: cannot create {path}: {e.strerror}") from None
+    if (why := writable_dir_error(path)) is not None:
+        raise UsageError(f"{option}: cannot write to {path}: {why}")
 
 
 def writable_dir_error(path: Path) -> str | None:

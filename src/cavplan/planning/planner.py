@@ -33,6 +33,7 @@ from cavplan.behavior.table import SECOND_CHANCE, Lead, OptionInputs, sample
 from cavplan.config import PlannerConfig
 from cavplan.context.horizon import horizon_config
 from cavplan.context.situation import SituationContext, precompute_contexts, select_context
+from cavplan.context.speed_limits import PiecewiseConstant
 from cavplan.environment.objects import SPEED_BOUND, EgoState, PlanningInput, as_real
 from cavplan.environment.relevance import RelevantObjects, extract_relevant_objects
 from cavplan.longitudinal.candidates import (
@@ -220,15 +221,19 @@ class Planner:
         """What the cycle's behaviour options are sampled from (:mod:`cavplan.behavior.table`)."""
         lead = self._lead(rel)
         before_line = bool(x0[0] <= self.s_stop_ref + STOP_TOLERANCE)
+        merge = ctx.kind == "merge"
+        v_now = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
         return OptionInputs(
             x0=x0, context=ctx, geometry=self._geometry(ctx), t=self.t, config=self.config,
             lead=None if lead is None else Lead(*lead),
-            # timed to the road users' passing, not to a worst-case occupant's front
-            timed=rel.risk_objects.select(~rel.risk_objects.worst_mask()),
+            # timed to the road users' passing, not to a worst-case occupant's front (merges)
+            timed=rel.risk_objects.select(~rel.risk_objects.worst_mask()) if merge
+            else rel.risk_objects,
             s_exit=self.junction.s_exit, before_line=before_line,
             hold=(not before_line or overshoots) and not committed, s_hold=self.s_hold_ref,
-            v_now=float(ctx.constraints.v_max(np.array([x0[0]]))[0]),
-            recovery=self._recovery_target(ctx, x0, lead),
+            v_now=v_now,
+            # the back-up options' target (lane keeping and curves; no back-up in a merge)
+            recovery=(v_now, None) if merge else self._recovery_target(ctx, x0, lead),
         )  # fmt: skip
 
     def _lead(self, rel: RelevantObjects) -> tuple | None:
@@ -263,13 +268,14 @@ class Planner:
         """The constraint arguments of `kernel.check_grid` (after s, v, a, t) for this cycle."""
         lim = self.config.limits
         breaks, values = self._speed_limit(ctx, x0)
+        v0_excess = self._v0_excess(x0, breaks, values)
         lims = np.array(
             [
                 lim.a_min,
                 lim.a_max,
                 lim.a_tolerance,
                 lim.v_tolerance,
-                self._v0_excess(x0, ctx),
+                v0_excess,
                 lim.t_grace,
                 lim.v_negative_tolerance,
             ]
@@ -340,16 +346,10 @@ class Planner:
         vmax = ctx.constraints.v_max
         return (vmax.breaks, vmax.values) if capped is None else capped
 
-    def _v0_excess(self, x0: np.ndarray, ctx: SituationContext) -> float:
-        """Initial excess over v_max (the policy's, if it caps it) beyond the tolerance (so the
-        tolerance cannot ratchet the allowance up from cycle to cycle)."""
-        capped = self.policy.speed_limit(self, ctx, x0)
-        if capped is None:
-            v_lim = float(ctx.constraints.v_max(np.array([x0[0]]))[0])
-        else:
-            breaks, values = capped
-            i = int(np.clip(np.searchsorted(breaks, x0[0], side="right") - 1, 0, values.size - 1))
-            v_lim = float(values[i])
+    def _v0_excess(self, x0: np.ndarray, breaks: np.ndarray, values: np.ndarray) -> float:
+        """Initial excess over v_max (breaks, values: :meth:`_speed_limit`) beyond the
+        tolerance (so the tolerance cannot ratchet the allowance up from cycle to cycle)."""
+        v_lim = float(PiecewiseConstant(breaks, values)(np.array([x0[0]]))[0])
         return max(0.0, float(x0[1]) - v_lim - self.config.limits.v_tolerance)
 
     def _stop_and_pga(
@@ -377,7 +377,8 @@ class Planner:
         lim, cfg = self.config.limits, self.config
         reason = np.full(traj.size, "", dtype=object)
         v_max = cc.static_speed_violation(
-            traj.s, traj.v, self.t, ctx.constraints.v_max, self._v0_excess(x0, ctx),
+            traj.s, traj.v, self.t, ctx.constraints.v_max,
+            self._v0_excess(x0, *self._speed_limit(ctx, x0)),
             lim.v_tolerance, lim.t_grace,
         )  # fmt: skip
         checks = [
